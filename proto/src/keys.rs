@@ -1,0 +1,370 @@
+//! Zenoh key expressions: the one module that knows their shape.
+//!
+//! ```text
+//! pour/v1/{site}/{cell}/{stream}        stream: audio ft scale est/height status
+//!                                               profile cmd truth
+//! pour/v1/{site}/{cell}/{queryable}     queryable: target info
+//! pour/v1/{site}/{cell}/alive/{agent}   liveliness tokens
+//! ```
+//!
+//! Ids are validated before they reach a key: a `*` in a command key would
+//! broadcast to every robot of a site, a `/` would shift every chunk after it.
+
+use std::fmt;
+
+/// First two chunks of every key of this contract.
+pub const ROOT: &str = "pour/v1";
+
+/// Longest id accepted, in bytes.
+pub const MAX_ID_LEN: usize = 64;
+
+/// Characters that Zenoh gives a meaning in key expressions, or that we reserve.
+const FORBIDDEN: &[char] = &['/', '*', '$', '#', '?', '@'];
+
+/// What an id names; used in error messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IdKind {
+    Site,
+    Cell,
+    Agent,
+}
+
+impl fmt::Display for IdKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            IdKind::Site => "site id",
+            IdKind::Cell => "cell id",
+            IdKind::Agent => "agent id",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KeyError {
+    #[error("{kind} is empty")]
+    Empty { kind: IdKind },
+    #[error("{kind} {id:?} is longer than {MAX_ID_LEN} bytes")]
+    TooLong { kind: IdKind, id: String },
+    #[error("{kind} {id:?} contains {found:?} at byte {at}; ids may not contain / * $ # ? @")]
+    Forbidden {
+        kind: IdKind,
+        id: String,
+        found: char,
+        at: usize,
+    },
+    #[error(
+        "{kind} {id:?} contains a non-printable or whitespace character {found:?} at byte {at}"
+    )]
+    NonPrintable {
+        kind: IdKind,
+        id: String,
+        found: char,
+        at: usize,
+    },
+    #[error("{kind} {id:?} starts with '_', which is reserved for service keys")]
+    Reserved { kind: IdKind, id: String },
+    #[error("key {key:?} is not under {ROOT}/")]
+    NotOurs { key: String },
+    #[error("key {key:?} has an unknown suffix {suffix:?}")]
+    UnknownSuffix { key: String, suffix: String },
+}
+
+/// Checks that `id` can be one chunk of a key expression.
+pub fn validate_id(kind: IdKind, id: &str) -> Result<(), KeyError> {
+    if id.is_empty() {
+        return Err(KeyError::Empty { kind });
+    }
+    if id.len() > MAX_ID_LEN {
+        return Err(KeyError::TooLong {
+            kind,
+            id: id.to_owned(),
+        });
+    }
+    for (at, c) in id.char_indices() {
+        if FORBIDDEN.contains(&c) {
+            return Err(KeyError::Forbidden {
+                kind,
+                id: id.to_owned(),
+                found: c,
+                at,
+            });
+        }
+        if c.is_control() || c.is_whitespace() {
+            return Err(KeyError::NonPrintable {
+                kind,
+                id: id.to_owned(),
+                found: c,
+                at,
+            });
+        }
+    }
+    if id.starts_with('_') {
+        return Err(KeyError::Reserved {
+            kind,
+            id: id.to_owned(),
+        });
+    }
+    Ok(())
+}
+
+/// A published stream of one cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stream {
+    /// `AudioFrame`, edge microphone or simulator.
+    Audio,
+    /// `WrenchBatch`, Net F/T agent or simulator.
+    Ft,
+    /// `ScaleReading`, scale agent or simulator.
+    Scale,
+    /// `HeightEstimate`, inference service.
+    EstHeight,
+    /// `PourStatus`, inference service (pour controller).
+    Status,
+    /// `ContainerProfile`, inference service.
+    Profile,
+    /// `PourCommand`, inference service to the robot bridge.
+    Cmd,
+    /// `GroundTruth`, simulator only; never an input.
+    Truth,
+}
+
+impl Stream {
+    pub const ALL: [Stream; 8] = [
+        Stream::Audio,
+        Stream::Ft,
+        Stream::Scale,
+        Stream::EstHeight,
+        Stream::Status,
+        Stream::Profile,
+        Stream::Cmd,
+        Stream::Truth,
+    ];
+
+    /// The key suffix after `{site}/{cell}/`.
+    pub const fn suffix(self) -> &'static str {
+        match self {
+            Stream::Audio => "audio",
+            Stream::Ft => "ft",
+            Stream::Scale => "scale",
+            Stream::EstHeight => "est/height",
+            Stream::Status => "status",
+            Stream::Profile => "profile",
+            Stream::Cmd => "cmd",
+            Stream::Truth => "truth",
+        }
+    }
+}
+
+/// A queryable of one cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Queryable {
+    /// `TargetRequest` -> `TargetReply`, served by the inference service.
+    Target,
+    /// `CellInfo`, served by the cell's agents.
+    Info,
+}
+
+impl Queryable {
+    pub const ALL: [Queryable; 2] = [Queryable::Target, Queryable::Info];
+
+    pub const fn suffix(self) -> &'static str {
+        match self {
+            Queryable::Target => "target",
+            Queryable::Info => "info",
+        }
+    }
+}
+
+const ALIVE: &str = "alive";
+
+/// A validated `(site, cell)` pair: every key of one cell is built from it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct CellId {
+    site: String,
+    cell: String,
+}
+
+impl CellId {
+    pub fn new(site: &str, cell: &str) -> Result<Self, KeyError> {
+        validate_id(IdKind::Site, site)?;
+        validate_id(IdKind::Cell, cell)?;
+        Ok(Self {
+            site: site.to_owned(),
+            cell: cell.to_owned(),
+        })
+    }
+
+    pub fn site(&self) -> &str {
+        &self.site
+    }
+
+    pub fn cell(&self) -> &str {
+        &self.cell
+    }
+
+    /// Key of one of the cell's streams.
+    pub fn stream(&self, stream: Stream) -> String {
+        format!("{ROOT}/{}/{}/{}", self.site, self.cell, stream.suffix())
+    }
+
+    /// Key of one of the cell's queryables.
+    pub fn queryable(&self, queryable: Queryable) -> String {
+        format!("{ROOT}/{}/{}/{}", self.site, self.cell, queryable.suffix())
+    }
+
+    /// Liveliness token of one agent of the cell.
+    pub fn liveliness(&self, agent: &str) -> Result<String, KeyError> {
+        validate_id(IdKind::Agent, agent)?;
+        Ok(format!(
+            "{ROOT}/{}/{}/{ALIVE}/{agent}",
+            self.site, self.cell
+        ))
+    }
+
+    /// Matches the liveliness tokens of every agent of the cell.
+    pub fn liveliness_any(&self) -> String {
+        format!("{ROOT}/{}/{}/{ALIVE}/*", self.site, self.cell)
+    }
+}
+
+impl fmt::Display for CellId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}", self.site, self.cell)
+    }
+}
+
+/// Matches one stream of every cell of a site (`None`: of every site).
+pub fn stream_of_all_cells(site: Option<&str>, stream: Stream) -> Result<String, KeyError> {
+    Ok(format!(
+        "{ROOT}/{}/*/{}",
+        site_chunk(site)?,
+        stream.suffix()
+    ))
+}
+
+/// Matches every liveliness token of a site (`None`: of every site).
+pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
+    Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))
+}
+
+fn site_chunk(site: Option<&str>) -> Result<&str, KeyError> {
+    match site {
+        Some(site) => validate_id(IdKind::Site, site).map(|()| site),
+        None => Ok("*"),
+    }
+}
+
+/// What a concrete key (as received in a sample or query) names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Key {
+    Stream { cell: CellId, stream: Stream },
+    Queryable { cell: CellId, queryable: Queryable },
+    Alive { cell: CellId, agent: String },
+}
+
+impl Key {
+    pub fn cell(&self) -> &CellId {
+        match self {
+            Key::Stream { cell, .. } | Key::Queryable { cell, .. } | Key::Alive { cell, .. } => {
+                cell
+            }
+        }
+    }
+}
+
+/// Parses a concrete key of this contract; wildcards are rejected as ids.
+pub fn parse(key: &str) -> Result<Key, KeyError> {
+    let not_ours = || KeyError::NotOurs {
+        key: key.to_owned(),
+    };
+    let rest = key
+        .strip_prefix(ROOT)
+        .and_then(|r| r.strip_prefix('/'))
+        .ok_or_else(not_ours)?;
+    let mut parts = rest.splitn(3, '/');
+    let (site, cell) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
+    let cell = CellId::new(site, cell)?;
+    let suffix = parts.next().unwrap_or("");
+    if let Some(stream) = Stream::ALL.into_iter().find(|s| s.suffix() == suffix) {
+        return Ok(Key::Stream { cell, stream });
+    }
+    if let Some(queryable) = Queryable::ALL.into_iter().find(|q| q.suffix() == suffix) {
+        return Ok(Key::Queryable { cell, queryable });
+    }
+    if let Some(agent) = suffix.strip_prefix(ALIVE).and_then(|a| a.strip_prefix('/')) {
+        validate_id(IdKind::Agent, agent)?;
+        return Ok(Key::Alive {
+            cell,
+            agent: agent.to_owned(),
+        });
+    }
+    Err(KeyError::UnknownSuffix {
+        key: key.to_owned(),
+        suffix: suffix.to_owned(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cell() -> CellId {
+        CellId::new("lab", "cell-1").unwrap()
+    }
+
+    #[test]
+    fn builds_the_documented_shapes() {
+        let c = cell();
+        assert_eq!(c.stream(Stream::Audio), "pour/v1/lab/cell-1/audio");
+        assert_eq!(c.stream(Stream::EstHeight), "pour/v1/lab/cell-1/est/height");
+        assert_eq!(c.queryable(Queryable::Target), "pour/v1/lab/cell-1/target");
+        assert_eq!(c.liveliness("sim").unwrap(), "pour/v1/lab/cell-1/alive/sim");
+        assert_eq!(c.liveliness_any(), "pour/v1/lab/cell-1/alive/*");
+        assert_eq!(
+            stream_of_all_cells(Some("lab"), Stream::Ft).unwrap(),
+            "pour/v1/lab/*/ft"
+        );
+        assert_eq!(
+            stream_of_all_cells(None, Stream::Cmd).unwrap(),
+            "pour/v1/*/*/cmd"
+        );
+        assert_eq!(
+            liveliness_of_all_cells(Some("lab")).unwrap(),
+            "pour/v1/lab/*/alive/*"
+        );
+    }
+
+    #[test]
+    fn every_built_key_parses_back() {
+        let c = cell();
+        for s in Stream::ALL {
+            let parsed = parse(&c.stream(s)).unwrap();
+            assert_eq!(
+                parsed,
+                Key::Stream {
+                    cell: c.clone(),
+                    stream: s
+                }
+            );
+        }
+        for q in Queryable::ALL {
+            let parsed = parse(&c.queryable(q)).unwrap();
+            assert_eq!(
+                parsed,
+                Key::Queryable {
+                    cell: c.clone(),
+                    queryable: q
+                }
+            );
+        }
+        let parsed = parse(&c.liveliness("robot").unwrap()).unwrap();
+        assert_eq!(parsed.cell(), &c);
+        assert_eq!(
+            parsed,
+            Key::Alive {
+                cell: c,
+                agent: "robot".into()
+            }
+        );
+    }
+}
