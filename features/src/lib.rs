@@ -1,0 +1,9 @@
+//! The paper's preprocessing, in one place for every consumer.
+//!
+//! Training, the inference service, the simulator's tests and its spectrogram
+//! export all link this crate, so there is exactly one STFT in the project.
+//!
+//! - [`stft`]: short-time Fourier transform (batch and streaming, same frames)
+//!   and the dB conversion with a fixed floor.
+
+pub mod stft;

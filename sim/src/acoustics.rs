@@ -1,0 +1,208 @@
+//! The sound of liquid falling into a container.
+//!
+//! Excitation: bubbles entrained where the jet plunges into the pool, each a
+//! decaying sine at its Minnaert frequency 3.26 / R with a slight upward
+//! glide, plus broadband jet noise; both grow with flow and impact speed, and
+//! bubbles need an impact speed above the entrainment threshold. Resonator:
+//! the air column is a quarter-wave pipe closed by the liquid surface, so
+//! band-pass modes sit at f_n = (2n - 1) c / (4 (H_a + beta r)), n = 1, 2, 3,
+//! with Q from radiation at the open end and wall losses. A wall mode of the
+//! container (falling as liquid mass loads it) is a secondary cue. The first
+//! impact on a dry bottom is a loud, non-resonant splash.
+
+use crate::container::Container;
+use crate::dsp::{Biquad, Grain, OnePole, white};
+use crate::material::{Liquid, WallAcoustics};
+use crate::params::{AcousticParams, speed_of_sound};
+use crate::rng::Rng;
+
+/// Reference operating point for loudness: 20 ml/s falling 0.3 m.
+const REF_FLOW_ML_S: f64 = 20.0;
+const REF_IMPACT_M_S: f64 = 2.4;
+/// Overall level so a reference pour sits near -30 dBFS at the microphone.
+const LEVEL: f64 = 0.12;
+/// Pool depth below which the jet hits a (nearly) dry bottom, mm.
+const SPLASH_DEPTH_MM: f64 = 1.5;
+/// Level of a bubble's ringing relative to its birth click.
+const BUBBLE_RING: f64 = 0.08;
+
+/// What the physics tells the sound synthesis, once per physics tick.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SoundDrive {
+    /// Flow arriving at the target surface, ml/s.
+    pub arriving_flow_ml_s: f64,
+    /// Speed of the jet when it hits the surface, m/s.
+    pub impact_speed_m_s: f64,
+    /// Air column, mm.
+    pub h_air_mm: f64,
+    /// Liquid depth in the target, mm.
+    pub liquid_depth_mm: f64,
+    /// Liquid mass over empty-container mass (loads the wall mode).
+    pub mass_ratio: f64,
+}
+
+/// Per-pour synthesiser of the sound at the container (before room and mic).
+#[derive(Debug, Clone)]
+pub struct PourSound {
+    fs: f64,
+    p: AcousticParams,
+    liquid: Liquid,
+    wall: WallAcoustics,
+    rim_radius_m: f64,
+    speed_of_sound: f64,
+    modes: [Biquad; 3],
+    mode_gains: [f64; 3],
+    wall_mode: Biquad,
+    jet_hp: Biquad,
+    jet_lp: OnePole,
+    bubbles: Vec<Grain>,
+    rng: Rng,
+    drive: SoundDrive,
+    bubble_prob: f64,
+    jet_amp: f64,
+    resonance_weight: f64,
+    splash_amp: f64,
+    f1: f64,
+    click: f64,
+}
+
+impl PourSound {
+    pub fn new(
+        p: &AcousticParams,
+        container: &Container,
+        liquid: Liquid,
+        fs: f64,
+        rng: Rng,
+    ) -> Self {
+        let mut jet_hp = Biquad::default();
+        jet_hp.set_highpass(150.0, 0.7, fs);
+        let jet_lp = OnePole::new(6000.0, fs);
+        let mut s = Self {
+            fs,
+            p: p.clone(),
+            liquid,
+            wall: container.material.acoustics(),
+            rim_radius_m: container.rim_radius_mm() / 1000.0,
+            speed_of_sound: speed_of_sound(p.air_temp_c),
+            modes: Default::default(),
+            mode_gains: [p.mode1_gain, p.mode3_gain, p.mode5_gain],
+            wall_mode: Biquad::default(),
+            jet_hp,
+            jet_lp,
+            bubbles: Vec::with_capacity(64),
+            rng,
+            drive: SoundDrive::default(),
+            bubble_prob: 0.0,
+            jet_amp: 0.0,
+            resonance_weight: 0.0,
+            splash_amp: 0.0,
+            f1: 0.0,
+            click: 0.0,
+        };
+        s.set_drive(SoundDrive {
+            h_air_mm: container.height_mm(),
+            ..SoundDrive::default()
+        });
+        s
+    }
+
+    /// Speed of sound of this pour, m/s.
+    pub fn speed_of_sound(&self) -> f64 {
+        self.speed_of_sound
+    }
+
+    /// First air-column resonance for an air column, Hz.
+    pub fn resonance_hz(&self, h_air_mm: f64) -> f64 {
+        let l = h_air_mm.max(0.0) / 1000.0 + self.p.end_correction * self.rim_radius_m;
+        self.speed_of_sound / (4.0 * l)
+    }
+
+    /// Current first resonance, Hz.
+    pub fn f1_hz(&self) -> f64 {
+        self.f1
+    }
+
+    /// Q of the first mode: radiation from the open end and wall losses.
+    pub fn mode_q(&self, h_air_mm: f64) -> f64 {
+        let l = h_air_mm.max(0.0) / 1000.0;
+        let r = self.rim_radius_m;
+        let q_rad =
+            4.0 * l.max(0.2 * r) * (l + self.p.end_correction * r) / (std::f64::consts::PI * r * r);
+        let q = 1.0 / (1.0 / q_rad + 1.0 / self.wall.wall_q);
+        (q * self.p.q_scale).clamp(1.5, 40.0)
+    }
+
+    /// Retunes the resonators and excitation for the current physics state.
+    pub fn set_drive(&mut self, d: SoundDrive) {
+        self.drive = d;
+        self.f1 = self.resonance_hz(d.h_air_mm);
+        let q1 = self.mode_q(d.h_air_mm);
+        for (n, mode) in self.modes.iter_mut().enumerate() {
+            let harmonic = (2 * n + 1) as f64;
+            mode.set_bandpass(self.f1 * harmonic, q1 * (1.0 + 0.15 * n as f64), self.fs);
+        }
+        let wall_hz = self.wall.wall_mode_hz / (1.0 + 1.5 * d.mass_ratio).sqrt();
+        self.wall_mode
+            .set_bandpass(wall_hz, self.wall.wall_mode_q, self.fs);
+
+        let flow = (d.arriving_flow_ml_s / REF_FLOW_ML_S).max(0.0);
+        let v = d.impact_speed_m_s.max(0.0);
+        let vc = self.p.entrain_speed_m_s;
+        let entrain = (((v - vc) / (REF_IMPACT_M_S - vc)).max(0.0))
+            .powi(2)
+            .min(3.0);
+        let pool = (d.liquid_depth_mm / SPLASH_DEPTH_MM).clamp(0.0, 1.0);
+        let rate = self.p.bubble_rate * flow * entrain * self.liquid.bubble_factor * pool;
+        self.bubble_prob = (rate / self.fs).min(0.5);
+        self.jet_amp = self.p.jet_noise_gain * flow * (v / REF_IMPACT_M_S).powi(3);
+        self.splash_amp = if flow > 0.0 {
+            2.5 * flow * (1.0 - pool) * (v / REF_IMPACT_M_S).powi(2)
+        } else {
+            0.0
+        };
+        self.resonance_weight = pool;
+    }
+
+    fn spawn_bubble(&mut self) {
+        let r_mm = self
+            .rng
+            .log_uniform(self.p.bubble_r_min_mm, self.p.bubble_r_max_mm);
+        let f = 3.26 / (r_mm / 1000.0);
+        if f >= 0.45 * self.fs {
+            return;
+        }
+        let amp = (r_mm).sqrt() * self.rng.uniform(0.3, 1.0);
+        let q = self.p.bubble_q / self.liquid.damping_factor;
+        let glide = self.rng.uniform(0.02, 0.12);
+        let phase = self.rng.uniform(0.0, std::f64::consts::TAU);
+        self.bubbles
+            .push(Grain::new(f, amp, q, glide, phase, self.fs));
+        self.click += amp * if self.rng.chance(0.5) { 1.0 } else { -1.0 };
+    }
+
+    /// Next sample of the sound leaving the container.
+    #[inline]
+    pub fn next_sample(&mut self) -> f64 {
+        if self.bubble_prob > 0.0 && self.rng.unit() < self.bubble_prob {
+            self.spawn_bubble();
+        }
+        // A bubble's birth (pinch-off) is a broadband click, then it rings.
+        let mut bubbles = self.click;
+        self.click = 0.0;
+        for g in &mut self.bubbles {
+            bubbles += BUBBLE_RING * g.next_sample();
+        }
+        self.bubbles.retain(Grain::alive);
+        let noise = white(&mut self.rng);
+        let jet = self.jet_lp.process(self.jet_hp.process(noise)) * self.jet_amp * 2.0;
+        let splash = noise * self.splash_amp;
+        let e = bubbles + jet;
+        let mut cavity = 0.0;
+        for (mode, g) in self.modes.iter_mut().zip(self.mode_gains) {
+            cavity += g * mode.process(e);
+        }
+        let wall = self.wall_mode.process(e) * self.wall.wall_mode_gain * 1.5;
+        let out = self.p.direct_gain * e + self.resonance_weight * cavity + wall + splash * 0.3;
+        out * LEVEL
+    }
+}

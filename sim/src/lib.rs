@@ -1,0 +1,36 @@
+//! A simulated MP-Net pouring cell: the project's data source, closed-loop
+//! test bench and the demo's default cell. Pure and deterministic from a
+//! seed: no I/O, no clock (time advances only through [`Cell::step`]).
+//!
+//! Layout, from the physics up:
+//! - [`container`], [`material`]: target containers (the paper's nine and
+//!   user files), wall materials and liquids.
+//! - [`source`]: the source bottle, its lip volume against tilt, weir flow.
+//! - [`robot`]: the tilt trajectory and the stop motion.
+//! - [`acoustics`] (with [`dsp`]): bubbles and jet noise through the
+//!   air-column resonances; [`noise`]: interferers mixed at an SNR.
+//! - [`sensors`]: force/torque sensor and scale.
+//! - [`params`]: the domain-randomised parameters of one pour.
+//! - [`cell`]: ties it together behind the step API.
+//!
+//! `docs/sim.md` documents every parameter and its range.
+
+pub mod acoustics;
+pub mod cell;
+pub mod container;
+pub mod dsp;
+pub mod export;
+pub mod material;
+pub mod noise;
+pub mod params;
+pub mod rng;
+pub mod robot;
+pub mod sensors;
+pub mod source;
+
+pub use cell::{Cell, OpenLoop, Scenario, ScenarioError, StepOutput, Truth};
+pub use container::{Container, ContainerError};
+pub use material::{Liquid, Material};
+pub use noise::{NoiseConfig, NoiseKind};
+pub use robot::{RobotCommand, RobotPhase};
+pub use source::SourceKind;

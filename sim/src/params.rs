@@ -1,0 +1,214 @@
+//! Domain randomisation: every parameter a real cell does not pin down is
+//! drawn per pour from a documented range (`docs/sim.md` lists them all, with
+//! the physical reason), so a model trained here cannot lean on one value.
+
+use crate::rng::Rng;
+
+/// Acoustic parameters of one pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AcousticParams {
+    /// Air temperature, deg C (sets the speed of sound).
+    pub air_temp_c: f64,
+    /// Open-end correction coefficient beta in L + beta r.
+    pub end_correction: f64,
+    /// Multiplies the geometric/material Q of the air-column modes.
+    pub q_scale: f64,
+    /// Gain of the sound reaching the microphone without the cavity.
+    pub direct_gain: f64,
+    /// Gain of the first air-column mode relative to the excitation.
+    pub mode1_gain: f64,
+    /// Gains of the third and fifth harmonics (odd modes only).
+    pub mode3_gain: f64,
+    pub mode5_gain: f64,
+    /// Bubble births per second at the reference flow and impact speed.
+    pub bubble_rate: f64,
+    /// Bubble radius range, mm (Minnaert: f = 3.26 / R).
+    pub bubble_r_min_mm: f64,
+    pub bubble_r_max_mm: f64,
+    /// Q of a bubble's own ringing.
+    pub bubble_q: f64,
+    /// Impact speed below which a plunging jet entrains no air, m/s.
+    pub entrain_speed_m_s: f64,
+    /// Share of broadband jet noise in the excitation.
+    pub jet_noise_gain: f64,
+    /// Microphone: high-pass, low-pass corner, presence peak, gain, distance.
+    pub mic_highpass_hz: f64,
+    pub mic_lowpass_hz: f64,
+    pub mic_peak_hz: f64,
+    pub mic_peak_db: f64,
+    pub mic_gain: f64,
+    pub mic_distance_m: f64,
+    /// Microphone self-noise, RMS full scale.
+    pub mic_self_noise: f64,
+    /// Room reverberation.
+    pub room_rt60_s: f64,
+    pub room_wet: f64,
+    pub room_size: f64,
+}
+
+/// Flow parameters of one pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlowParams {
+    /// Weir discharge coefficient.
+    pub discharge_coeff: f64,
+    /// Relative standard deviation of slow flow fluctuations.
+    pub irregularity: f64,
+    /// Relative depth and rate of glugging (narrow mouths, spouts).
+    pub glug_depth: f64,
+    pub glug_hz: f64,
+}
+
+/// Force/torque sensor parameters of one pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FtParams {
+    /// Gripper + holder mass carried by the sensor, kg.
+    pub tool_mass_kg: f64,
+    /// Elevation of the sensor x/y axes above horizontal when upright, deg.
+    pub axis_elevation_deg: f64,
+    /// Small misalignment of the tilt axis against sensor z, deg.
+    pub axis_yaw_deg: f64,
+    /// Constant bias per axis (N, N, N, N·m, N·m, N·m).
+    pub bias: [f64; 6],
+    /// White noise standard deviation, forces N and torques N·m.
+    pub force_noise_n: f64,
+    pub torque_noise_nm: f64,
+    /// Slosh mode of the liquid in the bottle.
+    pub slosh_hz: f64,
+    pub slosh_damping: f64,
+    /// Lever arm from the sensor origin to the bottle axis, m.
+    pub lever_m: f64,
+}
+
+/// Scale parameters of one pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScaleParams {
+    /// Delay between load and displayed reading, s.
+    pub delay_s: f64,
+    /// Load-cell filter time constant (settling), s.
+    pub settle_s: f64,
+    /// Zero offset, g, and relative gain error.
+    pub offset_g: f64,
+    pub gain_error: f64,
+    /// Reading noise before rounding, g.
+    pub noise_g: f64,
+    /// Phase of the 1 Hz reading clock, s.
+    pub phase_s: f64,
+}
+
+/// Robot motion parameters of one pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotParams {
+    /// Tilt speed before liquid reaches the lip, deg/s.
+    pub approach_deg_s: f64,
+    /// Deceleration after a stop command, deg/s^2.
+    pub stop_decel_deg_s2: f64,
+    /// Speed of the return to upright, deg/s.
+    pub return_deg_s: f64,
+    /// Controller reaction time from command to motion change, s.
+    pub reaction_s: f64,
+}
+
+/// All randomised parameters of one pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PourParams {
+    pub acoustic: AcousticParams,
+    pub flow: FlowParams,
+    pub ft: FtParams,
+    pub scale: ScaleParams,
+    pub robot: RobotParams,
+}
+
+impl PourParams {
+    /// Draws every parameter from its documented range.
+    pub fn draw(rng: &mut Rng) -> Self {
+        let mut u = |lo: f64, hi: f64| rng.uniform(lo, hi);
+        let acoustic = AcousticParams {
+            air_temp_c: u(17.0, 29.0),
+            end_correction: u(0.58, 0.65),
+            q_scale: u(0.8, 1.2),
+            direct_gain: u(0.08, 0.15),
+            mode1_gain: u(1.4, 2.2),
+            mode3_gain: u(0.15, 0.3),
+            mode5_gain: u(0.05, 0.15),
+            bubble_rate: u(500.0, 1100.0),
+            bubble_r_min_mm: u(0.45, 0.7),
+            bubble_r_max_mm: u(2.5, 4.5),
+            bubble_q: u(8.0, 20.0),
+            entrain_speed_m_s: u(0.8, 1.05),
+            jet_noise_gain: u(0.25, 0.5),
+            mic_highpass_hz: u(50.0, 140.0),
+            mic_lowpass_hz: u(6500.0, 11000.0),
+            mic_peak_hz: u(2000.0, 5000.0),
+            mic_peak_db: u(-2.0, 2.0),
+            mic_gain: u(0.7, 1.4),
+            mic_distance_m: u(0.3, 0.7),
+            mic_self_noise: u(2e-5, 8e-5),
+            room_rt60_s: u(0.15, 0.6),
+            room_wet: u(0.04, 0.2),
+            room_size: u(0.7, 1.3),
+        };
+        let flow = FlowParams {
+            discharge_coeff: u(0.55, 0.68),
+            irregularity: u(0.02, 0.08),
+            glug_depth: u(0.05, 0.3),
+            glug_hz: u(2.0, 6.0),
+        };
+        let ft = FtParams {
+            tool_mass_kg: u(0.9, 1.2),
+            axis_elevation_deg: u(40.0, 50.0),
+            axis_yaw_deg: u(-4.0, 4.0),
+            bias: [
+                u(-2.0, 2.0),
+                u(-3.0, 3.0),
+                u(15.0, 23.0),
+                u(-0.3, 0.3),
+                u(-0.3, 0.3),
+                u(-0.05, 0.05),
+            ],
+            force_noise_n: u(0.05, 0.3),
+            torque_noise_nm: u(0.002, 0.01),
+            slosh_hz: u(1.5, 3.0),
+            slosh_damping: u(0.03, 0.1),
+            lever_m: u(0.06, 0.1),
+        };
+        let scale = ScaleParams {
+            delay_s: u(0.2, 0.8),
+            settle_s: u(0.15, 0.5),
+            offset_g: u(-1.0, 1.0),
+            gain_error: u(-0.002, 0.002),
+            noise_g: u(0.1, 0.5),
+            phase_s: u(0.0, 1.0),
+        };
+        let robot = RobotParams {
+            approach_deg_s: u(25.0, 40.0),
+            stop_decel_deg_s2: u(150.0, 300.0),
+            return_deg_s: u(35.0, 60.0),
+            reaction_s: u(0.02, 0.06),
+        };
+        Self {
+            acoustic,
+            flow,
+            ft,
+            scale,
+            robot,
+        }
+    }
+}
+
+/// Speed of sound in air at `temp_c`, m/s.
+pub fn speed_of_sound(temp_c: f64) -> f64 {
+    331.3 * (1.0 + temp_c / 273.15).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_are_reproducible_and_vary_between_seeds() {
+        let a = PourParams::draw(&mut Rng::new(1));
+        assert_eq!(a, PourParams::draw(&mut Rng::new(1)));
+        assert_ne!(a, PourParams::draw(&mut Rng::new(2)));
+        assert!((speed_of_sound(20.0) - 343.2).abs() < 0.3);
+    }
+}
