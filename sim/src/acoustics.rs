@@ -4,14 +4,14 @@
 //! decaying sine at its Minnaert frequency 3.26 / R with a slight upward
 //! glide, plus broadband jet noise; both grow with flow and impact speed, and
 //! bubbles need an impact speed above the entrainment threshold. Resonator:
-//! the air column is a quarter-wave pipe closed by the liquid surface, so
-//! band-pass modes sit at f_n = (2n - 1) c / (4 (H_a + beta r)), n = 1, 2, 3,
+//! the air column is a quarter-wave pipe closed by the liquid surface (a
+//! waveguide, [`Tube`]), so it resonates at f_n = (2n - 1) c / (4 (H_a + beta r))
 //! with Q from radiation at the open end and wall losses. A wall mode of the
 //! container (falling as liquid mass loads it) is a secondary cue. The first
 //! impact on a dry bottom is a loud, non-resonant splash.
 
 use crate::container::Container;
-use crate::dsp::{Biquad, Grain, OnePole, white};
+use crate::dsp::{Biquad, Grain, OnePole, Tube, white};
 use crate::material::{Liquid, WallAcoustics};
 use crate::params::{AcousticParams, speed_of_sound};
 use crate::rng::Rng;
@@ -22,7 +22,10 @@ const REF_IMPACT_M_S: f64 = 2.4;
 /// Overall level so a reference pour sits near -30 dBFS at the microphone.
 const LEVEL: f64 = 0.12;
 /// Pool depth below which the jet hits a (nearly) dry bottom, mm.
-const SPLASH_DEPTH_MM: f64 = 1.5;
+const SPLASH_DEPTH_MM: f64 = 0.8;
+/// Lowest Q of an air-column mode (physics.md: "expect broad peaks, Q about
+/// 3-15"); below it the reflection fit is out of its range.
+const MIN_Q: f64 = 3.0;
 /// Level of a bubble's ringing relative to its birth click.
 const BUBBLE_RING: f64 = 0.08;
 
@@ -50,8 +53,7 @@ pub struct PourSound {
     wall: WallAcoustics,
     rim_radius_m: f64,
     speed_of_sound: f64,
-    modes: [Biquad; 3],
-    mode_gains: [f64; 3],
+    tube: Tube,
     wall_mode: Biquad,
     jet_hp: Biquad,
     jet_lp: OnePole,
@@ -84,8 +86,7 @@ impl PourSound {
             wall: container.material.acoustics(),
             rim_radius_m: container.rim_radius_mm() / 1000.0,
             speed_of_sound: speed_of_sound(p.air_temp_c),
-            modes: Default::default(),
-            mode_gains: [p.mode1_gain, p.mode3_gain, p.mode5_gain],
+            tube: Tube::default(),
             wall_mode: Biquad::default(),
             jet_hp,
             jet_lp,
@@ -123,13 +124,18 @@ impl PourSound {
     }
 
     /// Q of the first mode: radiation from the open end and wall losses.
+    ///
+    /// The open end reflects |R| = exp(-(kr)^2 / 2) (a fit of the
+    /// Levine-Schwinger result for an unflanged pipe, kr < 1.5), and energy
+    /// lost per round trip gives Q = pi / (1 - |R|^2). For small kr this is
+    /// physics.md's 4 L (L + beta r) / (pi r^2); for short columns it stays
+    /// higher than that small-kr limit.
     pub fn mode_q(&self, h_air_mm: f64) -> f64 {
-        let l = h_air_mm.max(0.0) / 1000.0;
-        let r = self.rim_radius_m;
-        let q_rad =
-            4.0 * l.max(0.2 * r) * (l + self.p.end_correction * r) / (std::f64::consts::PI * r * r);
+        let l_eff = h_air_mm.max(0.0) / 1000.0 + self.p.end_correction * self.rim_radius_m;
+        let kr = std::f64::consts::PI * self.rim_radius_m / (2.0 * l_eff);
+        let q_rad = std::f64::consts::PI / (1.0 - (-(kr * kr)).exp()).max(1e-6);
         let q = 1.0 / (1.0 / q_rad + 1.0 / self.wall.wall_q);
-        (q * self.p.q_scale).clamp(1.5, 40.0)
+        (q * self.p.q_scale).clamp(MIN_Q, 40.0)
     }
 
     /// Retunes the resonators and excitation for the current physics state.
@@ -137,10 +143,8 @@ impl PourSound {
         self.drive = d;
         self.f1 = self.resonance_hz(d.h_air_mm);
         let q1 = self.mode_q(d.h_air_mm);
-        for (n, mode) in self.modes.iter_mut().enumerate() {
-            let harmonic = (2 * n + 1) as f64;
-            mode.set_bandpass(self.f1 * harmonic, q1 * (1.0 + 0.15 * n as f64), self.fs);
-        }
+        self.tube
+            .tune(self.f1, q1, self.p.tube_lowpass_ratio, self.fs);
         let wall_hz = self.wall.wall_mode_hz / (1.0 + 1.5 * d.mass_ratio).sqrt();
         self.wall_mode
             .set_bandpass(wall_hz, self.wall.wall_mode_q, self.fs);
@@ -197,12 +201,49 @@ impl PourSound {
         let jet = self.jet_lp.process(self.jet_hp.process(noise)) * self.jet_amp * 2.0;
         let splash = noise * self.splash_amp;
         let e = bubbles + jet;
-        let mut cavity = 0.0;
-        for (mode, g) in self.modes.iter_mut().zip(self.mode_gains) {
-            cavity += g * mode.process(e);
-        }
-        let wall = self.wall_mode.process(e) * self.wall.wall_mode_gain * 1.5;
+        let cavity = self.p.cavity_gain * self.tube.process(e);
+        let wall = self.wall_mode.process(e) * self.wall.wall_mode_gain * 0.7;
         let out = self.p.direct_gain * e + self.resonance_weight * cavity + wall + splash * 0.3;
         out * LEVEL
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::Spectrogram;
+    use crate::params::PourParams;
+
+    /// With the drive held still, the long-run spectrum peaks at f1.
+    #[test]
+    fn a_held_air_column_peaks_at_its_quarter_wave_frequency() {
+        let fs = 48_000.0;
+        let container = Container::builtin(1).unwrap();
+        let params = PourParams::draw(&mut Rng::new(5)).acoustic;
+        for h_air in [100.0, 60.0, 30.0, 15.0] {
+            let mut s = PourSound::new(&params, &container, Liquid::WATER, fs, Rng::new(9));
+            s.set_drive(SoundDrive {
+                arriving_flow_ml_s: 20.0,
+                impact_speed_m_s: 2.2,
+                h_air_mm: h_air,
+                liquid_depth_mm: 127.0 - h_air,
+                mass_ratio: 1.0,
+            });
+            let x: Vec<f32> = (0..(fs as usize * 4))
+                .map(|_| s.next_sample() as f32)
+                .collect();
+            let spec = Spectrogram::new(&x, 48_000);
+            let all: Vec<usize> = (0..spec.frames.len()).collect();
+            let flat = vec![1.0; spec.frames[0].len()];
+            let peak = spec
+                .peak_near(all.len() / 2, all.len(), &flat, 150.0, 5000.0)
+                .unwrap();
+            let f1 = s.f1_hz();
+            assert!(
+                (peak - f1).abs() / f1 < 0.015,
+                "H_a {h_air}: peak {peak} Hz, f1 {f1:.0} Hz, Q {:.1}",
+                s.mode_q(h_air)
+            );
+        }
     }
 }

@@ -128,6 +128,8 @@ pub struct Cell {
     scale: Scale,
     rng: Rng,
     ticks: u64,
+    /// Sum of every requested dt, s: ticks follow it without drift.
+    requested_s: f64,
     audio_index: u64,
     ft_index: u64,
     source_ml: f64,
@@ -175,7 +177,7 @@ impl Cell {
         let flow = match s.nominal_flow_ml_s {
             Some(f) if !(2.0..=60.0).contains(&f) => return Err(ScenarioError::Flow(f)),
             Some(f) => f,
-            None => 0.9 * room_left.max(50.0) / root.fork("duration").uniform(22.0, 30.0),
+            None => 0.9 * room_left.max(50.0) / root.fork("duration").uniform(25.0, 33.0),
         };
         let fs = f64::from(s.mic_rate_hz);
         let robot = Robot::new(params.robot.clone(), &lip, source_ml, flow);
@@ -238,6 +240,7 @@ impl Cell {
             bottle,
             params,
             ticks: 0,
+            requested_s: 0.0,
             audio_index: 0,
             ft_index: 0,
             source_ml,
@@ -287,14 +290,19 @@ impl Cell {
         self.robot.command(cmd, self.time_s());
     }
 
-    /// Advances by `dt_s` (rounded to whole 1 ms ticks), writing into `out`.
+    /// Advances by `dt_s`, writing into `out`. Time moves in whole 1 ms ticks
+    /// but follows the sum of the requested steps, so 64 steps of 1/64 s are
+    /// exactly one second.
     pub fn step(&mut self, dt_s: f64, out: &mut StepOutput) {
         out.audio.clear();
         out.ft.clear();
         out.scale.clear();
         out.audio_first_index = self.audio_index;
         out.ft_first_index = self.ft_index;
-        let end = ((self.time_s() + dt_s.max(0.0)) / TICK_S).round() as u64;
+        if dt_s.is_finite() {
+            self.requested_s += dt_s.max(0.0);
+        }
+        let end = (self.requested_s / TICK_S).round() as u64;
         while self.ticks < end {
             self.tick(out);
         }

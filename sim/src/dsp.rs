@@ -4,6 +4,7 @@
 
 use std::f64::consts::TAU;
 
+use crate::analysis::peak_frequency;
 use crate::rng::Rng;
 
 /// Second-order IIR in direct form I (robust when coefficients move).
@@ -155,6 +156,109 @@ impl Grain {
     }
 }
 
+/// A quarter-wave tube as a digital waveguide: a fractional delay of one
+/// round trip (closed end +1, open end -R) with a one-pole low-pass in the
+/// loop, so odd harmonics f_n = (2n - 1) / (2 D) resonate and higher ones are
+/// damped more, as radiation loss grows with frequency.
+#[derive(Debug, Clone)]
+pub struct Tube {
+    buf: Vec<f64>,
+    write: usize,
+    delay: f64,
+    reflection: f64,
+    lp_k: f64,
+    lp_y: f64,
+    norm: f64,
+}
+
+const TUBE_BUF: usize = 4096;
+
+impl Default for Tube {
+    fn default() -> Self {
+        Self {
+            buf: vec![0.0; TUBE_BUF],
+            write: 0,
+            delay: 10.0,
+            reflection: 0.0,
+            lp_k: 1.0,
+            lp_y: 0.0,
+            norm: 1.0,
+        }
+    }
+}
+
+impl Tube {
+    /// Tunes the fundamental to `f1` with quality `q`; the loop low-pass
+    /// corner sits at `lp_ratio * f1`.
+    pub fn tune(&mut self, f1: f64, q: f64, lp_ratio: f64, fs: f64) {
+        let fc = lp_ratio * f1;
+        let k = 1.0 - (-TAU * fc / fs).exp();
+        // Exact response of the discrete one-pole k / (1 - (1 - k) z^-1) at f1.
+        let w = TAU * f1 / fs;
+        let (re, im) = (1.0 - (1.0 - k) * w.cos(), (1.0 - k) * w.sin());
+        let lp_gain = k / (re * re + im * im).sqrt();
+        let lp_delay = im.atan2(re) / w;
+        // Round-trip gain G for the wanted -3 dB Q of a feedback comb,
+        // Q = pi sqrt(G) / (2 (1 - G)), solved for sqrt(G).
+        let q = q.max(0.5);
+        let pi = std::f64::consts::PI;
+        let s = (-pi + (pi * pi + 16.0 * q * q).sqrt()) / (4.0 * q);
+        let g = s * s;
+        // R may exceed 1: the loop is only at -1 phase at the odd modes,
+        // where R times the low-pass stays below 1.
+        self.reflection = g.min(0.995) / lp_gain;
+        self.delay = (fs / (2.0 * f1) - lp_delay).clamp(1.0, (TUBE_BUF - 2) as f64);
+        self.lp_k = k;
+        // The loop gain falls with frequency, which pulls a broad peak's
+        // centre below the phase resonance; one correction puts it on f1.
+        if let Some(centre) = self.lobe_centre_hz(f1, fs) {
+            self.delay = (self.delay * centre / f1).clamp(1.0, (TUBE_BUF - 2) as f64);
+        }
+        // Unit gain at resonance, so loudness does not follow Q.
+        self.norm = 1.0 - g;
+    }
+
+    /// |H(f)| of the loop as tuned (before the output normalisation).
+    pub fn magnitude(&self, f: f64, fs: f64) -> f64 {
+        let w = TAU * f / fs;
+        let k = self.lp_k;
+        // LP(w) = k / (1 - (1 - k) e^{-jw}); loop = R LP(w) e^{-j w D}.
+        let (dr, di) = (1.0 - (1.0 - k) * w.cos(), (1.0 - k) * w.sin());
+        let den = dr * dr + di * di;
+        let (lr, li) = (k * dr / den, -k * di / den);
+        let (c, s) = ((w * self.delay).cos(), -(w * self.delay).sin());
+        let (gr, gi) = (
+            self.reflection * (lr * c - li * s),
+            self.reflection * (lr * s + li * c),
+        );
+        1.0 / ((1.0 + gr).powi(2) + gi * gi).sqrt()
+    }
+
+    /// Centre of the resonance lobe near `f1` (see [`peak_frequency`]).
+    fn lobe_centre_hz(&self, f1: f64, fs: f64) -> Option<f64> {
+        let step = f1 * 0.01;
+        let power: Vec<f64> = (0..=150)
+            .map(|i| self.magnitude(step * f64::from(i), fs).powi(2))
+            .collect();
+        peak_frequency(&power, step, 0.5 * f1, 1.5 * f1)
+    }
+
+    #[inline]
+    pub fn process(&mut self, x: f64) -> f64 {
+        let pos = self.write as f64 + TUBE_BUF as f64 - self.delay;
+        let i = pos.floor() as usize;
+        let frac = pos - pos.floor();
+        let a = self.buf[i % TUBE_BUF];
+        let b = self.buf[(i + 1) % TUBE_BUF];
+        let delayed = a + (b - a) * frac;
+        self.lp_y += self.lp_k * (delayed - self.lp_y);
+        let y = x - self.reflection * self.lp_y;
+        self.buf[self.write] = y;
+        self.write = (self.write + 1) % TUBE_BUF;
+        y * self.norm
+    }
+}
+
 /// A small Schroeder reverberator: four combs into two all-passes.
 #[derive(Debug, Clone)]
 pub struct Room {
@@ -234,6 +338,45 @@ mod tests {
         bp2.set_bandpass(1000.0, 10.0, fs);
         let off = gain_at(|x| bp2.process(x), 1300.0, fs);
         assert!((at - 1.0).abs() < 0.02 && off < 0.3, "{at} {off}");
+    }
+
+    #[test]
+    fn tube_resonates_at_odd_harmonics_only() {
+        let fs = 48_000.0;
+        let gain = |f: f64| {
+            let mut t = Tube::default();
+            t.tune(500.0, 12.0, 2.0, fs);
+            gain_at(|x| t.process(x), f, fs)
+        };
+        let (f1, f2, f3) = (gain(500.0), gain(1000.0), gain(1500.0));
+        assert!((f1 - 1.0).abs() < 0.1, "{f1}");
+        assert!(f2 < 0.3 * f1 && f3 > f2 && f3 < f1, "{f1} {f2} {f3}");
+        let off = gain(560.0);
+        assert!(off < 0.6 * f1, "{off}");
+        // Even a broad resonance peaks on its tuning, with the asked-for width.
+        for q in [4.0, 8.0, 20.0] {
+            let mut t = Tube::default();
+            t.tune(1500.0, q, 2.0, fs);
+            let response: Vec<(f64, f64)> = (500..2500)
+                .map(|f| (f64::from(f), t.magnitude(f64::from(f), fs)))
+                .collect();
+            let (peak, top) = response
+                .iter()
+                .copied()
+                .fold((0.0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+            assert!((peak - 1500.0).abs() < 15.0, "Q {q}: peak {peak}");
+            let above: Vec<f64> = response
+                .iter()
+                .filter(|r| r.1 >= top / 2f64.sqrt())
+                .map(|r| r.0)
+                .collect();
+            let width = above.last().unwrap() - above[0];
+            let measured_q = 1500.0 / width;
+            assert!(
+                (measured_q - q).abs() / q < 0.2,
+                "Q {q}: measured {measured_q:.1}"
+            );
+        }
     }
 
     #[test]

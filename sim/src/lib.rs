@@ -16,6 +16,7 @@
 //! `docs/sim.md` documents every parameter and its range.
 
 pub mod acoustics;
+pub mod analysis;
 pub mod cell;
 pub mod container;
 pub mod dsp;

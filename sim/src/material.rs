@@ -17,7 +17,9 @@ pub enum Material {
 /// Acoustic character of a wall material.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WallAcoustics {
-    /// Q of the wall losses alone; combined with radiation Q of the air column.
+    /// Q of the air column's wall losses alone (thermoviscous boundary layer,
+    /// a few hundred for a 35 mm cup; flexible plastic walls absorb far more),
+    /// combined with the radiation Q.
     pub wall_q: f64,
     /// Lowest radial wall mode of the empty container, Hz.
     pub wall_mode_hz: f64,
@@ -48,11 +50,11 @@ impl Material {
 
     pub fn acoustics(self) -> WallAcoustics {
         let (wall_q, wall_mode_hz, wall_mode_q, wall_mode_gain) = match self {
-            Material::Steel => (80.0, 1900.0, 120.0, 0.10),
-            Material::Glass => (60.0, 2600.0, 90.0, 0.08),
-            Material::Enamel => (45.0, 1600.0, 60.0, 0.07),
-            Material::Ceramic => (35.0, 2200.0, 40.0, 0.05),
-            Material::Plastic => (18.0, 900.0, 8.0, 0.02),
+            Material::Steel => (400.0, 1900.0, 120.0, 0.10),
+            Material::Glass => (300.0, 2600.0, 90.0, 0.08),
+            Material::Enamel => (250.0, 1600.0, 60.0, 0.07),
+            Material::Ceramic => (250.0, 2200.0, 40.0, 0.05),
+            Material::Plastic => (60.0, 900.0, 8.0, 0.02),
         };
         WallAcoustics {
             wall_q,

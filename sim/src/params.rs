@@ -15,11 +15,11 @@ pub struct AcousticParams {
     pub q_scale: f64,
     /// Gain of the sound reaching the microphone without the cavity.
     pub direct_gain: f64,
-    /// Gain of the first air-column mode relative to the excitation.
-    pub mode1_gain: f64,
-    /// Gains of the third and fifth harmonics (odd modes only).
-    pub mode3_gain: f64,
-    pub mode5_gain: f64,
+    /// Gain of the air-column resonance relative to the excitation.
+    pub cavity_gain: f64,
+    /// Corner of the tube's loop low-pass over f1: how much faster the
+    /// higher odd modes lose energy.
+    pub tube_lowpass_ratio: f64,
     /// Bubble births per second at the reference flow and impact speed.
     pub bubble_rate: f64,
     /// Bubble radius range, mm (Minnaert: f = 3.26 / R).
@@ -125,11 +125,10 @@ impl PourParams {
         let acoustic = AcousticParams {
             air_temp_c: u(17.0, 29.0),
             end_correction: u(0.58, 0.65),
-            q_scale: u(0.8, 1.2),
+            q_scale: u(1.3, 1.7),
             direct_gain: u(0.08, 0.15),
-            mode1_gain: u(1.4, 2.2),
-            mode3_gain: u(0.15, 0.3),
-            mode5_gain: u(0.05, 0.15),
+            cavity_gain: u(1.4, 2.2),
+            tube_lowpass_ratio: u(1.6, 2.6),
             bubble_rate: u(500.0, 1100.0),
             bubble_r_min_mm: u(0.45, 0.7),
             bubble_r_max_mm: u(2.5, 4.5),

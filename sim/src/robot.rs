@@ -57,7 +57,8 @@ impl Robot {
         planned_fill_ml: f64,
         nominal_flow_ml_s: f64,
     ) -> Self {
-        let slow_from = (lip.onset_tilt(planned_fill_ml) - 3f64.to_radians()).max(0.0);
+        // Overshooting the onset a little starts the stream with a short gush.
+        let slow_from = lip.onset_tilt(planned_fill_ml) + 1f64.to_radians();
         Self {
             params,
             phase: RobotPhase::Upright,

@@ -5,6 +5,7 @@ mod common;
 
 use common::{STEP_S, record};
 use pour_features::stft::Stft;
+use pour_sim::analysis::Spectrogram;
 use pour_sim::export::stft_for_rate;
 use pour_sim::{Cell, Container, NoiseConfig, NoiseKind, Scenario, ScenarioError, StepOutput};
 
@@ -189,4 +190,48 @@ fn invalid_scenarios_are_refused_with_the_reason() {
         Cell::new(s),
         Err(ScenarioError::SourceFill { .. })
     ));
+}
+
+/// Fraction of pouring frames whose dominant peak lies within one STFT bin of
+/// the pour's own c / (4 (H_a + beta r)).
+///
+/// "Dominant peak" is measured as a pitch tracker would: power averaged over
+/// 15 hops (240 ms, H_a moves about 1 mm), divided by the pour's median
+/// spectrum (the fixed colour of source and microphone), located in
+/// 150-5000 Hz by `pour_sim::analysis::peak_frequency`.
+fn resonance_tracking(rec: &common::Recording) -> (f64, Vec<(f64, f64, f64)>) {
+    let spec = Spectrogram::new(&rec.audio, rec.sample_rate);
+    let pouring: Vec<usize> = (0..spec.frames.len())
+        .filter(|&k| rec.landing_at(spec.centre_s(k)))
+        .collect();
+    let colour = spec.median(&pouring);
+    let mut hits = 0;
+    let mut misses = Vec::new();
+    for &k in &pouring {
+        let peak = spec.peak_near(k, 7, &colour, 150.0, 5000.0).unwrap_or(0.0);
+        let t = rec.truth_at(spec.centre_s(k));
+        let expected = rec.cell.resonance_hz(t.h_air_mm);
+        if (peak - expected).abs() <= spec.bin_hz {
+            hits += 1;
+        } else {
+            misses.push((spec.centre_s(k), expected, peak));
+        }
+    }
+    (hits as f64 / pouring.len() as f64, misses)
+}
+
+#[test]
+fn the_dominant_peak_follows_the_quarter_wave_resonance() {
+    for (n, seed) in [(1, 41), (2, 42), (3, 43), (1, 61), (2, 62), (3, 63)] {
+        let mut s = scenario(n, seed);
+        s.mic_rate_hz = 48_000;
+        let rec = record(s, 0.9, 50.0);
+        let (fraction, misses) = resonance_tracking(&rec);
+        let sample: Vec<_> = misses.iter().step_by(misses.len() / 12 + 1).collect();
+        assert!(
+            fraction >= 0.8,
+            "container {n} seed {seed}: {:.0} % of frames within one bin; misses (t, f1, peak): {sample:.0?}",
+            fraction * 100.0
+        );
+    }
 }

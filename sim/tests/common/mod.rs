@@ -45,10 +45,21 @@ pub fn record(scenario: Scenario, stop_fraction: f64, seconds: f64) -> Recording
 }
 
 impl Recording {
-    /// Truth nearest to time `t`.
+    /// Truth of the first step ending at or after time `t`.
     pub fn truth_at(&self, t: f64) -> Truth {
-        let i = ((t / STEP_S) as usize).min(self.truth.len() - 1);
-        self.truth[i]
+        let i = self.truth.partition_point(|s| s.time_s < t);
+        self.truth[i.min(self.truth.len() - 1)]
+    }
+
+    /// Whether liquid is landing in the target at time `t` (the sound exists
+    /// only then; the lip flow leads it by the fall time).
+    pub fn landing_at(&self, t: f64) -> bool {
+        let i = self
+            .truth
+            .partition_point(|s| s.time_s < t)
+            .clamp(1, self.truth.len() - 1);
+        let (a, b) = (self.truth[i - 1], self.truth[i]);
+        (b.target_volume_ml - a.target_volume_ml) / (b.time_s - a.time_s) > 0.5
     }
 
     /// First and last time with outflow at the source lip.
