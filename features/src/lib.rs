@@ -3,7 +3,9 @@
 //! Training, the inference service, the simulator's tests and its spectrogram
 //! export all link this crate, so there is exactly one STFT in the project.
 //!
+//! - [`resample`]: native microphone rates to the model's 16 kHz.
 //! - [`stft`]: short-time Fourier transform (batch and streaming, same frames)
 //!   and the dB conversion with a fixed floor.
 
+pub mod resample;
 pub mod stft;
