@@ -20,6 +20,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::write(out_dir.join("pour_v1_descriptor.bin"), encoded)?;
     prost_build::Config::new()
         .enable_type_names()
+        // Deterministic encoding of maps (reproducible datasets).
+        .btree_map(["."])
         .compile_fds(descriptors)?;
     Ok(())
 }

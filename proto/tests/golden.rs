@@ -234,6 +234,32 @@ fn cell_messages() {
     });
 }
 
+#[test]
+fn pour_metadata() {
+    pin(PourMetadata {
+        recipe: "train".into(),
+        pour_index: 17,
+        seed: 1017,
+        simulated: true,
+        container: Some(container()),
+        liquid: "water".into(),
+        source: "S1".into(),
+        spout: true,
+        pour_height_mm: 310.0,
+        initial_fill_mm: 12.5,
+        stop_fraction: 0.9,
+        noise_kind: "pr2".into(),
+        snr_db: 5.0,
+        speaker_distances_m: vec![1.0, 1.5],
+        mic_rate_hz: 44_100,
+        params: [("acoustic.end_correction".to_owned(), 0.61)]
+            .into_iter()
+            .collect(),
+        site: "sim".into(),
+        cell: "cell-0".into(),
+    });
+}
+
 /// Every message, field, number and type of the compiled schema: catches a
 /// renumbered field even where a golden instance leaves it at its default.
 #[test]
