@@ -12,6 +12,9 @@
 //! - [`sensors`]: force/torque sensor and scale.
 //! - [`params`]: the domain-randomised parameters of one pour.
 //! - [`cell`]: ties it together behind the step API.
+//! - [`wire`]: a cell's output as the `pour.v1` messages a real cell publishes.
+//! - [`dataset`]: recipes of the training and held-out sets.
+//! - [`analysis`], [`export`]: measuring and showing what the simulator makes.
 //!
 //! `docs/sim.md` documents every parameter and its range.
 
@@ -19,6 +22,7 @@ pub mod acoustics;
 pub mod analysis;
 pub mod cell;
 pub mod container;
+pub mod dataset;
 pub mod dsp;
 pub mod export;
 pub mod material;
@@ -28,6 +32,7 @@ pub mod rng;
 pub mod robot;
 pub mod sensors;
 pub mod source;
+pub mod wire;
 
 pub use cell::{Cell, OpenLoop, Scenario, ScenarioError, StepOutput, Truth};
 pub use container::{Container, ContainerError};

@@ -27,7 +27,7 @@ enum Command {
 }
 
 #[derive(clap::Args, Debug)]
-struct RenderArgs {
+pub struct RenderArgs {
     /// Built-in container 1-9 (or c1-c9), or a path to a container JSON file.
     #[arg(long, default_value = "1")]
     container: String,
@@ -68,14 +68,15 @@ struct RenderArgs {
     out: PathBuf,
 }
 
-fn container(spec: &str) -> Result<Container> {
+/// A built-in container by number, or a container JSON file.
+pub fn container(spec: &str) -> Result<Container> {
     match Container::builtin_by_name(spec) {
         Ok(c) => Ok(c),
         Err(_) => Ok(Container::from_json_file(std::path::Path::new(spec))?),
     }
 }
 
-fn render(a: RenderArgs) -> Result<()> {
+pub fn render(a: RenderArgs) -> Result<()> {
     let mut s = Scenario::new(container(&a.container)?, a.seed);
     s.liquid = Liquid::by_name(&a.liquid)?;
     s.source = SourceKind::parse(&a.source)
@@ -119,10 +120,4 @@ fn render(a: RenderArgs) -> Result<()> {
         png.display()
     );
     Ok(())
-}
-
-fn main() -> Result<()> {
-    match Cli::parse().command {
-        Command::Render(a) => render(a),
-    }
 }
