@@ -3,7 +3,9 @@
 //! - `render`: one pour as a WAV (to listen to) and a spectrogram PNG with
 //!   the true resonance drawn over it (to judge realism at a glance).
 //! - `generate`: a dataset, one MCAP file per pour, from a recipe.
+//! - `export`: any recorded pour as a WAV and a spectrogram PNG.
 
+mod export;
 mod generate;
 mod render;
 
@@ -28,11 +30,15 @@ enum Command {
     /// Generate a dataset: one MCAP file per pour (audio at 16 kHz, F/T,
     /// scale, ground truth and the pour's metadata in the pour.v1 schemas).
     Generate(generate::GenerateArgs),
+    /// Write a recorded pour (an MCAP file) as a WAV and a spectrogram PNG,
+    /// with the true resonance drawn when the file carries ground truth.
+    Export(export::ExportArgs),
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Render(a) => render::render(a),
         Command::Generate(a) => generate::generate(a),
+        Command::Export(a) => export::export(a),
     }
 }
