@@ -300,6 +300,31 @@ mod tests {
     }
 
     #[test]
+    fn a_wav_file_plays_looped_at_the_microphone_rate() {
+        let dir = std::env::temp_dir().join(format!("pour-sim-noise-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("tone.wav");
+        let tone: Vec<f32> = (0..8000)
+            .map(|i| (TAU * 440.0 * i as f64 / 8000.0).sin() as f32 * 0.5)
+            .collect();
+        crate::export::write_wav(&path, &tone, 8000).unwrap();
+        let kind = NoiseKind::parse(&format!("wav:{}", path.display())).unwrap();
+        let mut src = NoiseSource::new(kind, 48_000.0, Rng::new(1));
+        // Three seconds from a one-second file: it loops, at the right pitch.
+        let out: Vec<f64> = (0..144_000).map(|_| src.next_sample(0.0)).collect();
+        let crossings = out.windows(2).filter(|w| w[0] <= 0.0 && w[1] > 0.0).count();
+        assert!(
+            (crossings as f64 - 1320.0).abs() < 10.0,
+            "{crossings} upward crossings"
+        );
+        let rms = (out.iter().map(|x| x * x).sum::<f64>() / out.len() as f64).sqrt();
+        assert!((rms - 0.5 / 2f64.sqrt()).abs() < 0.01, "{rms}");
+        std::fs::write(dir.join("silent.wav"), b"RIFF").unwrap();
+        assert!(NoiseKind::from_wav(&dir.join("silent.wav")).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn every_kind_makes_finite_nonsilent_sound() {
         for kind in [
             NoiseKind::EgoNoise,
