@@ -3,9 +3,15 @@
 //! Training, the inference service, the simulator's tests and its spectrogram
 //! export all link this crate, so there is exactly one STFT in the project.
 //!
+//! - [`contract`]: the model contract (tensor names, feature geometry,
+//!   metadata keys, normalisation); `docs/model-contract.md` explains it.
+//! - [`frames`]: normalised model frames (dB spectra, F/T blocks), streaming
+//!   and per clip.
 //! - [`resample`]: native microphone rates to the model's 16 kHz.
 //! - [`stft`]: short-time Fourier transform (batch and streaming, same frames)
 //!   and the dB conversion with a fixed floor.
 
+pub mod contract;
+pub mod frames;
 pub mod resample;
 pub mod stft;
