@@ -1,0 +1,245 @@
+//! MP-Net and its baselines in candle: a unidirectional (causal) 2-layer LSTM
+//! over the fused frames and the paper's height predictor,
+//! FC -> BN -> ReLU -> FC -> BN -> ReLU -> FC -> ReLU, hidden sizes halving,
+//! output in [0, 1] scaled to mm.
+
+use candle_core::{D, Result, Tensor};
+use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN};
+use candle_nn::{BatchNorm, BatchNormConfig, Linear, Module, ModuleT, VarBuilder};
+use pour_features::contract::{AUDIO_BINS, FT_VALUES, H_AIR_SCALE_MM, ModelKind};
+
+/// Shape of a network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NetConfig {
+    pub kind: ModelKind,
+    pub layers: usize,
+    pub hidden: usize,
+}
+
+impl NetConfig {
+    /// The reference demo's shape: 2 layers of 64.
+    pub fn paper(kind: ModelKind) -> Self {
+        Self {
+            kind,
+            layers: 2,
+            hidden: 64,
+        }
+    }
+
+    /// Values per frame the LSTM reads.
+    pub fn input_dim(&self) -> usize {
+        match self.kind {
+            ModelKind::MpNet => AUDIO_BINS + FT_VALUES,
+            ModelKind::ApNet => AUDIO_BINS,
+            ModelKind::FtNet => FT_VALUES,
+        }
+    }
+}
+
+/// FC -> BN -> ReLU, the head's repeated block.
+#[derive(Debug, Clone)]
+struct Block {
+    fc: Linear,
+    bn: BatchNorm,
+}
+
+impl Block {
+    fn new(i: usize, o: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            fc: candle_nn::linear(i, o, vb.pp("fc"))?,
+            bn: candle_nn::batch_norm(o, BatchNormConfig::default(), vb.pp("bn"))?,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.bn.forward_t(&self.fc.forward(x)?, train)?.relu()
+    }
+}
+
+/// A pouring network: encoder LSTMs and the height predictor.
+#[derive(Debug, Clone)]
+pub struct PourNet {
+    pub config: NetConfig,
+    lstms: Vec<LSTM>,
+    block1: Block,
+    block2: Block,
+    out: Linear,
+}
+
+impl PourNet {
+    pub fn new(config: NetConfig, vb: VarBuilder) -> Result<Self> {
+        let mut lstms = Vec::with_capacity(config.layers);
+        for layer in 0..config.layers {
+            let input = if layer == 0 {
+                config.input_dim()
+            } else {
+                config.hidden
+            };
+            let cfg = LSTMConfig {
+                layer_idx: layer,
+                ..LSTMConfig::default()
+            };
+            lstms.push(candle_nn::lstm(input, config.hidden, cfg, vb.pp("lstm"))?);
+        }
+        let h = config.hidden;
+        Ok(Self {
+            block1: Block::new(h, h / 2, vb.pp("head.1"))?,
+            block2: Block::new(h / 2, h / 4, vb.pp("head.2"))?,
+            out: candle_nn::linear(h / 4, 1, vb.pp("head.out"))?,
+            lstms,
+            config,
+        })
+    }
+
+    /// The LSTM input for this kind from the two contract inputs.
+    pub fn select_input(&self, audio: &Tensor, ft: &Tensor) -> Result<Tensor> {
+        match self.config.kind {
+            ModelKind::MpNet => Tensor::cat(&[audio, ft], D::Minus1),
+            ModelKind::ApNet => Ok(audio.clone()),
+            ModelKind::FtNet => Ok(ft.clone()),
+        }
+    }
+
+    /// Zero state for a batch of `b`.
+    pub fn zero_state(&self, b: usize) -> Result<Vec<LSTMState>> {
+        self.lstms.iter().map(|l| l.zero_state(b)).collect()
+    }
+
+    /// Runs `[B, T, .]` inputs from `state` (zero when `None`); returns the
+    /// head's output in [0, 1] units `[B, T]` and the state after the last frame.
+    pub fn forward_unit(
+        &self,
+        audio: &Tensor,
+        ft: &Tensor,
+        state: Option<&[LSTMState]>,
+        train: bool,
+    ) -> Result<(Tensor, Vec<LSTMState>)> {
+        let mut x = self.select_input(audio, ft)?;
+        let (b, t, _) = x.dims3()?;
+        let zero;
+        let state = match state {
+            Some(s) => s,
+            None => {
+                zero = self.zero_state(b)?;
+                &zero
+            }
+        };
+        let mut last = Vec::with_capacity(self.lstms.len());
+        for (lstm, init) in self.lstms.iter().zip(state) {
+            let states = lstm.seq_init(&x, init)?;
+            x = lstm.states_to_tensor(&states)?;
+            if let Some(s) = states.last() {
+                last.push(s.clone());
+            }
+        }
+        let flat = x.reshape((b * t, self.config.hidden))?;
+        let y = self.block1.forward(&flat, train)?;
+        let y = self.block2.forward(&y, train)?;
+        let y = self.out.forward(&y)?.relu()?;
+        Ok((y.reshape((b, t))?, last))
+    }
+
+    /// As [`forward_unit`](Self::forward_unit), in mm of air column.
+    pub fn forward_mm(
+        &self,
+        audio: &Tensor,
+        ft: &Tensor,
+        state: Option<&[LSTMState]>,
+    ) -> Result<(Tensor, Vec<LSTMState>)> {
+        let (y, s) = self.forward_unit(audio, ft, state, false)?;
+        Ok(((y * f64::from(H_AIR_SCALE_MM))?, s))
+    }
+}
+
+/// MSE plus alpha times the summed rises (the air column only shrinks while
+/// pouring), both on [0, 1] units; `pred` and `target` are `[B, T]`.
+pub fn mpnet_loss(pred: &Tensor, target: &Tensor, alpha: f64) -> Result<Tensor> {
+    let mse = (pred - target)?.sqr()?.mean_all()?;
+    let t = pred.dim(1)?;
+    if t < 2 || alpha == 0.0 {
+        return Ok(mse);
+    }
+    let rise = (pred.narrow(1, 1, t - 1)? - pred.narrow(1, 0, t - 1)?)?.relu()?;
+    let mono = rise.sum(1)?.mean_all()?;
+    mse + (mono * alpha)?
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::VarMap;
+
+    fn net(kind: ModelKind) -> PourNet {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        PourNet::new(NetConfig::paper(kind), vb).unwrap()
+    }
+
+    #[test]
+    fn shapes_follow_the_contract_for_every_kind() {
+        let dev = Device::Cpu;
+        let audio = Tensor::randn(0f32, 1.0, (3, 20, AUDIO_BINS), &dev).unwrap();
+        let ft = Tensor::randn(0f32, 1.0, (3, 20, FT_VALUES), &dev).unwrap();
+        for kind in ModelKind::ALL {
+            let (y, state) = net(kind).forward_mm(&audio, &ft, None).unwrap();
+            assert_eq!(y.dims(), &[3, 20]);
+            assert_eq!(state.len(), 2);
+            assert_eq!(state[0].h.dims(), &[3, 64]);
+            let v: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+            assert!(v.iter().all(|x| x.is_finite() && *x >= 0.0));
+        }
+    }
+
+    #[test]
+    fn running_in_pieces_with_the_state_equals_one_run() {
+        let dev = Device::Cpu;
+        let n = net(ModelKind::MpNet);
+        let audio = Tensor::randn(0f32, 1.0, (2, 30, AUDIO_BINS), &dev).unwrap();
+        let ft = Tensor::randn(0f32, 1.0, (2, 30, FT_VALUES), &dev).unwrap();
+        let (whole, _) = n.forward_mm(&audio, &ft, None).unwrap();
+        let (a, s) = n
+            .forward_mm(
+                &audio.narrow(1, 0, 11).unwrap(),
+                &ft.narrow(1, 0, 11).unwrap(),
+                None,
+            )
+            .unwrap();
+        let (b, _) = n
+            .forward_mm(
+                &audio.narrow(1, 11, 19).unwrap(),
+                &ft.narrow(1, 11, 19).unwrap(),
+                Some(&s),
+            )
+            .unwrap();
+        let pieces = Tensor::cat(&[a, b], 1).unwrap();
+        let diff: f32 = (whole - pieces)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert!(diff < 1e-4, "{diff}");
+    }
+
+    #[test]
+    fn the_monotonic_term_charges_only_rises() {
+        let dev = Device::Cpu;
+        let target = Tensor::new(&[[0.5f32, 0.5, 0.5]], &dev).unwrap();
+        let falling = Tensor::new(&[[0.6f32, 0.5, 0.4]], &dev).unwrap();
+        let rising = Tensor::new(&[[0.4f32, 0.5, 0.6]], &dev).unwrap();
+        let lf: f32 = mpnet_loss(&falling, &target, 0.01)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        let lr: f32 = mpnet_loss(&rising, &target, 0.01)
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        let mse = (0.01 + 0.0 + 0.01) / 3.0;
+        assert!((lf - mse).abs() < 1e-6, "{lf}");
+        assert!((lr - (mse + 0.01 * 0.2)).abs() < 1e-6, "{lr}");
+    }
+}
