@@ -1,5 +1,13 @@
 //! MP-Net and its baselines: networks, data, training, evaluation.
 //!
 //! - [`net`]: the candle networks (MP-Net, AP-Net, FT-Net) and the loss.
+//! - [`data`]: pours from pour.v1 MCAP files, aligned for training.
+//! - [`augment`]: noise mixed at an SNR before the STFT; modality dropout.
+//! - [`train`]: the training loop, normalisation, checkpoints.
+//! - [`eval`]: the paper's accuracy-within-threshold, windowed and stateful.
 
+pub mod augment;
+pub mod data;
+pub mod eval;
 pub mod net;
+pub mod train;

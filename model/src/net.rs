@@ -4,8 +4,7 @@
 //! output in [0, 1] scaled to mm.
 
 use candle_core::{D, Result, Tensor};
-use candle_nn::rnn::{LSTM, LSTMConfig, LSTMState, RNN};
-use candle_nn::{BatchNorm, BatchNormConfig, Linear, Module, ModuleT, VarBuilder};
+use candle_nn::{BatchNorm, BatchNormConfig, Init, Linear, Module, ModuleT, VarBuilder};
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, H_AIR_SCALE_MM, ModelKind};
 
 /// Shape of a network.
@@ -36,6 +35,69 @@ impl NetConfig {
     }
 }
 
+/// LSTM state of one layer: `h`, `c` are `[B, hidden]`.
+#[derive(Debug, Clone)]
+pub struct LstmState {
+    pub h: Tensor,
+    pub c: Tensor,
+}
+
+/// One LSTM layer in PyTorch's layout (gates i, f, g, o; `w_ih` [4H, in],
+/// `w_hh` [4H, H], two biases), with the input projection of the whole
+/// sequence done in one matrix product before the recurrence.
+#[derive(Debug, Clone)]
+pub struct Lstm {
+    pub w_ih: Tensor,
+    pub w_hh: Tensor,
+    pub b_ih: Tensor,
+    pub b_hh: Tensor,
+    pub hidden: usize,
+}
+
+impl Lstm {
+    fn new(input: usize, hidden: usize, vb: VarBuilder) -> Result<Self> {
+        let k = 1.0 / (hidden as f64).sqrt();
+        let init = Init::Uniform { lo: -k, up: k };
+        Ok(Self {
+            w_ih: vb.get_with_hints((4 * hidden, input), "weight_ih", init)?,
+            w_hh: vb.get_with_hints((4 * hidden, hidden), "weight_hh", init)?,
+            b_ih: vb.get_with_hints(4 * hidden, "bias_ih", init)?,
+            b_hh: vb.get_with_hints(4 * hidden, "bias_hh", init)?,
+            hidden,
+        })
+    }
+
+    fn zero_state(&self, b: usize, device: &candle_core::Device) -> Result<LstmState> {
+        let z = Tensor::zeros((b, self.hidden), candle_core::DType::F32, device)?;
+        Ok(LstmState { h: z.clone(), c: z })
+    }
+
+    /// One step per input (`[B, in]` each) -> one output `[B, H]` per step
+    /// and the last state. Steps stay separate tensors: slicing a tensor of
+    /// the graph per step would make backpropagation quadratic in T.
+    fn forward(&self, inputs: &[Tensor], init: &LstmState) -> Result<(Vec<Tensor>, LstmState)> {
+        let hd = self.hidden;
+        let bias = (&self.b_ih + &self.b_hh)?;
+        let w_ih_t = self.w_ih.t()?;
+        let w_hh_t = self.w_hh.t()?;
+        let mut state = init.clone();
+        let mut outputs = Vec::with_capacity(inputs.len());
+        for x in inputs {
+            let gates = (x.matmul(&w_ih_t)?.broadcast_add(&bias)? + state.h.matmul(&w_hh_t)?)?;
+            let ifo = candle_nn::ops::sigmoid(&gates)?;
+            let i_g = ifo.narrow(1, 0, hd)?;
+            let f_g = ifo.narrow(1, hd, hd)?;
+            let o_g = ifo.narrow(1, 3 * hd, hd)?;
+            let g_g = gates.narrow(1, 2 * hd, hd)?.tanh()?;
+            let c = ((f_g * &state.c)? + (i_g * g_g)?)?;
+            let h = (o_g * c.tanh()?)?;
+            outputs.push(h.clone());
+            state = LstmState { h, c };
+        }
+        Ok((outputs, state))
+    }
+}
+
 /// FC -> BN -> ReLU, the head's repeated block.
 #[derive(Debug, Clone)]
 struct Block {
@@ -60,7 +122,7 @@ impl Block {
 #[derive(Debug, Clone)]
 pub struct PourNet {
     pub config: NetConfig,
-    lstms: Vec<LSTM>,
+    pub lstms: Vec<Lstm>,
     block1: Block,
     block2: Block,
     out: Linear,
@@ -75,11 +137,11 @@ impl PourNet {
             } else {
                 config.hidden
             };
-            let cfg = LSTMConfig {
-                layer_idx: layer,
-                ..LSTMConfig::default()
-            };
-            lstms.push(candle_nn::lstm(input, config.hidden, cfg, vb.pp("lstm"))?);
+            lstms.push(Lstm::new(
+                input,
+                config.hidden,
+                vb.pp(format!("lstm.{layer}")),
+            )?);
         }
         let h = config.hidden;
         Ok(Self {
@@ -101,8 +163,9 @@ impl PourNet {
     }
 
     /// Zero state for a batch of `b`.
-    pub fn zero_state(&self, b: usize) -> Result<Vec<LSTMState>> {
-        self.lstms.iter().map(|l| l.zero_state(b)).collect()
+    pub fn zero_state(&self, b: usize) -> Result<Vec<LstmState>> {
+        let device = self.out.weight().device();
+        self.lstms.iter().map(|l| l.zero_state(b, device)).collect()
     }
 
     /// Runs `[B, T, .]` inputs from `state` (zero when `None`); returns the
@@ -111,9 +174,9 @@ impl PourNet {
         &self,
         audio: &Tensor,
         ft: &Tensor,
-        state: Option<&[LSTMState]>,
+        state: Option<&[LstmState]>,
         train: bool,
-    ) -> Result<(Tensor, Vec<LSTMState>)> {
+    ) -> Result<(Tensor, Vec<LstmState>)> {
         let mut x = self.select_input(audio, ft)?;
         let (b, t, _) = x.dims3()?;
         let zero;
@@ -124,14 +187,17 @@ impl PourNet {
                 &zero
             }
         };
+        // Inputs are data, so slicing them per step costs nothing in backprop.
+        let mut steps: Vec<Tensor> = (0..t)
+            .map(|i| x.narrow(1, i, 1)?.squeeze(1)?.contiguous())
+            .collect::<Result<_>>()?;
         let mut last = Vec::with_capacity(self.lstms.len());
         for (lstm, init) in self.lstms.iter().zip(state) {
-            let states = lstm.seq_init(&x, init)?;
-            x = lstm.states_to_tensor(&states)?;
-            if let Some(s) = states.last() {
-                last.push(s.clone());
-            }
+            let (y, s) = lstm.forward(&steps, init)?;
+            steps = y;
+            last.push(s);
         }
+        x = Tensor::stack(&steps, 1)?;
         let flat = x.reshape((b * t, self.config.hidden))?;
         let y = self.block1.forward(&flat, train)?;
         let y = self.block2.forward(&y, train)?;
@@ -144,8 +210,8 @@ impl PourNet {
         &self,
         audio: &Tensor,
         ft: &Tensor,
-        state: Option<&[LSTMState]>,
-    ) -> Result<(Tensor, Vec<LSTMState>)> {
+        state: Option<&[LstmState]>,
+    ) -> Result<(Tensor, Vec<LstmState>)> {
         let (y, s) = self.forward_unit(audio, ft, state, false)?;
         Ok(((y * f64::from(H_AIR_SCALE_MM))?, s))
     }

@@ -1,0 +1,197 @@
+//! `pour-model`: train, evaluate and export pouring models.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use pour_features::contract::ModelKind;
+use pour_model::augment::{NoiseBank, SnrMode};
+use pour_model::data::{Pour, list_pours, load_pour};
+use pour_model::eval;
+use pour_model::train::{self, Progress, TrainConfig};
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "MP-Net and baselines: train on pour datasets, evaluate, export"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train a model on a directory of pour .mcap files.
+    Train(TrainArgs),
+    /// Evaluate a model on a directory of pours: fraction of frames within
+    /// 1..10 mm, in 4 s windows and statefully over whole pours.
+    Eval(EvalArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Directory of training pours (e.g. from `pour-sim generate --recipe train`).
+    #[arg(long)]
+    data: PathBuf,
+    /// mpnet, apnet or ftnet.
+    #[arg(long, default_value = "mpnet")]
+    kind: String,
+    /// Train without noise augmentation (MP-Net*, AP-Net*).
+    #[arg(long)]
+    clean: bool,
+    /// Probability that a clip loses its audio or its F/T.
+    #[arg(long, default_value_t = 0.0)]
+    modality_dropout: f64,
+    #[arg(long, default_value_t = 3000)]
+    steps: usize,
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    #[arg(long, default_value_t = 2e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Weights file to write (`.safetensors`; the model info goes next to it as `.json`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct EvalArgs {
+    /// Weights written by `train`.
+    #[arg(long)]
+    model: PathBuf,
+    /// Directory of evaluation pours.
+    #[arg(long)]
+    data: PathBuf,
+    /// Mix noise in at this SNR (dB); clean if absent.
+    #[arg(long)]
+    snr: Option<f64>,
+}
+
+fn load_all(dir: &Path) -> Result<Vec<Pour>> {
+    let files = list_pours(dir)?;
+    let bar =
+        ProgressBar::new(files.len() as u64).with_message(format!("loading {}", dir.display()));
+    bar.set_style(
+        ProgressStyle::with_template("{msg} {bar:30} {pos}/{len}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let pours = files
+        .iter()
+        .map(|f| {
+            bar.inc(1);
+            load_pour(f)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    bar.finish_and_clear();
+    Ok(pours)
+}
+
+struct Bar {
+    bar: ProgressBar,
+    ema: Option<f32>,
+}
+
+impl Progress for Bar {
+    fn step(&mut self, _step: usize, loss: f32) {
+        let ema = self.ema.map_or(loss, |e| 0.98 * e + 0.02 * loss);
+        self.ema = Some(ema);
+        self.bar.set_message(format!(
+            "loss {ema:.5} (rms {:.1} mm)",
+            ema.max(0.0).sqrt() * 150.0
+        ));
+        self.bar.inc(1);
+    }
+}
+
+fn train_cmd(a: TrainArgs) -> Result<()> {
+    let kind = ModelKind::parse(&a.kind)
+        .with_context(|| format!("unknown kind {:?}; use mpnet, apnet or ftnet", a.kind))?;
+    let pours = load_all(&a.data)?;
+    let mut cfg = TrainConfig::new(kind);
+    cfg.steps = a.steps;
+    cfg.batch = a.batch;
+    cfg.learning_rate = a.lr;
+    cfg.seed = a.seed;
+    cfg.modality_dropout = a.modality_dropout;
+    if a.clean {
+        cfg.snr = SnrMode::Clean;
+    }
+    let norm = train::measure_normalization(&pours);
+    let recipe = format!(
+        "{} pours from {}, seed {}, {} steps of {}, {}",
+        pours.len(),
+        a.data.display(),
+        a.seed,
+        a.steps,
+        a.batch,
+        if a.clean {
+            "clean"
+        } else {
+            "noise 0-20 dB mixed"
+        }
+    );
+    let bar = ProgressBar::new(a.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("[{elapsed_precise}] {bar:40} {pos}/{len} {msg} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let started = Instant::now();
+    let trained = train::train(
+        &pours,
+        &cfg,
+        norm,
+        &recipe,
+        &mut Bar {
+            bar: bar.clone(),
+            ema: None,
+        },
+    )?;
+    bar.finish_and_clear();
+    if let Some(dir) = a.out.parent() {
+        std::fs::create_dir_all(dir).ok();
+    }
+    train::save(&trained, &a.out)?;
+    println!(
+        "trained {} ({} steps) in {:.1} min; wrote {}",
+        kind.name(),
+        a.steps,
+        started.elapsed().as_secs_f64() / 60.0,
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn eval_cmd(a: EvalArgs) -> Result<()> {
+    let model = train::load(&a.model)?;
+    let pours = load_all(&a.data)?;
+    let bank = NoiseBank::new(30.0, 99);
+    let noise = a.snr.map(|s| (&bank, s));
+    let w = eval::windows(&model, &pours, 251, noise)?;
+    let s = eval::stateful(&model, &pours, noise)?;
+    println!("| threshold mm | 4 s windows | whole pours |");
+    println!("|---|---|---|");
+    for e in [1.0, 2.0, 3.0, 5.0, 8.0, 10.0] {
+        println!(
+            "| {e} | {:.1} % | {:.1} % |",
+            100.0 * w.within(e),
+            100.0 * s.within(e)
+        );
+    }
+    println!(
+        "mean |error|: windows {:.2} mm, whole pours {:.2} mm",
+        w.mean(),
+        s.mean()
+    );
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Train(a) => train_cmd(a),
+        Command::Eval(a) => eval_cmd(a),
+    }
+}

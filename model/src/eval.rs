@@ -1,0 +1,139 @@
+//! The paper's network evaluation: the fraction of frames whose |H_hat - H_a|
+//! is below a threshold, in 4 s windows from a zero state (as trained) and run
+//! statefully over whole pours (as served).
+
+use candle_core::{Device, Tensor};
+use pour_features::contract::{AUDIO_BINS, FT_VALUES};
+use pour_features::frames::clip_features;
+use pour_sim::rng::Rng;
+
+use crate::augment::NoiseBank;
+use crate::data::Pour;
+use crate::train::Trained;
+
+/// Absolute errors (mm) of every evaluated frame.
+#[derive(Debug, Clone, Default)]
+pub struct Errors {
+    pub abs_mm: Vec<f32>,
+}
+
+impl Errors {
+    /// Fraction of frames with |error| < `threshold_mm`.
+    pub fn within(&self, threshold_mm: f32) -> f64 {
+        if self.abs_mm.is_empty() {
+            return 0.0;
+        }
+        self.abs_mm.iter().filter(|e| **e < threshold_mm).count() as f64 / self.abs_mm.len() as f64
+    }
+
+    pub fn mean(&self) -> f64 {
+        self.abs_mm.iter().map(|e| f64::from(*e)).sum::<f64>() / self.abs_mm.len().max(1) as f64
+    }
+
+    pub fn extend(&mut self, other: Errors) {
+        self.abs_mm.extend(other.abs_mm);
+    }
+}
+
+/// Frames from the first to the last with flow at the lip (the pour itself).
+fn pour_span(pour: &Pour) -> Option<(usize, usize)> {
+    let first = pour.flowing.iter().position(|f| *f)?;
+    let last = pour.flowing.iter().rposition(|f| *f)?;
+    Some((first, last + 1))
+}
+
+/// Audio with noise mixed in at `snr_db` (None: clean), reproducibly per pour.
+fn noisy_audio(pour: &Pour, noise: Option<(&NoiseBank, f64)>, seed: u64) -> Vec<f32> {
+    let mut audio = pour.audio.clone();
+    if let Some((bank, snr)) = noise {
+        bank.mix(&mut audio, snr, &mut Rng::new(seed));
+    }
+    audio
+}
+
+fn run(
+    model: &Trained,
+    audio: Vec<f32>,
+    ft: Vec<f32>,
+    b: usize,
+    t: usize,
+) -> anyhow::Result<Vec<f32>> {
+    let dev = Device::Cpu;
+    let a = Tensor::from_vec(audio, (b, t, AUDIO_BINS), &dev)?;
+    let f = Tensor::from_vec(ft, (b, t, FT_VALUES), &dev)?;
+    let (y, _) = model.net.forward_mm(&a, &f, None)?;
+    Ok(y.flatten_all()?.to_vec1()?)
+}
+
+/// Errors over each whole pour, run from a zero state in one pass.
+pub fn stateful(
+    model: &Trained,
+    pours: &[Pour],
+    noise: Option<(&NoiseBank, f64)>,
+) -> anyhow::Result<Errors> {
+    let mut errors = Errors::default();
+    for (i, pour) in pours.iter().enumerate() {
+        let Some((s, e)) = pour_span(pour) else {
+            continue;
+        };
+        let audio = noisy_audio(pour, noise, i as u64);
+        let feats = clip_features(&audio, &pour.ft, &model.info.norm);
+        let n = feats.frames.min(pour.frames());
+        let y = run(
+            model,
+            feats.audio[..n * AUDIO_BINS].to_vec(),
+            feats.ft[..n * FT_VALUES].to_vec(),
+            1,
+            n,
+        )?;
+        errors
+            .abs_mm
+            .extend((s..e.min(n)).map(|k| (y[k] - pour.h_air_mm[k]).abs()));
+    }
+    Ok(errors)
+}
+
+/// Errors over consecutive windows of `frames` inside each pour, each from a zero state.
+pub fn windows(
+    model: &Trained,
+    pours: &[Pour],
+    frames: usize,
+    noise: Option<(&NoiseBank, f64)>,
+) -> anyhow::Result<Errors> {
+    let mut errors = Errors::default();
+    for (i, pour) in pours.iter().enumerate() {
+        let Some((s, e)) = pour_span(pour) else {
+            continue;
+        };
+        let audio = noisy_audio(pour, noise, i as u64);
+        let mut batch_a = Vec::new();
+        let mut batch_f = Vec::new();
+        let mut starts = Vec::new();
+        let mut start = s;
+        while start + frames <= e.min(pour.frames()) {
+            let (a, f) = (
+                &audio[(start * 256).min(audio.len())
+                    ..((start + frames - 1) * 256 + 512).min(audio.len())],
+                pour.clip(start, frames).1,
+            );
+            let feats = clip_features(a, f, &model.info.norm);
+            if feats.frames < frames {
+                break;
+            }
+            batch_a.extend_from_slice(&feats.audio[..frames * AUDIO_BINS]);
+            batch_f.extend_from_slice(&feats.ft[..frames * FT_VALUES]);
+            starts.push(start);
+            start += frames;
+        }
+        if starts.is_empty() {
+            continue;
+        }
+        let y = run(model, batch_a, batch_f, starts.len(), frames)?;
+        for (w, &st) in starts.iter().enumerate() {
+            errors
+                .abs_mm
+                .extend((0..frames).map(|k| (y[w * frames + k] - pour.h_air_mm[st + k]).abs()));
+        }
+    }
+    Ok(errors)
+}

@@ -1,0 +1,290 @@
+//! Training: random clips of random pours, noise mixed in before the STFT,
+//! MSE plus the monotonic term, AdamW, checkpoints with everything needed to
+//! resume or export.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use pour_features::contract::{
+    AUDIO_BINS, FT_CHANNELS, FT_VALUES, H_AIR_SCALE_MM, ModelInfo, ModelKind, Normalization,
+};
+use pour_features::frames::{clip_features, mpnet_stft};
+use pour_features::stft::to_db;
+use pour_sim::rng::Rng;
+
+use crate::augment::{Dropout, NoiseBank, SnrMode};
+use crate::data::Pour;
+use crate::net::{NetConfig, PourNet, mpnet_loss};
+
+/// How to train one model.
+#[derive(Debug, Clone)]
+pub struct TrainConfig {
+    pub net: NetConfig,
+    pub snr: SnrMode,
+    pub steps: usize,
+    pub batch: usize,
+    /// Frames per clip (251: the paper's 4 s).
+    pub clip_frames: usize,
+    /// Every `long_every`-th batch uses clips `long_factor` times longer, so a
+    /// model run statefully over a whole pour stays accurate (0: never).
+    pub long_every: usize,
+    pub long_factor: usize,
+    pub learning_rate: f64,
+    pub alpha: f64,
+    /// Probability that a clip loses its audio or its F/T.
+    pub modality_dropout: f64,
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    pub fn new(kind: ModelKind) -> Self {
+        Self {
+            net: NetConfig::paper(kind),
+            snr: SnrMode::paper_mixed(),
+            steps: 3000,
+            batch: 32,
+            clip_frames: 251,
+            long_every: 4,
+            long_factor: 4,
+            learning_rate: 2e-3,
+            alpha: 0.01,
+            modality_dropout: 0.0,
+            seed: 1,
+        }
+    }
+}
+
+/// Normalisation constants measured on (clean) training pours.
+pub fn measure_normalization(pours: &[Pour]) -> Normalization {
+    let stft = mpnet_stft();
+    let (mut a_sum, mut a_sq, mut a_n) = (0.0f64, 0.0f64, 0usize);
+    let mut f_sum = [0.0f64; FT_CHANNELS];
+    let mut f_sq = [0.0f64; FT_CHANNELS];
+    let mut f_n = 0usize;
+    for pour in pours.iter().step_by((pours.len() / 60).max(1)) {
+        for mut frame in stft.frames(&pour.audio).into_iter().step_by(4) {
+            to_db(&mut frame);
+            for v in frame {
+                a_sum += f64::from(v);
+                a_sq += f64::from(v) * f64::from(v);
+                a_n += 1;
+            }
+        }
+        for s in pour.ft.iter().step_by(4) {
+            for c in 0..FT_CHANNELS {
+                f_sum[c] += f64::from(s[c]);
+                f_sq[c] += f64::from(s[c]) * f64::from(s[c]);
+            }
+            f_n += 1;
+        }
+    }
+    let stats = |sum: f64, sq: f64, n: usize| {
+        let n = n.max(1) as f64;
+        let mean = sum / n;
+        (
+            mean as f32,
+            ((sq / n - mean * mean).max(1e-12)).sqrt() as f32,
+        )
+    };
+    let (audio_mean_db, audio_std_db) = stats(a_sum, a_sq, a_n);
+    let mut norm = Normalization {
+        audio_mean_db,
+        audio_std_db,
+        ft_mean: [0.0; FT_CHANNELS],
+        ft_std: [1.0; FT_CHANNELS],
+    };
+    for c in 0..FT_CHANNELS {
+        let (m, s) = stats(f_sum[c], f_sq[c], f_n);
+        norm.ft_mean[c] = m;
+        norm.ft_std[c] = s.max(1e-3);
+    }
+    norm
+}
+
+/// A batch: inputs `[B, T, 257]`, `[B, T, 48]`, targets `[B, T]` in [0, 1].
+#[derive(Debug)]
+pub struct Batch {
+    pub audio: Tensor,
+    pub ft: Tensor,
+    pub target: Tensor,
+}
+
+/// Draws training batches from a set of pours.
+#[derive(Debug)]
+pub struct Sampler<'a> {
+    pub pours: &'a [Pour],
+    pub cfg: &'a TrainConfig,
+    pub norm: Normalization,
+    pub noise: NoiseBank,
+    pub device: Device,
+}
+
+impl Sampler<'_> {
+    /// A batch of `batch` random clips of `frames` frames (noise and dropout per clip).
+    pub fn batch(&self, frames: usize, batch: usize, rng: &mut Rng) -> candle_core::Result<Batch> {
+        let (pours, cfg, norm, noise, device) =
+            (self.pours, self.cfg, &self.norm, &self.noise, &self.device);
+        let mut audio = Vec::with_capacity(batch * frames * AUDIO_BINS);
+        let mut ft = Vec::with_capacity(batch * frames * FT_VALUES);
+        let mut target = Vec::with_capacity(batch * frames);
+        let silence = (20.0 * pour_features::stft::DB_FLOOR_AMPLITUDE.log10() - norm.audio_mean_db)
+            / norm.audio_std_db;
+        let mut filled = 0;
+        while filled < batch {
+            let pour = &pours[rng.below(pours.len())];
+            if pour.frames() < frames {
+                continue;
+            }
+            let start = rng.below(pour.frames() - frames + 1);
+            let (a, f) = pour.clip(start, frames);
+            let mut a = a.to_vec();
+            if let Some(snr) = cfg.snr.draw(rng) {
+                noise.mix(&mut a, snr, rng);
+            }
+            let feats = clip_features(&a, f, norm);
+            if feats.frames < frames {
+                continue;
+            }
+            match Dropout::draw(cfg.modality_dropout, rng) {
+                Dropout::None => {
+                    audio.extend_from_slice(&feats.audio[..frames * AUDIO_BINS]);
+                    ft.extend_from_slice(&feats.ft[..frames * FT_VALUES]);
+                }
+                Dropout::Audio => {
+                    audio.extend(std::iter::repeat_n(silence, frames * AUDIO_BINS));
+                    ft.extend_from_slice(&feats.ft[..frames * FT_VALUES]);
+                }
+                Dropout::Ft => {
+                    audio.extend_from_slice(&feats.audio[..frames * AUDIO_BINS]);
+                    ft.extend(std::iter::repeat_n(0.0, frames * FT_VALUES));
+                }
+            }
+            target.extend(
+                pour.h_air_mm[start..start + frames]
+                    .iter()
+                    .map(|h| h / H_AIR_SCALE_MM),
+            );
+            filled += 1;
+        }
+        Ok(Batch {
+            audio: Tensor::from_vec(audio, (batch, frames, AUDIO_BINS), device)?,
+            ft: Tensor::from_vec(ft, (batch, frames, FT_VALUES), device)?,
+            target: Tensor::from_vec(target, (batch, frames), device)?,
+        })
+    }
+}
+
+/// A trained model: weights, shape and the constants it was trained with.
+pub struct Trained {
+    pub varmap: VarMap,
+    pub net: PourNet,
+    pub info: ModelInfo,
+}
+
+impl std::fmt::Debug for Trained {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trained").field("info", &self.info).finish()
+    }
+}
+
+/// What a training run reports as it goes.
+pub trait Progress {
+    fn step(&mut self, step: usize, loss: f32);
+}
+
+impl Progress for () {
+    fn step(&mut self, _: usize, _: f32) {}
+}
+
+/// Trains a model from scratch on `pours`.
+pub fn train(
+    pours: &[Pour],
+    cfg: &TrainConfig,
+    norm: Normalization,
+    recipe: &str,
+    progress: &mut dyn Progress,
+) -> candle_core::Result<Trained> {
+    let device = Device::Cpu;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &device);
+    let net = PourNet::new(cfg.net, vb)?;
+    let mut opt = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: 1e-4,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let sampler = Sampler {
+        pours,
+        cfg,
+        norm,
+        noise: NoiseBank::new(30.0, cfg.seed ^ 0x006e_6f69_7365),
+        device: device.clone(),
+    };
+    let mut rng = Rng::new(cfg.seed);
+    for step in 0..cfg.steps {
+        // Cosine decay to a tenth of the initial rate.
+        let progress_frac = step as f64 / cfg.steps.max(1) as f64;
+        let lr = cfg.learning_rate
+            * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos()));
+        opt.set_learning_rate(lr);
+        let long = cfg.long_every > 0 && step % cfg.long_every == cfg.long_every - 1;
+        let (frames, batch) = if long {
+            (
+                cfg.clip_frames * cfg.long_factor,
+                (cfg.batch / cfg.long_factor).max(1),
+            )
+        } else {
+            (cfg.clip_frames, cfg.batch)
+        };
+        let b = sampler.batch(frames, batch, &mut rng)?;
+        let (pred, _) = net.forward_unit(&b.audio, &b.ft, None, true)?;
+        let loss = mpnet_loss(&pred, &b.target, cfg.alpha)?;
+        opt.backward_step(&loss)?;
+        progress.step(step, loss.to_scalar::<f32>()?);
+    }
+    let info = ModelInfo {
+        kind: cfg.net.kind,
+        version: "1".into(),
+        layers: cfg.net.layers,
+        hidden: cfg.net.hidden,
+        recipe: recipe.to_owned(),
+        norm,
+        h_air_scale_mm: H_AIR_SCALE_MM,
+    };
+    Ok(Trained { varmap, net, info })
+}
+
+/// Saves weights (safetensors) and the model info (JSON) side by side.
+pub fn save(trained: &Trained, path: &Path) -> anyhow::Result<()> {
+    trained.varmap.save(path)?;
+    let meta = serde_json::to_string_pretty(&trained.info.to_metadata())?;
+    std::fs::write(path.with_extension("json"), meta)?;
+    Ok(())
+}
+
+/// Loads what [`save`] wrote.
+pub fn load(path: &Path) -> anyhow::Result<Trained> {
+    let meta_path = path.with_extension("json");
+    let text = std::fs::read_to_string(&meta_path)
+        .map_err(|e| anyhow::anyhow!("reading {}: {e}", meta_path.display()))?;
+    let meta: std::collections::BTreeMap<String, String> = serde_json::from_str(&text)?;
+    let info = ModelInfo::from_metadata(&meta)?;
+    let mut varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let net = PourNet::new(
+        NetConfig {
+            kind: info.kind,
+            layers: info.layers,
+            hidden: info.hidden,
+        },
+        vb,
+    )?;
+    varmap
+        .load(path)
+        .map_err(|e| anyhow::anyhow!("loading weights {}: {e}", path.display()))?;
+    Ok(Trained { varmap, net, info })
+}
