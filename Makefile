@@ -1,9 +1,13 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: test lint
-test:
-	$(CARGO) test --workspace --locked
+.PHONY: test lint setup
+# ONNX Runtime's library (from the PyPI wheel), for the tests that run models.
+setup:
+	@scripts/setup.sh > /dev/null
+
+test: setup
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) test --workspace --locked
 
 lint:
 	$(CARGO) fmt --all -- --check

@@ -5,6 +5,7 @@
 //!
 //! - [`contract`]: the model contract (tensor names, feature geometry,
 //!   metadata keys, normalisation); `docs/model-contract.md` explains it.
+//! - [`onnx`]: ONNX protobuf types and the contract check of a model file.
 //! - [`frames`]: normalised model frames (dB spectra, F/T blocks), streaming
 //!   and per clip.
 //! - [`resample`]: native microphone rates to the model's 16 kHz.
@@ -13,5 +14,6 @@
 
 pub mod contract;
 pub mod frames;
+pub mod onnx;
 pub mod resample;
 pub mod stft;

@@ -5,9 +5,11 @@
 //! - [`augment`]: noise mixed at an SNR before the STFT; modality dropout.
 //! - [`train`]: the training loop, normalisation, checkpoints.
 //! - [`eval`]: the paper's accuracy-within-threshold, windowed and stateful.
+//! - [`export`]: ONNX export to the model contract.
 
 pub mod augment;
 pub mod data;
 pub mod eval;
+pub mod export;
 pub mod net;
 pub mod train;

@@ -106,6 +106,24 @@ struct Block {
 }
 
 impl Block {
+    /// The block's linear layer with its batch norm (inference mode) folded
+    /// in: `W' = s W`, `b' = s (b - mean) + beta`, `s = gamma / sqrt(var + eps)`.
+    fn folded(&self) -> Result<(Tensor, Tensor)> {
+        let w = self.fc.weight();
+        let b = match self.fc.bias() {
+            Some(b) => b.clone(),
+            None => Tensor::zeros(w.dim(0)?, w.dtype(), w.device())?,
+        };
+        let s = (self.bn.running_var() + self.bn.eps())?.sqrt()?.recip()?;
+        let (s, beta) = match self.bn.weight_and_bias() {
+            Some((gamma, beta)) => ((s * gamma)?, beta.clone()),
+            None => (s.clone(), s.zeros_like()?),
+        };
+        let w = w.broadcast_mul(&s.unsqueeze(1)?)?;
+        let b = ((b - self.bn.running_mean())? * &s)?.add(&beta)?;
+        Ok((w, b))
+    }
+
     fn new(i: usize, o: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             fc: candle_nn::linear(i, o, vb.pp("fc"))?,
@@ -151,6 +169,20 @@ impl PourNet {
             lstms,
             config,
         })
+    }
+
+    /// The head as three plain linear layers `(W [out, in], b [out])`, batch
+    /// norms folded in, each followed by ReLU (for export).
+    pub fn folded_head(&self) -> Result<Vec<(Tensor, Tensor)>> {
+        let out_b = match self.out.bias() {
+            Some(b) => b.clone(),
+            None => Tensor::zeros(1, self.out.weight().dtype(), self.out.weight().device())?,
+        };
+        Ok(vec![
+            self.block1.folded()?,
+            self.block2.folded()?,
+            (self.out.weight().clone(), out_b),
+        ])
     }
 
     /// The LSTM input for this kind from the two contract inputs.

@@ -29,6 +29,18 @@ enum Command {
     /// Evaluate a model on a directory of pours: fraction of frames within
     /// 1..10 mm, in 4 s windows and statefully over whole pours.
     Eval(EvalArgs),
+    /// Export a trained model to ONNX (docs/model-contract.md) and check it.
+    Export(ExportArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ExportArgs {
+    /// Weights written by `train`.
+    #[arg(long)]
+    model: PathBuf,
+    /// ONNX file to write.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -189,9 +201,27 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+fn export_cmd(a: ExportArgs) -> Result<()> {
+    let model = train::load(&a.model)?;
+    let bytes = pour_model::export::to_onnx_bytes(&model.net, &model.info)?;
+    let info = pour_features::onnx::check_model(&bytes)
+        .context("the exported model breaks the contract")?;
+    std::fs::write(&a.out, &bytes).with_context(|| format!("writing {}", a.out.display()))?;
+    println!(
+        "wrote {} ({} kB, {}, {} layers of {})",
+        a.out.display(),
+        bytes.len() / 1024,
+        info.kind.name(),
+        info.layers,
+        info.hidden
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Train(a) => train_cmd(a),
         Command::Eval(a) => eval_cmd(a),
+        Command::Export(a) => export_cmd(a),
     }
 }
