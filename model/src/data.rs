@@ -52,14 +52,24 @@ impl Pour {
         self.container().map_or("", |c| c.id.as_str())
     }
 
-    /// Audio and F/T of frames `start .. start + len` (what
-    /// `features::frames::clip_features` needs to rebuild exactly them).
-    pub fn clip(&self, start: usize, len: usize) -> (&[f32], &[[f32; FT_CHANNELS]]) {
+    /// Sample ranges of audio and F/T behind frames `start .. start + len`
+    /// (what `features::frames::clip_features` needs to rebuild exactly them).
+    pub fn clip_ranges(
+        &self,
+        start: usize,
+        len: usize,
+    ) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
         let a0 = (start * HOP).min(self.audio.len());
-        let a1 = (start * HOP + (len - 1) * HOP + N_FFT).min(self.audio.len());
+        let a1 = (start * HOP + len.saturating_sub(1) * HOP + N_FFT).min(self.audio.len());
         let f0 = (start * FT_PER_FRAME).min(self.ft.len());
         let f1 = ((start + len + 1) * FT_PER_FRAME).min(self.ft.len());
-        (&self.audio[a0..a1], &self.ft[f0..f1])
+        (a0..a1, f0..f1)
+    }
+
+    /// Audio and F/T behind frames `start .. start + len`.
+    pub fn clip(&self, start: usize, len: usize) -> (&[f32], &[[f32; FT_CHANNELS]]) {
+        let (a, f) = self.clip_ranges(start, len);
+        (&self.audio[a], &self.ft[f])
     }
 }
 

@@ -111,11 +111,8 @@ pub fn windows(
         let mut starts = Vec::new();
         let mut start = s;
         while start + frames <= e.min(pour.frames()) {
-            let (a, f) = (
-                &audio[(start * 256).min(audio.len())
-                    ..((start + frames - 1) * 256 + 512).min(audio.len())],
-                pour.clip(start, frames).1,
-            );
+            let (ra, rf) = pour.clip_ranges(start, frames);
+            let (a, f) = (&audio[ra], &pour.ft[rf]);
             let feats = clip_features(a, f, &model.info.norm);
             if feats.frames < frames {
                 break;
