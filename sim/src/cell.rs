@@ -189,7 +189,7 @@ impl Cell {
             root.fork("sound"),
         );
         let noise = s.noise.as_ref().map(|cfg| {
-            let mut src = NoiseSource::new(cfg.kind.clone(), fs, root.fork("noise"));
+            let src = NoiseSource::new(cfg.kind.clone(), fs, root.fork("noise"));
             let signal = reference_rms(
                 &sound,
                 &s.container,
@@ -210,8 +210,6 @@ impl Cell {
             } else {
                 speakers
             };
-            // Advance the live source so it does not replay the probe.
-            src.next_sample(0.0);
             (src, mixing_gain(signal, noise_rms, cfg.snr_db) * speakers)
         });
         let a = &params.acoustic;
