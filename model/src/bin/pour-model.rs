@@ -1,5 +1,6 @@
 //! `pour-model`: train, evaluate and export pouring models.
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
