@@ -106,16 +106,22 @@ fn load_all(dir: &Path) -> Result<Vec<Pour>> {
 struct Bar {
     bar: ProgressBar,
     ema: Option<f32>,
+    started: Instant,
 }
 
 impl Progress for Bar {
-    fn step(&mut self, _step: usize, loss: f32) {
+    fn step(&mut self, step: usize, loss: f32) {
         let ema = self.ema.map_or(loss, |e| 0.98 * e + 0.02 * loss);
         self.ema = Some(ema);
-        self.bar.set_message(format!(
-            "loss {ema:.5} (rms {:.1} mm)",
-            ema.max(0.0).sqrt() * 150.0
-        ));
+        let msg = format!("loss {ema:.5} (rms {:.1} mm)", ema.max(0.0).sqrt() * 150.0);
+        // Without a terminal the bar draws nothing: log a line now and then instead.
+        if !std::io::stderr().is_terminal() && step % 100 == 0 {
+            eprintln!(
+                "step {step}: {msg}, {:.0} s",
+                self.started.elapsed().as_secs_f64()
+            );
+        }
+        self.bar.set_message(msg);
         self.bar.inc(1);
     }
 }
@@ -161,6 +167,7 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         &mut Bar {
             bar: bar.clone(),
             ema: None,
+            started,
         },
     )?;
     bar.finish_and_clear();
