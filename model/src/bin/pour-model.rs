@@ -115,7 +115,7 @@ impl Progress for Bar {
         self.ema = Some(ema);
         let msg = format!("loss {ema:.5} (rms {:.1} mm)", ema.max(0.0).sqrt() * 150.0);
         // Without a terminal the bar draws nothing: log a line now and then instead.
-        if !std::io::stderr().is_terminal() && step % 100 == 0 {
+        if !std::io::stderr().is_terminal() && step.is_multiple_of(100) {
             eprintln!(
                 "step {step}: {msg}, {:.0} s",
                 self.started.elapsed().as_secs_f64()
