@@ -6,7 +6,7 @@ CARGO ?= cargo
 setup:
 	@scripts/setup.sh > /dev/null
 
-test: setup
+test:
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) test --workspace --locked
 
 lint:

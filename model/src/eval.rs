@@ -77,15 +77,11 @@ pub fn stateful(
             continue;
         };
         let audio = noisy_audio(pour, noise, i as u64);
-        let feats = clip_features(&audio, &pour.ft, &model.info.norm);
+        let mut feats = clip_features(&audio, &pour.ft, &model.info.norm);
         let n = feats.frames.min(pour.frames());
-        let y = run(
-            model,
-            feats.audio[..n * AUDIO_BINS].to_vec(),
-            feats.ft[..n * FT_VALUES].to_vec(),
-            1,
-            n,
-        )?;
+        feats.audio.truncate(n * AUDIO_BINS);
+        feats.ft.truncate(n * FT_VALUES);
+        let y = run(model, feats.audio, feats.ft, 1, n)?;
         errors
             .abs_mm
             .extend((s..e.min(n)).map(|k| (y[k] - pour.h_air_mm[k]).abs()));
