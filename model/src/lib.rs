@@ -1,6 +1,7 @@
 //! MP-Net and its baselines: networks, data, training, evaluation.
 //!
 //! - [`net`]: the candle networks (MP-Net, AP-Net, FT-Net) and the loss.
+//! - [`bptt`]: the LSTM's forward and backward pass by hand, for fast training.
 //! - [`data`]: pours from pour.v1 MCAP files, aligned for training.
 //! - [`augment`]: noise mixed at an SNR before the STFT; modality dropout.
 //! - [`train`]: the training loop, normalisation, checkpoints.
@@ -8,6 +9,7 @@
 //! - [`export`]: ONNX export to the model contract.
 
 pub mod augment;
+pub mod bptt;
 pub mod data;
 pub mod eval;
 pub mod export;

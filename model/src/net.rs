@@ -7,6 +7,8 @@ use candle_core::{D, Result, Tensor};
 use candle_nn::{BatchNorm, BatchNormConfig, Init, Linear, Module, ModuleT, VarBuilder};
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, H_AIR_SCALE_MM, ModelKind};
 
+use crate::bptt::LayerWeights;
+
 /// Shape of a network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct NetConfig {
@@ -230,11 +232,34 @@ impl PourNet {
             last.push(s);
         }
         x = Tensor::stack(&steps, 1)?;
+        Ok((self.head_unit(&x, train)?, last))
+    }
+
+    /// The height predictor on LSTM outputs `[B, T, H]` -> `[B, T]` in [0, 1].
+    pub fn head_unit(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let (b, t, _) = x.dims3()?;
         let flat = x.reshape((b * t, self.config.hidden))?;
         let y = self.block1.forward(&flat, train)?;
         let y = self.block2.forward(&y, train)?;
         let y = self.out.forward(&y)?.relu()?;
-        Ok((y.reshape((b, t))?, last))
+        y.reshape((b, t))
+    }
+
+    /// The LSTM weights as plain buffers for [`crate::bptt`].
+    pub fn layer_weights(&self) -> Result<Vec<LayerWeights>> {
+        self.lstms
+            .iter()
+            .map(|l| {
+                let (g4, input) = l.w_ih.dims2()?;
+                Ok(LayerWeights {
+                    input,
+                    hidden: g4 / 4,
+                    w_ih: l.w_ih.flatten_all()?.to_vec1()?,
+                    w_hh: l.w_hh.flatten_all()?.to_vec1()?,
+                    bias: (&l.b_ih + &l.b_hh)?.to_vec1()?,
+                })
+            })
+            .collect()
     }
 
     /// As [`forward_unit`](Self::forward_unit), in mm of air column.

@@ -4,7 +4,8 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::backprop::GradStore;
+use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use pour_features::contract::{
     AUDIO_BINS, FT_CHANNELS, FT_VALUES, H_AIR_SCALE_MM, ModelInfo, ModelKind, Normalization,
@@ -175,6 +176,61 @@ impl Sampler<'_> {
     }
 }
 
+/// The loss of one batch and its gradients: the LSTMs by hand
+/// ([`crate::bptt`], fast), the head and the loss by candle's autograd.
+pub fn loss_and_grads(
+    net: &PourNet,
+    b: &Batch,
+    alpha: f64,
+) -> candle_core::Result<(f32, GradStore)> {
+    let device = b.target.device();
+    let x = net.select_input(&b.audio, &b.ft)?;
+    let (batch, frames, _) = x.dims3()?;
+    let hidden = net.config.hidden;
+    let time_major = |t: &Tensor| -> candle_core::Result<Vec<f32>> {
+        t.transpose(0, 1)?.contiguous()?.flatten_all()?.to_vec1()
+    };
+    let weights = net.layer_weights()?;
+    let mut input = time_major(&x)?;
+    let mut traces = Vec::with_capacity(weights.len());
+    for w in &weights {
+        let trace = w.forward(input, batch);
+        input = trace.h.clone();
+        traces.push(trace);
+    }
+    let top = Var::from_tensor(
+        &Tensor::from_vec(input, (frames, batch, hidden), device)?
+            .transpose(0, 1)?
+            .contiguous()?,
+    )?;
+    let pred = net.head_unit(top.as_tensor(), true)?;
+    let loss = mpnet_loss(&pred, &b.target, alpha)?;
+    let mut grads = loss.backward()?;
+    let d_top = grads
+        .remove(top.as_tensor())
+        .ok_or_else(|| candle_core::Error::Msg("no gradient reached the LSTM output".into()))?;
+    let mut dh = time_major(&d_top)?;
+    for (layer, (lstm, (w, trace))) in net
+        .lstms
+        .iter()
+        .zip(weights.iter().zip(&traces))
+        .enumerate()
+        .rev()
+    {
+        let g = w.backward(trace, &dh, layer > 0);
+        let g4 = 4 * w.hidden;
+        grads.insert(&lstm.w_ih, Tensor::from_vec(g.w_ih, (g4, w.input), device)?);
+        grads.insert(&lstm.w_hh, Tensor::from_vec(g.w_hh, (g4, w.hidden), device)?);
+        let bias = Tensor::from_vec(g.bias, g4, device)?;
+        grads.insert(&lstm.b_ih, bias.clone());
+        grads.insert(&lstm.b_hh, bias);
+        if let Some(dx) = g.x {
+            dh = dx;
+        }
+    }
+    Ok((loss.to_scalar::<f32>()?, grads))
+}
+
 /// A trained model: weights, shape and the constants it was trained with.
 pub struct Trained {
     pub varmap: VarMap,
@@ -241,10 +297,9 @@ pub fn train(
             (cfg.clip_frames, cfg.batch)
         };
         let b = sampler.batch(frames, batch, &mut rng)?;
-        let (pred, _) = net.forward_unit(&b.audio, &b.ft, None, true)?;
-        let loss = mpnet_loss(&pred, &b.target, cfg.alpha)?;
-        opt.backward_step(&loss)?;
-        progress.step(step, loss.to_scalar::<f32>()?);
+        let (loss, grads) = loss_and_grads(&net, &b, cfg.alpha)?;
+        opt.step(&grads)?;
+        progress.step(step, loss);
     }
     let info = ModelInfo {
         kind: cfg.net.kind,
@@ -287,4 +342,56 @@ pub fn load(path: &Path) -> anyhow::Result<Trained> {
         .load(path)
         .map_err(|e| anyhow::anyhow!("loading weights {}: {e}", path.display()))?;
     Ok(Trained { varmap, net, info })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_written_gradients_equal_candle_autograd() {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+        let net = PourNet::new(NetConfig::paper(ModelKind::MpNet), vb).unwrap();
+        let (batch, frames) = (3, 9);
+        let b = Batch {
+            audio: Tensor::randn(0f32, 1.0, (batch, frames, AUDIO_BINS), &dev).unwrap(),
+            ft: Tensor::randn(0f32, 1.0, (batch, frames, FT_VALUES), &dev).unwrap(),
+            target: Tensor::rand(0f32, 1.0, (batch, frames), &dev).unwrap(),
+        };
+        let (fast_loss, fast) = loss_and_grads(&net, &b, 0.01).unwrap();
+        let (pred, _) = net.forward_unit(&b.audio, &b.ft, None, true).unwrap();
+        let loss = mpnet_loss(&pred, &b.target, 0.01).unwrap();
+        let reference = loss.backward().unwrap();
+        assert!((fast_loss - loss.to_scalar::<f32>().unwrap()).abs() < 1e-5);
+        let mut compared = 0;
+        for var in varmap.all_vars() {
+            let t = var.as_tensor();
+            // Batch-norm running statistics live in the varmap but take no gradient.
+            let Some(r) = reference.get(t) else {
+                assert!(fast.get(t).is_none());
+                continue;
+            };
+            let a = fast.get(t).expect("every trained parameter has a gradient");
+            let scale: f32 = r.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
+            let diff: f32 = (a - r)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap();
+            assert!(
+                // A bias before batch norm has a zero gradient up to rounding.
+                diff <= 1e-4 * scale + 1e-6,
+                "shape {:?}: diff {diff}, scale {scale}",
+                t.dims()
+            );
+            compared += 1;
+        }
+        // 4 per LSTM layer, 4 per head block (fc, bn), 2 for the output layer.
+        assert_eq!(compared, 2 * 4 + 2 * 4 + 2);
+    }
 }
