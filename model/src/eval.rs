@@ -61,7 +61,7 @@ fn run(
     let dev = Device::Cpu;
     let a = Tensor::from_vec(audio, (b, t, AUDIO_BINS), &dev)?;
     let f = Tensor::from_vec(ft, (b, t, FT_VALUES), &dev)?;
-    let (y, _) = model.net.forward_mm(&a, &f, None)?;
+    let y = crate::train::predict_mm(&model.net, &a, &f)?;
     Ok(y.flatten_all()?.to_vec1()?)
 }
 

@@ -15,6 +15,7 @@ use pour_features::stft::to_db;
 use pour_sim::rng::Rng;
 
 use crate::augment::{Dropout, NoiseBank, SnrMode};
+use crate::bptt::{LayerTrace, LayerWeights};
 use crate::data::Pour;
 use crate::net::{NetConfig, PourNet, mpnet_loss};
 
@@ -176,20 +177,15 @@ impl Sampler<'_> {
     }
 }
 
-/// The loss of one batch and its gradients: the LSTMs by hand
-/// ([`crate::bptt`], fast), the head and the loss by candle's autograd.
-pub fn loss_and_grads(
+/// The kind's input through the LSTM stack by hand ([`crate::bptt`]): each
+/// layer's weights and trace, and the top outputs `[B, T, H]`.
+fn lstm_stack(
     net: &PourNet,
-    b: &Batch,
-    alpha: f64,
-) -> candle_core::Result<(f32, GradStore)> {
-    let device = b.target.device();
-    let x = net.select_input(&b.audio, &b.ft)?;
+    audio: &Tensor,
+    ft: &Tensor,
+) -> candle_core::Result<(Vec<LayerWeights>, Vec<LayerTrace>, Tensor)> {
+    let x = net.select_input(audio, ft)?;
     let (batch, frames, _) = x.dims3()?;
-    let hidden = net.config.hidden;
-    let time_major = |t: &Tensor| -> candle_core::Result<Vec<f32>> {
-        t.transpose(0, 1)?.contiguous()?.flatten_all()?.to_vec1()
-    };
     let weights = net.layer_weights()?;
     let mut input = time_major(&x)?;
     let mut traces = Vec::with_capacity(weights.len());
@@ -198,11 +194,34 @@ pub fn loss_and_grads(
         input = trace.h.clone();
         traces.push(trace);
     }
-    let top = Var::from_tensor(
-        &Tensor::from_vec(input, (frames, batch, hidden), device)?
-            .transpose(0, 1)?
-            .contiguous()?,
-    )?;
+    let top = Tensor::from_vec(input, (frames, batch, net.config.hidden), x.device())?
+        .transpose(0, 1)?
+        .contiguous()?;
+    Ok((weights, traces, top))
+}
+
+/// `[B, T, C]` -> time-major `[T*B*C]`.
+fn time_major(t: &Tensor) -> candle_core::Result<Vec<f32>> {
+    t.transpose(0, 1)?.contiguous()?.flatten_all()?.to_vec1()
+}
+
+/// Inference from a zero state in mm `[B, T]`, as
+/// [`PourNet::forward_mm`] but with the fast LSTM.
+pub fn predict_mm(net: &PourNet, audio: &Tensor, ft: &Tensor) -> candle_core::Result<Tensor> {
+    let (_, _, top) = lstm_stack(net, audio, ft)?;
+    net.head_unit(&top, false)? * f64::from(H_AIR_SCALE_MM)
+}
+
+/// The loss of one batch and its gradients: the LSTMs by hand
+/// ([`crate::bptt`], fast), the head and the loss by candle's autograd.
+pub fn loss_and_grads(
+    net: &PourNet,
+    b: &Batch,
+    alpha: f64,
+) -> candle_core::Result<(f32, GradStore)> {
+    let device = b.target.device();
+    let (weights, traces, top) = lstm_stack(net, &b.audio, &b.ft)?;
+    let top = Var::from_tensor(&top)?;
     let pred = net.head_unit(top.as_tensor(), true)?;
     let loss = mpnet_loss(&pred, &b.target, alpha)?;
     let mut grads = loss.backward()?;
@@ -360,6 +379,17 @@ mod tests {
             ft: Tensor::randn(0f32, 1.0, (batch, frames, FT_VALUES), &dev).unwrap(),
             target: Tensor::rand(0f32, 1.0, (batch, frames), &dev).unwrap(),
         };
+        let fast_mm = predict_mm(&net, &b.audio, &b.ft).unwrap();
+        let (candle_mm, _) = net.forward_mm(&b.audio, &b.ft, None).unwrap();
+        let diff: f32 = (fast_mm - candle_mm)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar()
+            .unwrap();
+        assert!(diff < 1e-3, "inference differs by {diff} mm");
         let (fast_loss, fast) = loss_and_grads(&net, &b, 0.01).unwrap();
         let (pred, _) = net.forward_unit(&b.audio, &b.ft, None, true).unwrap();
         let loss = mpnet_loss(&pred, &b.target, 0.01).unwrap();
