@@ -29,6 +29,14 @@ impl SnrMode {
         ])
     }
 
+    /// The paper's whole augmentation range, -20..20 dB in 5 dB steps, and
+    /// clean: one model for every SNR of Fig. 7 (b) instead of one per SNR.
+    pub fn wide() -> Self {
+        let mut options: Vec<Option<f64>> = (-4..=4).map(|k| Some(5.0 * f64::from(k))).collect();
+        options.push(None);
+        SnrMode::Mixed(options)
+    }
+
     /// Always the same SNR.
     pub fn fixed(snr_db: f64) -> Self {
         SnrMode::Mixed(vec![Some(snr_db)])

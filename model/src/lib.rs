@@ -7,11 +7,14 @@
 //! - [`train`]: the training loop, normalisation, checkpoints.
 //! - [`eval`]: the paper's accuracy-within-threshold, windowed and stateful.
 //! - [`export`]: ONNX export to the model contract.
+//! - [`figures`]: the paper's Fig. 7 as markdown tables and [`plots`] (PNG).
 
 pub mod augment;
 pub mod bptt;
 pub mod data;
 pub mod eval;
 pub mod export;
+pub mod figures;
 pub mod net;
+pub mod plots;
 pub mod train;

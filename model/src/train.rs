@@ -15,7 +15,7 @@ use pour_features::stft::to_db;
 use pour_sim::rng::Rng;
 
 use crate::augment::{Dropout, NoiseBank, SnrMode};
-use crate::bptt::{LayerTrace, LayerWeights};
+use crate::bptt::{LayerGrads, LayerTrace, LayerWeights};
 use crate::data::Pour;
 use crate::net::{NetConfig, PourNet, mpnet_loss};
 
@@ -177,27 +177,107 @@ impl Sampler<'_> {
     }
 }
 
-/// The kind's input through the LSTM stack by hand ([`crate::bptt`]): each
-/// layer's weights and trace, and the top outputs `[B, T, H]`.
+/// Clips per batch are split into this many shards, each run through the
+/// LSTMs on its own thread (fixed, so a seed gives the same model anywhere).
+const SHARDS: usize = 2;
+
+/// One shard's pass through the LSTM stack: each layer's trace.
+struct Shard {
+    batch: usize,
+    traces: Vec<LayerTrace>,
+}
+
+impl Shard {
+    /// Runs `x` (`[b, T, in]`) through the layers by hand ([`crate::bptt`]).
+    fn forward(weights: &[LayerWeights], x: &Tensor) -> candle_core::Result<Shard> {
+        let batch = x.dim(0)?;
+        let mut input = time_major(x)?;
+        let mut traces = Vec::with_capacity(weights.len());
+        for w in weights {
+            let trace = w.forward(input, batch);
+            input = trace.h.clone();
+            traces.push(trace);
+        }
+        Ok(Shard { batch, traces })
+    }
+
+    /// The top layer's outputs as `[b, T, H]`.
+    fn top(&self, hidden: usize, device: &Device) -> candle_core::Result<Tensor> {
+        let h = self.traces.last().map_or(&[][..], |t| &t.h[..]);
+        let frames = h.len() / (self.batch * hidden).max(1);
+        Tensor::from_slice(h, (frames, self.batch, hidden), device)?
+            .transpose(0, 1)?
+            .contiguous()
+    }
+
+    /// Backpropagates `d_top` (`[b, T, H]`) to weight gradients per layer.
+    fn backward(
+        &self,
+        weights: &[LayerWeights],
+        d_top: &Tensor,
+    ) -> candle_core::Result<Vec<LayerGrads>> {
+        let mut dh = time_major(d_top)?;
+        let mut grads = Vec::with_capacity(weights.len());
+        for (layer, (w, trace)) in weights.iter().zip(&self.traces).enumerate().rev() {
+            let mut g = w.backward(trace, &dh, layer > 0);
+            if let Some(dx) = g.x.take() {
+                dh = dx;
+            }
+            grads.push(g);
+        }
+        grads.reverse();
+        Ok(grads)
+    }
+}
+
+/// `(start, len)` of each shard of a batch of `batch`.
+fn shard_ranges(batch: usize) -> Vec<(usize, usize)> {
+    let n = SHARDS.min(batch).max(1);
+    (0..n)
+        .map(|k| (k * batch / n, (k + 1) * batch / n - k * batch / n))
+        .collect()
+}
+
+/// Runs `f(shard, start, len)` for every shard, each on its own thread, in order.
+fn per_shard<T: Send>(
+    batch: usize,
+    f: impl Fn(usize, usize, usize) -> candle_core::Result<T> + Sync,
+) -> candle_core::Result<Vec<T>> {
+    let ranges = shard_ranges(batch);
+    let f = &f;
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = ranges
+            .iter()
+            .enumerate()
+            .map(|(k, &(start, len))| scope.spawn(move || f(k, start, len)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .map_err(|_| candle_core::Error::Msg("an LSTM shard thread panicked".into()))?
+            })
+            .collect()
+    })
+}
+
+/// The kind's input through the LSTM stack: the weights used, each shard's
+/// traces, and the top outputs `[B, T, H]`.
 fn lstm_stack(
     net: &PourNet,
     audio: &Tensor,
     ft: &Tensor,
-) -> candle_core::Result<(Vec<LayerWeights>, Vec<LayerTrace>, Tensor)> {
+) -> candle_core::Result<(Vec<LayerWeights>, Vec<Shard>, Tensor)> {
     let x = net.select_input(audio, ft)?;
-    let (batch, frames, _) = x.dims3()?;
     let weights = net.layer_weights()?;
-    let mut input = time_major(&x)?;
-    let mut traces = Vec::with_capacity(weights.len());
-    for w in &weights {
-        let trace = w.forward(input, batch);
-        input = trace.h.clone();
-        traces.push(trace);
-    }
-    let top = Tensor::from_vec(input, (frames, batch, net.config.hidden), x.device())?
-        .transpose(0, 1)?
-        .contiguous()?;
-    Ok((weights, traces, top))
+    let shards = per_shard(x.dim(0)?, |_, start, len| {
+        Shard::forward(&weights, &x.narrow(0, start, len)?)
+    })?;
+    let tops = shards
+        .iter()
+        .map(|s| s.top(net.config.hidden, x.device()))
+        .collect::<candle_core::Result<Vec<_>>>()?;
+    Ok((weights, shards, Tensor::cat(&tops, 0)?))
 }
 
 /// `[B, T, C]` -> time-major `[T*B*C]`.
@@ -213,14 +293,15 @@ pub fn predict_mm(net: &PourNet, audio: &Tensor, ft: &Tensor) -> candle_core::Re
 }
 
 /// The loss of one batch and its gradients: the LSTMs by hand
-/// ([`crate::bptt`], fast), the head and the loss by candle's autograd.
+/// ([`crate::bptt`], fast, shards in parallel), the head and the loss by
+/// candle's autograd.
 pub fn loss_and_grads(
     net: &PourNet,
     b: &Batch,
     alpha: f64,
 ) -> candle_core::Result<(f32, GradStore)> {
     let device = b.target.device();
-    let (weights, traces, top) = lstm_stack(net, &b.audio, &b.ft)?;
+    let (weights, shards, top) = lstm_stack(net, &b.audio, &b.ft)?;
     let top = Var::from_tensor(&top)?;
     let pred = net.head_unit(top.as_tensor(), true)?;
     let loss = mpnet_loss(&pred, &b.target, alpha)?;
@@ -228,24 +309,31 @@ pub fn loss_and_grads(
     let d_top = grads
         .remove(top.as_tensor())
         .ok_or_else(|| candle_core::Error::Msg("no gradient reached the LSTM output".into()))?;
-    let mut dh = time_major(&d_top)?;
-    for (layer, (lstm, (w, trace))) in net
-        .lstms
-        .iter()
-        .zip(weights.iter().zip(&traces))
-        .enumerate()
-        .rev()
-    {
-        let g = w.backward(trace, &dh, layer > 0);
+    let per = per_shard(d_top.dim(0)?, |k, start, len| {
+        shards[k].backward(&weights, &d_top.narrow(0, start, len)?)
+    })?;
+    for (layer, (lstm, w)) in net.lstms.iter().zip(&weights).enumerate() {
         let g4 = 4 * w.hidden;
-        grads.insert(&lstm.w_ih, Tensor::from_vec(g.w_ih, (g4, w.input), device)?);
-        grads.insert(&lstm.w_hh, Tensor::from_vec(g.w_hh, (g4, w.hidden), device)?);
-        let bias = Tensor::from_vec(g.bias, g4, device)?;
+        let sum = |pick: fn(&LayerGrads) -> &Vec<f32>| -> Vec<f32> {
+            let mut acc = pick(&per[0][layer]).clone();
+            for shard in &per[1..] {
+                for (a, v) in acc.iter_mut().zip(pick(&shard[layer])) {
+                    *a += v;
+                }
+            }
+            acc
+        };
+        grads.insert(
+            &lstm.w_ih,
+            Tensor::from_vec(sum(|g| &g.w_ih), (g4, w.input), device)?,
+        );
+        grads.insert(
+            &lstm.w_hh,
+            Tensor::from_vec(sum(|g| &g.w_hh), (g4, w.hidden), device)?,
+        );
+        let bias = Tensor::from_vec(sum(|g| &g.bias), g4, device)?;
         grads.insert(&lstm.b_ih, bias.clone());
         grads.insert(&lstm.b_hh, bias);
-        if let Some(dx) = g.x {
-            dh = dx;
-        }
     }
     Ok((loss.to_scalar::<f32>()?, grads))
 }

@@ -32,6 +32,25 @@ enum Command {
     Eval(EvalArgs),
     /// Export a trained model to ONNX (docs/model-contract.md) and check it.
     Export(ExportArgs),
+    /// Reproduce the paper's Fig. 7 (tables and PNG charts) from trained models.
+    Figures(FiguresArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct FiguresArgs {
+    /// Directory with mpnet, apnet, ftnet, mpnet-star, apnet-star, mpnet-wide
+    /// and apnet-wide `.safetensors` (+ `.json`).
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// Held-out pours into containers 1-3 (`pour-sim generate --recipe heldout`).
+    #[arg(long)]
+    heldout: PathBuf,
+    /// Pours into containers 4-9 (`pour-sim generate --recipe heldout-containers`).
+    #[arg(long)]
+    containers: Option<PathBuf>,
+    /// Where fig7.md, fig7a.png and fig7b.png go.
+    #[arg(long, default_value = "docs/results")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -52,9 +71,10 @@ struct TrainArgs {
     /// mpnet, apnet or ftnet.
     #[arg(long, default_value = "mpnet")]
     kind: String,
-    /// Train without noise augmentation (MP-Net*, AP-Net*).
-    #[arg(long)]
-    clean: bool,
+    /// Noise augmentation: `paper` (0-20 dB and clean, as MP-Net), `wide`
+    /// (-20..20 dB and clean, for Fig. 7 b) or `clean` (none: MP-Net*, AP-Net*).
+    #[arg(long, default_value = "paper")]
+    noise: String,
     /// Probability that a clip loses its audio or its F/T.
     #[arg(long, default_value_t = 0.0)]
     modality_dropout: f64,
@@ -136,9 +156,17 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     cfg.learning_rate = a.lr;
     cfg.seed = a.seed;
     cfg.modality_dropout = a.modality_dropout;
-    if a.clean {
-        cfg.snr = SnrMode::Clean;
-    }
+    let noise_label = match a.noise.as_str() {
+        "paper" => "noise 0-20 dB mixed",
+        "wide" => "noise -20..20 dB mixed",
+        "clean" => "clean",
+        other => anyhow::bail!("unknown --noise {other:?}; use paper, wide or clean"),
+    };
+    cfg.snr = match a.noise.as_str() {
+        "wide" => SnrMode::wide(),
+        "clean" => SnrMode::Clean,
+        _ => SnrMode::paper_mixed(),
+    };
     let norm = train::measure_normalization(&pours);
     let recipe = format!(
         "{} pours from {}, seed {}, {} steps of {}, {}",
@@ -147,11 +175,7 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         a.seed,
         a.steps,
         a.batch,
-        if a.clean {
-            "clean"
-        } else {
-            "noise 0-20 dB mixed"
-        }
+        noise_label
     );
     let bar = ProgressBar::new(a.steps as u64);
     bar.set_style(
@@ -226,10 +250,30 @@ fn export_cmd(a: ExportArgs) -> Result<()> {
     Ok(())
 }
 
+fn figures_cmd(a: FiguresArgs) -> Result<()> {
+    let heldout = load_all(&a.heldout)?;
+    let containers = match &a.containers {
+        Some(dir) => load_all(dir)?,
+        None => Vec::new(),
+    };
+    let started = Instant::now();
+    let results = pour_model::figures::evaluate(&a.models, &heldout, &containers, &mut |what| {
+        eprintln!("[{:>4.0} s] {what}", started.elapsed().as_secs_f64())
+    })?;
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    pour_model::figures::write(&results, &a.out, &command)?;
+    for (text, ok) in pour_model::figures::checks(&results) {
+        println!("{} {text}", if ok { "PASS" } else { "FAIL" });
+    }
+    println!("wrote {}/fig7.md, fig7a.png, fig7b.png", a.out.display());
+    Ok(())
+}
+
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Train(a) => train_cmd(a),
         Command::Eval(a) => eval_cmd(a),
         Command::Export(a) => export_cmd(a),
+        Command::Figures(a) => figures_cmd(a),
     }
 }
