@@ -107,7 +107,9 @@ mod tests {
         let path = dir.path().join("c.png");
         let s = Series {
             label: "MP-Net".into(),
-            points: (1..=10).map(|e| (f64::from(e), 9.0 * f64::from(e))).collect(),
+            points: (1..=10)
+                .map(|e| (f64::from(e), 9.0 * f64::from(e)))
+                .collect(),
             emphasised: true,
         };
         let chart = Chart {

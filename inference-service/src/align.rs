@@ -1,0 +1,475 @@
+//! Stream alignment: one cell's audio hops and F/T samples become model
+//! frames, by acquisition time.
+//!
+//! Audio is placed by its sample index (the edge agent counts samples at
+//! 16 kHz), F/T by its own sample index at its own rate; each stream's first
+//! message fixes the time of its index 0. Chunks arriving out of order within
+//! the reorder window are put back in order; a hole still open after the
+//! window is filled (silence, or the last F/T sample) and counted as a gap,
+//! which marks the cell degraded. Frame `k` is complete when its audio window
+//! has arrived and the 8 F/T samples acquired during its newest hop have too
+//! (or F/T is late by more than the window: then the last sample is held).
+//!
+//! No clock here: `now_ns` is an argument.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use pour_features::contract::{
+    AUDIO_BINS, FT_CHANNELS, FT_PER_FRAME, FT_RATE_HZ, FT_VALUES, HOP, N_FFT, Normalization,
+    SAMPLE_RATE_HZ,
+};
+use pour_features::frames::{AudioFeaturizer, ft_block};
+use pour_proto::v1::{AudioFrame, WrenchBatch};
+
+const NS_PER_S: i64 = 1_000_000_000;
+
+/// Limits of what the aligner accepts and waits for.
+#[derive(Debug, Clone, Copy)]
+pub struct AlignConfig {
+    /// How long a hole may stay open waiting for a late chunk.
+    pub reorder_window_ns: i64,
+    /// Largest hole filled in; beyond it the stream restarts.
+    pub max_gap_ns: i64,
+    /// Largest audio chunk accepted, in samples.
+    pub max_audio_samples: usize,
+    /// Largest F/T batch accepted, in samples.
+    pub max_ft_samples: usize,
+    /// Acquisition times further than this from `now` are refused.
+    pub max_clock_offset_ns: i64,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            reorder_window_ns: 48_000_000,
+            max_gap_ns: NS_PER_S,
+            max_audio_samples: 16_384,
+            max_ft_samples: 512,
+            max_clock_offset_ns: 10 * NS_PER_S,
+        }
+    }
+}
+
+/// Why a message was dropped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Reject {
+    #[error("audio at {0} Hz; the service takes {SAMPLE_RATE_HZ} Hz (resample at the edge)")]
+    AudioRate(u32),
+    #[error("F/T at {0} Hz; the service takes {FT_RATE_HZ} Hz")]
+    FtRate(f32),
+    #[error("{samples} samples in one message (at most {max})")]
+    Oversized { samples: usize, max: usize },
+    #[error("audio payload of {0} bytes is not whole s16le samples")]
+    OddPcm(usize),
+    #[error("empty message")]
+    Empty,
+    #[error("acquisition time {offset_ms} ms away from now")]
+    FarFromNow { offset_ms: i64 },
+    #[error("non-finite F/T sample")]
+    NonFinite,
+    #[error("already received or too late (sample {index})")]
+    Late { index: u64 },
+}
+
+/// One model frame: normalised audio bins, normalised F/T block, and the
+/// acquisition time of its newest sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub index: u64,
+    pub t_ns: i64,
+    pub audio: Vec<f32>,
+    pub ft: [f32; FT_VALUES],
+    /// F/T was missing and the last sample was held.
+    pub ft_held: bool,
+}
+
+/// A stream's time base and reorder buffer; `T` is one sample.
+#[derive(Debug, Clone)]
+struct Stream<T> {
+    rate_hz: f64,
+    /// (index, time of that index) of the first message.
+    base: Option<(u64, i64)>,
+    /// Next index to release (meaningful once `started`).
+    next: u64,
+    /// The first release happened: until then the stream waits one window,
+    /// so a first message that overtook an earlier one does not orphan it.
+    started: bool,
+    /// Chunks by first index, with their acquisition time.
+    pending: BTreeMap<u64, (i64, Vec<T>)>,
+}
+
+impl<T: Clone> Stream<T> {
+    fn new(rate_hz: f64) -> Self {
+        Self {
+            rate_hz,
+            base: None,
+            next: 0,
+            started: false,
+            pending: BTreeMap::new(),
+        }
+    }
+
+    fn time_of(&self, index: u64) -> Option<i64> {
+        let (i0, t0) = self.base?;
+        let d = index as f64 - i0 as f64;
+        Some(t0 + (d * NS_PER_S as f64 / self.rate_hz).round() as i64)
+    }
+
+    fn samples_in(&self, ns: i64) -> u64 {
+        (ns as f64 * self.rate_hz / NS_PER_S as f64).ceil().max(0.0) as u64
+    }
+
+    /// Queues a chunk; `Err` if it lies entirely before what was released.
+    fn insert(&mut self, index: u64, t_ns: i64, samples: Vec<T>) -> Result<(), Reject> {
+        if self.base.is_none() {
+            self.base = Some((index, t_ns));
+        }
+        let late = self.started && index + samples.len() as u64 <= self.next;
+        if late || self.pending.contains_key(&index) {
+            return Err(Reject::Late { index });
+        }
+        self.pending.insert(index, (t_ns, samples));
+        Ok(())
+    }
+
+    /// Releases in-order samples; a hole older than `window_ns` (data
+    /// acquired that long after it has arrived) is filled with `fill`.
+    fn release(&mut self, window_ns: i64, max_gap_ns: i64, fill: &T, out: &mut Vec<T>) -> Gap {
+        let mut gap = Gap::None;
+        if !self.started {
+            let (Some((&first, _)), Some((&last, (_, chunk)))) = (
+                self.pending.first_key_value(),
+                self.pending.last_key_value(),
+            ) else {
+                return gap;
+            };
+            if last + chunk.len() as u64 - first < self.samples_in(window_ns) {
+                return gap;
+            }
+            self.started = true;
+            self.next = first;
+        }
+        while let Some((&index, _)) = self.pending.first_key_value() {
+            let Some((t_ns, chunk)) = self.pending.pop_first().map(|(_, c)| c) else {
+                break;
+            };
+            if index > self.next {
+                // How far past the hole the newest chunk began: the hole's age.
+                let newest = self.pending.last_key_value().map_or(index, |(i, _)| *i);
+                if newest - self.next <= self.samples_in(window_ns) {
+                    self.pending.insert(index, (t_ns, chunk));
+                    break;
+                }
+                let hole = index - self.next;
+                if hole > self.samples_in(max_gap_ns) {
+                    gap = Gap::Restart;
+                    self.base = Some((index, t_ns));
+                    out.clear();
+                    self.next = index;
+                } else {
+                    gap = Gap::Filled(hole);
+                    out.extend(std::iter::repeat_n(fill.clone(), hole as usize));
+                    self.next = index;
+                }
+            }
+            let skip = (self.next - index) as usize;
+            if skip < chunk.len() {
+                out.extend_from_slice(&chunk[skip..]);
+                self.next = index + chunk.len() as u64;
+            }
+        }
+        gap
+    }
+}
+
+/// What releasing found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Gap {
+    None,
+    Filled(u64),
+    Restart,
+}
+
+/// Counters of one cell's streams.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AlignStats {
+    pub frames: u64,
+    pub audio_gaps: u64,
+    pub ft_gaps: u64,
+    pub restarts: u64,
+    pub held_ft_frames: u64,
+    pub non_finite_audio: u64,
+}
+
+/// Aligns one cell's audio and F/T into model frames.
+#[derive(Debug)]
+pub struct Aligner {
+    cfg: AlignConfig,
+    norm: Normalization,
+    audio: Stream<f32>,
+    ft: Stream<[f32; FT_CHANNELS]>,
+    featurizer: AudioFeaturizer,
+    /// Index of the first audio sample the featurizer saw, and frames made since.
+    audio_origin: Option<u64>,
+    since_origin: u64,
+    /// Audio frames waiting for their F/T: (frame index, end sample, bins).
+    waiting: VecDeque<(u64, u64, Vec<f32>)>,
+    /// Released F/T samples from index `ft_first` on.
+    ft_samples: VecDeque<[f32; FT_CHANNELS]>,
+    ft_first: u64,
+    last_ft: [f32; FT_CHANNELS],
+    frames_made: u64,
+    scratch_audio: Vec<f32>,
+    scratch_ft: Vec<[f32; FT_CHANNELS]>,
+    stats: AlignStats,
+}
+
+impl Aligner {
+    pub fn new(norm: Normalization, cfg: AlignConfig) -> Self {
+        Self {
+            cfg,
+            norm,
+            audio: Stream::new(f64::from(SAMPLE_RATE_HZ)),
+            ft: Stream::new(f64::from(FT_RATE_HZ)),
+            featurizer: AudioFeaturizer::new(norm),
+            audio_origin: None,
+            since_origin: 0,
+            waiting: VecDeque::new(),
+            ft_samples: VecDeque::new(),
+            ft_first: 0,
+            last_ft: norm.ft_mean,
+            frames_made: 0,
+            scratch_audio: Vec::new(),
+            scratch_ft: Vec::new(),
+            stats: AlignStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> AlignStats {
+        AlignStats {
+            non_finite_audio: self.featurizer.non_finite_samples(),
+            ..self.stats
+        }
+    }
+
+    fn check_time(&self, t_ns: i64, now_ns: i64) -> Result<(), Reject> {
+        let offset = t_ns.saturating_sub(now_ns);
+        if offset.abs() > self.cfg.max_clock_offset_ns {
+            return Err(Reject::FarFromNow {
+                offset_ms: offset / 1_000_000,
+            });
+        }
+        Ok(())
+    }
+
+    /// Takes one audio message; frames that became complete go to `out`.
+    pub fn push_audio(
+        &mut self,
+        msg: &AudioFrame,
+        now_ns: i64,
+        out: &mut Vec<Frame>,
+    ) -> Result<(), Reject> {
+        if msg.sample_rate_hz != SAMPLE_RATE_HZ {
+            return Err(Reject::AudioRate(msg.sample_rate_hz));
+        }
+        if msg.pcm_s16le.len() % 2 != 0 {
+            return Err(Reject::OddPcm(msg.pcm_s16le.len()));
+        }
+        let n = msg.pcm_s16le.len() / 2;
+        if n == 0 {
+            return Err(Reject::Empty);
+        }
+        if n > self.cfg.max_audio_samples {
+            return Err(Reject::Oversized {
+                samples: n,
+                max: self.cfg.max_audio_samples,
+            });
+        }
+        self.check_time(msg.first_sample_time_ns, now_ns)?;
+        let samples = pour_proto::pcm::decode_s16le(&msg.pcm_s16le)
+            .map_err(|_| Reject::OddPcm(msg.pcm_s16le.len()))?;
+        self.audio
+            .insert(msg.first_sample_index, msg.first_sample_time_ns, samples)?;
+        self.drain_audio();
+        self.emit(out);
+        Ok(())
+    }
+
+    /// Takes one F/T message; frames that became complete go to `out`.
+    pub fn push_ft(
+        &mut self,
+        msg: &WrenchBatch,
+        now_ns: i64,
+        out: &mut Vec<Frame>,
+    ) -> Result<(), Reject> {
+        if (msg.sample_rate_hz - FT_RATE_HZ as f32).abs() > 0.5 {
+            return Err(Reject::FtRate(msg.sample_rate_hz));
+        }
+        if msg.samples.is_empty() {
+            return Err(Reject::Empty);
+        }
+        if msg.samples.len() > self.cfg.max_ft_samples {
+            return Err(Reject::Oversized {
+                samples: msg.samples.len(),
+                max: self.cfg.max_ft_samples,
+            });
+        }
+        self.check_time(msg.first_sample_time_ns, now_ns)?;
+        let samples: Vec<[f32; FT_CHANNELS]> = msg
+            .samples
+            .iter()
+            .map(|w| {
+                [
+                    w.force_x_n,
+                    w.force_y_n,
+                    w.force_z_n,
+                    w.torque_x_nm,
+                    w.torque_y_nm,
+                    w.torque_z_nm,
+                ]
+            })
+            .collect();
+        if samples.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(Reject::NonFinite);
+        }
+        self.ft
+            .insert(msg.first_sample_index, msg.first_sample_time_ns, samples)?;
+        self.drain_ft();
+        self.emit(out);
+        Ok(())
+    }
+
+    /// Lets frames whose F/T is overdue go out with the last sample held
+    /// (call on a timer: F/T may have stopped altogether).
+    pub fn poll(&mut self, now_ns: i64, out: &mut Vec<Frame>) {
+        self.emit_until(Some(now_ns), out);
+    }
+
+    fn drain_audio(&mut self) {
+        let mut released = std::mem::take(&mut self.scratch_audio);
+        released.clear();
+        let gap = self.audio.release(
+            self.cfg.reorder_window_ns,
+            self.cfg.max_gap_ns,
+            &0.0,
+            &mut released,
+        );
+        match gap {
+            Gap::None => {}
+            Gap::Filled(_) => self.stats.audio_gaps += 1,
+            Gap::Restart => {
+                self.stats.restarts += 1;
+                self.featurizer = AudioFeaturizer::new(self.norm);
+                self.audio_origin = None;
+                self.since_origin = 0;
+                self.waiting.clear();
+            }
+        }
+        if !released.is_empty() {
+            let start = self.audio.next - released.len() as u64;
+            let origin = *self.audio_origin.get_or_insert(start);
+            let waiting = &mut self.waiting;
+            let made = &mut self.frames_made;
+            let since = &mut self.since_origin;
+            self.featurizer.push(&released, |bins| {
+                let k = *made;
+                *made += 1;
+                let end = origin + *since * HOP as u64 + N_FFT as u64;
+                *since += 1;
+                waiting.push_back((k, end, bins.to_vec()));
+            });
+        }
+        self.scratch_audio = released;
+    }
+
+    fn drain_ft(&mut self) {
+        let mut released = std::mem::take(&mut self.scratch_ft);
+        released.clear();
+        let fill = self.last_ft;
+        match self.ft.release(
+            self.cfg.reorder_window_ns,
+            self.cfg.max_gap_ns,
+            &fill,
+            &mut released,
+        ) {
+            Gap::None => {}
+            Gap::Filled(_) => self.stats.ft_gaps += 1,
+            Gap::Restart => {
+                self.stats.restarts += 1;
+                self.ft_samples.clear();
+            }
+        }
+        if self.ft_samples.is_empty() {
+            self.ft_first = self.ft.next - released.len() as u64;
+        }
+        if let Some(last) = released.last() {
+            self.last_ft = *last;
+        }
+        self.ft_samples.extend(released.drain(..));
+        self.scratch_ft = released;
+    }
+
+    fn emit(&mut self, out: &mut Vec<Frame>) {
+        self.emit_until(None, out);
+    }
+
+    /// Emits waiting frames in order while their F/T is there; with `now`,
+    /// also frames whose F/T is overdue by more than the reorder window.
+    fn emit_until(&mut self, now_ns: Option<i64>, out: &mut Vec<Frame>) {
+        while let Some((k, end, _)) = self.waiting.front() {
+            let (k, end) = (*k, *end);
+            let Some(t_end) = self.audio.time_of(end) else {
+                break;
+            };
+            let hop_start = t_end - (HOP as i64 * NS_PER_S) / i64::from(SAMPLE_RATE_HZ);
+            let block = self.ft_block_for(hop_start);
+            let overdue = now_ns.is_some_and(|now| now - t_end > self.cfg.reorder_window_ns);
+            let ft_newer = self
+                .ft
+                .time_of(self.ft.next)
+                .is_some_and(|t| t > t_end + self.cfg.reorder_window_ns);
+            let (ft, held) = match block {
+                Some(b) => (b, false),
+                None if overdue || ft_newer => {
+                    (ft_block(&[self.last_ft; FT_PER_FRAME], &self.norm), true)
+                }
+                None => break,
+            };
+            let Some((_, _, audio)) = self.waiting.pop_front() else {
+                break;
+            };
+            debug_assert_eq!(audio.len(), AUDIO_BINS);
+            if held {
+                self.stats.held_ft_frames += 1;
+            }
+            self.stats.frames += 1;
+            out.push(Frame {
+                index: k,
+                t_ns: t_end,
+                audio,
+                ft,
+                ft_held: held,
+            });
+        }
+    }
+
+    /// The 8 F/T samples acquired from `hop_start` on, if all released;
+    /// drops older samples.
+    fn ft_block_for(&mut self, hop_start: i64) -> Option<[f32; FT_VALUES]> {
+        let (i0, t0) = self.ft.base?;
+        let rel = (hop_start - t0) as f64 * f64::from(FT_RATE_HZ) / NS_PER_S as f64;
+        let first = (i0 as f64 + rel.ceil()).max(0.0) as u64;
+        while self.ft_first < first && !self.ft_samples.is_empty() {
+            self.ft_samples.pop_front();
+            self.ft_first += 1;
+        }
+        if self.ft_first > first || self.ft_samples.len() < FT_PER_FRAME {
+            return None;
+        }
+        let mut block = [[0.0; FT_CHANNELS]; FT_PER_FRAME];
+        for (slot, s) in block.iter_mut().zip(&self.ft_samples) {
+            *slot = *s;
+        }
+        Some(ft_block(&block, &self.norm))
+    }
+}
