@@ -272,7 +272,7 @@ impl Aligner {
         if msg.sample_rate_hz != SAMPLE_RATE_HZ {
             return Err(Reject::AudioRate(msg.sample_rate_hz));
         }
-        if msg.pcm_s16le.len() % 2 != 0 {
+        if !msg.pcm_s16le.len().is_multiple_of(2) {
             return Err(Reject::OddPcm(msg.pcm_s16le.len()));
         }
         let n = msg.pcm_s16le.len() / 2;
