@@ -11,10 +11,13 @@ use crate::augment::NoiseBank;
 use crate::data::Pour;
 use crate::train::Trained;
 
-/// Absolute errors (mm) of every evaluated frame.
+/// Absolute errors (mm) of every evaluated frame, with the true air column
+/// and the frame's position in its run (frames since the zero state).
 #[derive(Debug, Clone, Default)]
 pub struct Errors {
     pub abs_mm: Vec<f32>,
+    pub true_mm: Vec<f32>,
+    pub position: Vec<u32>,
 }
 
 impl Errors {
@@ -32,6 +35,27 @@ impl Errors {
 
     pub fn extend(&mut self, other: Errors) {
         self.abs_mm.extend(other.abs_mm);
+        self.true_mm.extend(other.true_mm);
+        self.position.extend(other.position);
+    }
+
+    fn push(&mut self, predicted: f32, truth: f32, position: usize) {
+        self.abs_mm.push((predicted - truth).abs());
+        self.true_mm.push(truth);
+        self.position.push(position as u32);
+    }
+
+    /// The frames for which `keep(true_mm, position)` holds.
+    pub fn filter(&self, keep: impl Fn(f32, u32) -> bool) -> Errors {
+        let mut out = Errors::default();
+        for i in 0..self.abs_mm.len() {
+            if keep(self.true_mm[i], self.position[i]) {
+                out.abs_mm.push(self.abs_mm[i]);
+                out.true_mm.push(self.true_mm[i]);
+                out.position.push(self.position[i]);
+            }
+        }
+        out
     }
 }
 
@@ -82,9 +106,9 @@ pub fn stateful(
         feats.audio.truncate(n * AUDIO_BINS);
         feats.ft.truncate(n * FT_VALUES);
         let y = run(model, feats.audio, feats.ft, 1, n)?;
-        errors
-            .abs_mm
-            .extend((s..e.min(n)).map(|k| (y[k] - pour.h_air_mm[k]).abs()));
+        for k in s..e.min(n) {
+            errors.push(y[k], pour.h_air_mm[k], k);
+        }
     }
     Ok(errors)
 }
@@ -123,9 +147,9 @@ pub fn windows(
         }
         let y = run(model, batch_a, batch_f, starts.len(), frames)?;
         for (w, &st) in starts.iter().enumerate() {
-            errors
-                .abs_mm
-                .extend((0..frames).map(|k| (y[w * frames + k] - pour.h_air_mm[st + k]).abs()));
+            for k in 0..frames {
+                errors.push(y[w * frames + k], pour.h_air_mm[st + k], k);
+            }
         }
     }
     Ok(errors)

@@ -230,6 +230,32 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         w.mean(),
         s.mean()
     );
+    println!(
+        "\nwithin 5 mm by true air column:\n| H_a mm | frames | windows | whole pours |\n|---|---|---|---|"
+    );
+    for lo in (0..150).step_by(30) {
+        let band = |e: &eval::Errors| e.filter(|h, _| h >= lo as f32 && h < (lo + 30) as f32);
+        let (bw, bs) = (band(&w), band(&s));
+        println!(
+            "| {lo}-{} | {} | {:.1} % | {:.1} % |",
+            lo + 30,
+            bw.abs_mm.len(),
+            100.0 * bw.within(5.0),
+            100.0 * bs.within(5.0)
+        );
+    }
+    println!(
+        "\nwithin 5 mm by time since the zero state (4 s windows):\n| s | windows |\n|---|---|"
+    );
+    for (lo, hi) in [(0, 16), (16, 31), (31, 63), (63, 125), (125, 251)] {
+        let part = w.filter(|_, p| p >= lo && p < hi);
+        println!(
+            "| {:.2}-{:.2} | {:.1} % |",
+            f64::from(lo) * 0.016,
+            f64::from(hi) * 0.016,
+            100.0 * part.within(5.0)
+        );
+    }
     Ok(())
 }
 

@@ -1,0 +1,426 @@
+//! The pour controller: a pure state machine per cell.
+//!
+//! ```text
+//! Idle --target--> Armed --start--> Pouring --stop rule / stop--> Stopping
+//!   Stopping --flow ended--> Settling --stable--> Done --target--> Armed ...
+//!   any active state --abort--> Aborted;  Pouring --sensor stall--> Fault
+//! ```
+//! The stop rule fires when the smoothed air column, advanced by the measured
+//! stopping latency times dH/dt, reaches the target, and only on estimates
+//! that pass the outlier check (the paper's: no more than 8 mm away from the
+//! estimate ~160 ms earlier; here it must also hold on 3 consecutive hops).
+//! While pouring the robot gets a heartbeat at least every 50 ms (its agent
+//! stops on its own without one), and a stalled audio or F/T stream stops the
+//! pour within one tick. Time is always an argument.
+
+use pour_proto::v1::{CommandKind, PourState, PourStatus, Target, target};
+
+use crate::shape::ContainerShape;
+
+const MS: i64 = 1_000_000;
+
+/// Tunables of the controller.
+#[derive(Debug, Clone, Copy)]
+pub struct ControllerConfig {
+    /// A sensor silent this long while pouring is a stall.
+    pub stall_ns: i64,
+    /// Heartbeat period while the robot may be pouring.
+    pub heartbeat_ns: i64,
+    /// Stopping latency assumed before one was measured.
+    pub default_stop_latency_ns: i64,
+    /// Largest jump against the estimate `outlier_lag_ns` earlier.
+    pub outlier_mm: f32,
+    pub outlier_lag_ns: i64,
+    /// Consecutive estimates that must agree before stopping.
+    pub confirm: u32,
+    /// The flow counts as ended when |dH/dt| stays below this...
+    pub settled_rate_mm_s: f32,
+    /// ...for this long.
+    pub settled_for_ns: i64,
+    /// Settling lasts this long before Done.
+    pub settle_ns: i64,
+    /// Stopping gives up waiting for the flow to end after this long.
+    pub stopping_timeout_ns: i64,
+    /// Air-column targets when the container is unknown: at most this.
+    pub max_unknown_target_mm: f32,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            stall_ns: 150 * MS,
+            heartbeat_ns: 40 * MS,
+            default_stop_latency_ns: 400 * MS,
+            outlier_mm: 8.0,
+            outlier_lag_ns: 160 * MS,
+            confirm: 3,
+            settled_rate_mm_s: 1.5,
+            settled_for_ns: 400 * MS,
+            settle_ns: 1000 * MS,
+            stopping_timeout_ns: 4000 * MS,
+            max_unknown_target_mm: 300.0,
+        }
+    }
+}
+
+/// Why a target was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TargetError {
+    #[error("no target value given")]
+    Missing,
+    #[error("target {0} is not a finite positive number")]
+    NotFinite(f32),
+    #[error("air column {value} mm is outside the container (0..{max} mm)")]
+    OutsideContainer { value: f32, max: f32 },
+    #[error("volume {value} ml is outside the container (0..{max} ml)")]
+    OutsideVolume { value: f32, max: f32 },
+    #[error("a target in ml needs the container's shape, and this cell's is unknown")]
+    UnknownContainer,
+    #[error("cannot change the target while {0:?}")]
+    Busy(PourState),
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandError {
+    #[error("start needs an armed cell (set a target first); the cell is {0:?}")]
+    NotArmed(PourState),
+    #[error("nothing to stop: the cell is {0:?}")]
+    NotPouring(PourState),
+    #[error("{0:?} is not a command for the controller")]
+    Unsupported(CommandKind),
+}
+
+/// One published height estimate, as the controller sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    pub t_ns: i64,
+    pub h_air_mm: f32,
+    pub h_air_smoothed_mm: f32,
+    pub dh_dt_mm_s: f32,
+}
+
+/// What the controller asks of the world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    /// Send this command to the robot agent.
+    Robot(CommandKind),
+    /// The status changed: publish it.
+    Status,
+    /// A pour ended (Done, Aborted or Fault): log it.
+    PourEnded,
+}
+
+/// The controller of one cell.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    cfg: ControllerConfig,
+    shape: Option<ContainerShape>,
+    status: PourStatus,
+    last_heartbeat_ns: i64,
+    last_audio_ns: Option<i64>,
+    last_ft_ns: Option<i64>,
+    /// Recent (t, smoothed estimate), for the outlier check.
+    history: std::collections::VecDeque<(i64, f32)>,
+    agreeing: u32,
+    quiet_since: Option<i64>,
+    last_observation: Option<Observation>,
+    /// Measured stopping latencies (stop sent to flow ended), newest last.
+    latencies_ns: Vec<i64>,
+    next_pour_id: u64,
+}
+
+impl Controller {
+    pub fn new(cfg: ControllerConfig, shape: Option<ContainerShape>) -> Self {
+        let status = PourStatus {
+            state: PourState::Idle as i32,
+            container_id: shape.as_ref().map(|s| s.id.clone()).unwrap_or_default(),
+            stop_latency_ms: (cfg.default_stop_latency_ns / MS) as f32,
+            ..PourStatus::default()
+        };
+        Self {
+            cfg,
+            shape,
+            status,
+            last_heartbeat_ns: i64::MIN,
+            last_audio_ns: None,
+            last_ft_ns: None,
+            history: Default::default(),
+            agreeing: 0,
+            quiet_since: None,
+            last_observation: None,
+            latencies_ns: Vec::new(),
+            next_pour_id: 1,
+        }
+    }
+
+    pub fn state(&self) -> PourState {
+        PourState::try_from(self.status.state).unwrap_or(PourState::Unspecified)
+    }
+
+    pub fn status(&self) -> &PourStatus {
+        &self.status
+    }
+
+    pub fn shape(&self) -> Option<&ContainerShape> {
+        self.shape.as_ref()
+    }
+
+    /// The container became known (or changed) between pours.
+    pub fn set_shape(&mut self, shape: Option<ContainerShape>) {
+        self.status.container_id = shape.as_ref().map(|s| s.id.clone()).unwrap_or_default();
+        self.shape = shape;
+    }
+
+    /// The stopping latency used by the stop rule: the mean of the last
+    /// measured ones, or the default.
+    pub fn stop_latency_ns(&self) -> i64 {
+        let recent = &self.latencies_ns[self.latencies_ns.len().saturating_sub(5)..];
+        if recent.is_empty() {
+            self.cfg.default_stop_latency_ns
+        } else {
+            recent.iter().sum::<i64>() / recent.len() as i64
+        }
+    }
+
+    fn set_state(&mut self, state: PourState, now_ns: i64, actions: &mut Vec<Action>) {
+        self.status.state = state as i32;
+        self.status.time_ns = now_ns;
+        actions.push(Action::Status);
+        if matches!(
+            state,
+            PourState::Done | PourState::Aborted | PourState::Fault
+        ) {
+            actions.push(Action::PourEnded);
+        }
+    }
+
+    /// Validates a target and converts it to mm of air column.
+    pub fn validate(&self, target: &Target) -> Result<f32, TargetError> {
+        match target.value {
+            None => Err(TargetError::Missing),
+            Some(target::Value::HAirMm(mm)) => {
+                if !mm.is_finite() || mm <= 0.0 {
+                    return Err(TargetError::NotFinite(mm));
+                }
+                let max = self
+                    .shape
+                    .as_ref()
+                    .map_or(self.cfg.max_unknown_target_mm, |s| s.height_mm as f32);
+                if mm >= max {
+                    return Err(TargetError::OutsideContainer { value: mm, max });
+                }
+                Ok(mm)
+            }
+            Some(target::Value::VolumeMl(ml)) => {
+                if !ml.is_finite() || ml <= 0.0 {
+                    return Err(TargetError::NotFinite(ml));
+                }
+                let shape = self.shape.as_ref().ok_or(TargetError::UnknownContainer)?;
+                let max = shape.volume_ml() as f32;
+                if ml >= max {
+                    return Err(TargetError::OutsideVolume { value: ml, max });
+                }
+                Ok(shape.air_column_at_volume(f64::from(ml)) as f32)
+            }
+        }
+    }
+
+    /// Sets the target (Idle, Armed, Done, Aborted or Fault -> Armed).
+    pub fn set_target(
+        &mut self,
+        target: Target,
+        now_ns: i64,
+        actions: &mut Vec<Action>,
+    ) -> Result<f32, TargetError> {
+        let state = self.state();
+        if matches!(
+            state,
+            PourState::Pouring | PourState::Stopping | PourState::Settling
+        ) {
+            return Err(TargetError::Busy(state));
+        }
+        let mm = self.validate(&target)?;
+        self.status.target = Some(target);
+        self.status.target_h_air_mm = mm;
+        self.status.fault_reason.clear();
+        self.set_state(PourState::Armed, now_ns, actions);
+        Ok(mm)
+    }
+
+    /// Start, stop or abort from an operator.
+    pub fn command(
+        &mut self,
+        kind: CommandKind,
+        now_ns: i64,
+        actions: &mut Vec<Action>,
+    ) -> Result<(), CommandError> {
+        let state = self.state();
+        match kind {
+            CommandKind::Start => {
+                if state != PourState::Armed {
+                    return Err(CommandError::NotArmed(state));
+                }
+                self.status.pour_id = self.next_pour_id;
+                self.next_pour_id += 1;
+                self.status.pour_started_ns = now_ns;
+                self.status.stop_sent_ns = 0;
+                self.status.settled_ns = 0;
+                self.status.final_h_air_mm = 0.0;
+                self.history.clear();
+                self.agreeing = 0;
+                self.quiet_since = None;
+                // A stall is measured from the start, not from old data.
+                self.last_audio_ns = self.last_audio_ns.map(|t| t.max(now_ns));
+                self.last_ft_ns = self.last_ft_ns.map(|t| t.max(now_ns));
+                actions.push(Action::Robot(CommandKind::Start));
+                self.last_heartbeat_ns = now_ns;
+                self.set_state(PourState::Pouring, now_ns, actions);
+                Ok(())
+            }
+            CommandKind::Stop => {
+                if state != PourState::Pouring {
+                    return Err(CommandError::NotPouring(state));
+                }
+                self.send_stop(now_ns, actions);
+                Ok(())
+            }
+            CommandKind::Abort => {
+                if matches!(
+                    state,
+                    PourState::Pouring | PourState::Stopping | PourState::Settling
+                ) {
+                    actions.push(Action::Robot(CommandKind::Abort));
+                }
+                if matches!(
+                    state,
+                    PourState::Idle | PourState::Done | PourState::Aborted
+                ) {
+                    return Ok(());
+                }
+                self.status.fault_reason = "aborted by operator".into();
+                self.set_state(PourState::Aborted, now_ns, actions);
+                Ok(())
+            }
+            other => Err(CommandError::Unsupported(other)),
+        }
+    }
+
+    fn send_stop(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
+        actions.push(Action::Robot(CommandKind::Stop));
+        self.status.stop_sent_ns = now_ns;
+        self.quiet_since = None;
+        self.set_state(PourState::Stopping, now_ns, actions);
+    }
+
+    fn fault(&mut self, reason: String, now_ns: i64, actions: &mut Vec<Action>) {
+        actions.push(Action::Robot(CommandKind::Stop));
+        if self.status.stop_sent_ns == 0 {
+            self.status.stop_sent_ns = now_ns;
+        }
+        self.status.fault_reason = reason;
+        self.set_state(PourState::Fault, now_ns, actions);
+    }
+
+    /// Audio (or F/T) acquired up to `t_ns` has arrived.
+    pub fn saw_audio(&mut self, t_ns: i64) {
+        self.last_audio_ns = Some(self.last_audio_ns.map_or(t_ns, |t| t.max(t_ns)));
+    }
+
+    pub fn saw_ft(&mut self, t_ns: i64) {
+        self.last_ft_ns = Some(self.last_ft_ns.map_or(t_ns, |t| t.max(t_ns)));
+    }
+
+    /// A new estimate: the stop rule and the end of the flow are judged here.
+    pub fn observe(&mut self, obs: Observation, actions: &mut Vec<Action>) {
+        self.last_observation = Some(obs);
+        let now = obs.t_ns;
+        match self.state() {
+            PourState::Pouring => {
+                let consistent = self.consistent(obs);
+                self.history.push_back((obs.t_ns, obs.h_air_smoothed_mm));
+                while self
+                    .history
+                    .front()
+                    .is_some_and(|(t, _)| obs.t_ns - t > 2 * self.cfg.outlier_lag_ns)
+                {
+                    self.history.pop_front();
+                }
+                let lead_s = self.stop_latency_ns() as f32 / 1e9;
+                let predicted = obs.h_air_smoothed_mm + obs.dh_dt_mm_s.min(0.0) * lead_s;
+                if consistent && predicted <= self.status.target_h_air_mm {
+                    self.agreeing += 1;
+                } else {
+                    self.agreeing = 0;
+                }
+                if self.agreeing >= self.cfg.confirm {
+                    self.send_stop(now, actions);
+                }
+            }
+            PourState::Stopping => {
+                if obs.dh_dt_mm_s.abs() < self.cfg.settled_rate_mm_s {
+                    let since = *self.quiet_since.get_or_insert(now);
+                    if now - since >= self.cfg.settled_for_ns {
+                        // The flow ended when the air column stopped moving.
+                        self.latencies_ns.push(since - self.status.stop_sent_ns);
+                        self.status.stop_latency_ms = self.stop_latency_ns() as f32 / 1e6;
+                        self.status.settled_ns = since;
+                        self.set_state(PourState::Settling, now, actions);
+                    }
+                } else {
+                    self.quiet_since = None;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The outlier check: close to the estimate `outlier_lag` earlier.
+    fn consistent(&self, obs: Observation) -> bool {
+        let lag_t = obs.t_ns - self.cfg.outlier_lag_ns;
+        match self.history.iter().rev().find(|(t, _)| *t <= lag_t) {
+            Some((_, h)) => (obs.h_air_smoothed_mm - h).abs() < self.cfg.outlier_mm,
+            None => false,
+        }
+    }
+
+    /// Time passes: heartbeats, stall detection, timeouts.
+    pub fn tick(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
+        let state = self.state();
+        if matches!(state, PourState::Pouring | PourState::Stopping)
+            && now_ns - self.last_heartbeat_ns >= self.cfg.heartbeat_ns
+        {
+            actions.push(Action::Robot(CommandKind::Heartbeat));
+            self.last_heartbeat_ns = now_ns;
+        }
+        match state {
+            PourState::Pouring => {
+                let stalled =
+                    |last: Option<i64>| last.is_none_or(|t| now_ns - t > self.cfg.stall_ns);
+                let since_start = now_ns - self.status.pour_started_ns;
+                if since_start > self.cfg.stall_ns {
+                    if stalled(self.last_audio_ns) {
+                        self.fault("audio stalled while pouring".into(), now_ns, actions);
+                    } else if stalled(self.last_ft_ns) {
+                        self.fault("F/T stalled while pouring".into(), now_ns, actions);
+                    }
+                }
+            }
+            PourState::Stopping => {
+                if now_ns - self.status.stop_sent_ns > self.cfg.stopping_timeout_ns {
+                    self.status.settled_ns = now_ns;
+                    self.set_state(PourState::Settling, now_ns, actions);
+                }
+            }
+            PourState::Settling => {
+                if now_ns - self.status.settled_ns >= self.cfg.settle_ns {
+                    self.status.final_h_air_mm = self
+                        .last_observation
+                        .map_or(f32::NAN, |o| o.h_air_smoothed_mm);
+                    self.set_state(PourState::Done, now_ns, actions);
+                }
+            }
+            _ => {}
+        }
+    }
+}

@@ -1,0 +1,198 @@
+//! A container's shape from its spec: radius against height, volume below a
+//! liquid height, and the conversions between air column, liquid height and
+//! volume that targets in ml and published volumes need.
+
+use pour_proto::v1::ContainerSpec;
+
+/// Why a container spec cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ShapeError {
+    #[error("container height {0} mm is not a positive finite number")]
+    Height(f32),
+    #[error("container profile needs at least 2 points, got {0}")]
+    TooFewPoints(usize),
+    #[error("profile point {0} is not finite, has a negative radius or goes down in height")]
+    BadPoint(usize),
+}
+
+/// A solid of revolution: radius (mm) at heights (mm) from the inner bottom.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContainerShape {
+    pub id: String,
+    pub height_mm: f64,
+    /// (height, radius), increasing height, first at 0, last at `height_mm`.
+    points: Vec<(f64, f64)>,
+    /// Volume (ml) below each point.
+    cumulative_ml: Vec<f64>,
+}
+
+impl ContainerShape {
+    pub fn from_spec(spec: &ContainerSpec) -> Result<Self, ShapeError> {
+        let height = f64::from(spec.height_mm);
+        if !(height.is_finite() && height > 0.0) {
+            return Err(ShapeError::Height(spec.height_mm));
+        }
+        if spec.profile.len() < 2 {
+            return Err(ShapeError::TooFewPoints(spec.profile.len()));
+        }
+        let mut points = Vec::with_capacity(spec.profile.len() + 2);
+        for (i, p) in spec.profile.iter().enumerate() {
+            let (h, r) = (f64::from(p.height_mm), f64::from(p.radius_mm));
+            let previous = points
+                .last()
+                .map_or(f64::NEG_INFINITY, |q: &(f64, f64)| q.0);
+            if !(h.is_finite() && r.is_finite() && r >= 0.0 && h >= previous) {
+                return Err(ShapeError::BadPoint(i));
+            }
+            points.push((h.clamp(0.0, height), r));
+        }
+        if points[0].0 > 0.0 {
+            points.insert(0, (0.0, points[0].1));
+        }
+        if let Some(&(h, r)) = points.last()
+            && h < height
+        {
+            points.push((height, r));
+        }
+        let mut cumulative_ml = vec![0.0];
+        for w in points.windows(2) {
+            let ((h0, r0), (h1, r1)) = (w[0], w[1]);
+            // Frustum volume, mm^3 -> ml.
+            let v = std::f64::consts::PI * (h1 - h0) * (r0 * r0 + r0 * r1 + r1 * r1) / 3.0 / 1000.0;
+            cumulative_ml.push(cumulative_ml.last().copied().unwrap_or(0.0) + v);
+        }
+        Ok(Self {
+            id: spec.id.clone(),
+            height_mm: height,
+            points,
+            cumulative_ml,
+        })
+    }
+
+    /// Inner radius at liquid height `h` (clamped to the container).
+    pub fn radius_at(&self, h: f64) -> f64 {
+        let h = h.clamp(0.0, self.height_mm);
+        let i = self
+            .points
+            .partition_point(|p| p.0 <= h)
+            .clamp(1, self.points.len() - 1);
+        let ((h0, r0), (h1, r1)) = (self.points[i - 1], self.points[i]);
+        if h1 <= h0 {
+            return r1;
+        }
+        r0 + (r1 - r0) * (h - h0) / (h1 - h0)
+    }
+
+    /// Brim-full volume, ml.
+    pub fn volume_ml(&self) -> f64 {
+        self.cumulative_ml.last().copied().unwrap_or(0.0)
+    }
+
+    /// Volume (ml) below liquid height `h` mm.
+    pub fn volume_at(&self, h: f64) -> f64 {
+        let h = h.clamp(0.0, self.height_mm);
+        let i = self
+            .points
+            .partition_point(|p| p.0 <= h)
+            .clamp(1, self.points.len() - 1);
+        let (h0, r0) = self.points[i - 1];
+        let r = self.radius_at(h);
+        let partial = std::f64::consts::PI * (h - h0) * (r0 * r0 + r0 * r + r * r) / 3.0 / 1000.0;
+        self.cumulative_ml[i - 1] + partial
+    }
+
+    /// Liquid height (mm) holding `v` ml (bisection; volume is monotone).
+    pub fn height_at_volume(&self, v: f64) -> f64 {
+        let (mut lo, mut hi) = (0.0, self.height_mm);
+        for _ in 0..50 {
+            let mid = 0.5 * (lo + hi);
+            if self.volume_at(mid) < v {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
+
+    /// Liquid height for an air column of `h_air` mm.
+    pub fn liquid_height(&self, h_air: f64) -> f64 {
+        (self.height_mm - h_air).clamp(0.0, self.height_mm)
+    }
+
+    /// Air column (mm) left when the container holds `v` ml.
+    pub fn air_column_at_volume(&self, v: f64) -> f64 {
+        self.height_mm - self.height_at_volume(v)
+    }
+
+    /// The profile points (height, radius).
+    pub fn points(&self) -> &[(f64, f64)] {
+        &self.points
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pour_proto::v1::ProfilePoint;
+
+    fn cylinder(r: f32, h: f32) -> ContainerSpec {
+        ContainerSpec {
+            id: "cyl".into(),
+            height_mm: h,
+            profile: vec![
+                ProfilePoint {
+                    height_mm: 0.0,
+                    radius_mm: r,
+                },
+                ProfilePoint {
+                    height_mm: h,
+                    radius_mm: r,
+                },
+            ],
+            ..ContainerSpec::default()
+        }
+    }
+
+    #[test]
+    fn a_cylinder_has_pi_r2_h() {
+        let s = ContainerShape::from_spec(&cylinder(40.0, 100.0)).unwrap();
+        let v = std::f64::consts::PI * 40.0 * 40.0 * 100.0 / 1000.0;
+        assert!((s.volume_ml() - v).abs() < 1e-9);
+        assert!((s.volume_at(50.0) - v / 2.0).abs() < 1e-9);
+        assert!((s.height_at_volume(v / 4.0) - 25.0).abs() < 1e-6);
+        assert!((s.air_column_at_volume(v / 4.0) - 75.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_cone_frustum_integrates_exactly() {
+        let mut spec = cylinder(30.0, 90.0);
+        spec.profile[1].radius_mm = 45.0;
+        let s = ContainerShape::from_spec(&spec).unwrap();
+        assert!((s.radius_at(45.0) - 37.5).abs() < 1e-9);
+        let v = std::f64::consts::PI * 90.0 * (900.0 + 1350.0 + 2025.0) / 3.0 / 1000.0;
+        assert!((s.volume_ml() - v).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_specs_are_refused() {
+        let mut spec = cylinder(30.0, 90.0);
+        spec.height_mm = f32::NAN;
+        assert!(matches!(
+            ContainerShape::from_spec(&spec),
+            Err(ShapeError::Height(_))
+        ));
+        let mut spec = cylinder(30.0, 90.0);
+        spec.profile.truncate(1);
+        assert_eq!(
+            ContainerShape::from_spec(&spec),
+            Err(ShapeError::TooFewPoints(1))
+        );
+        let mut spec = cylinder(30.0, 90.0);
+        spec.profile[1].height_mm = -5.0;
+        assert_eq!(
+            ContainerShape::from_spec(&spec),
+            Err(ShapeError::BadPoint(1))
+        );
+    }
+}

@@ -1,0 +1,301 @@
+//! The pour controller driven through whole pours with synthetic estimates
+//! and clocks: the stop rule, outliers, stalls, heartbeats, targets.
+
+use pour_inference::controller::{
+    Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
+};
+use pour_inference::shape::ContainerShape;
+use pour_proto::v1::{CommandKind, ContainerSpec, PourState, ProfilePoint, Target, target};
+
+const MS: i64 = 1_000_000;
+const HOP: i64 = 16 * MS;
+
+fn mm(v: f32) -> Target {
+    Target {
+        value: Some(target::Value::HAirMm(v)),
+    }
+}
+
+fn ml(v: f32) -> Target {
+    Target {
+        value: Some(target::Value::VolumeMl(v)),
+    }
+}
+
+fn cylinder() -> ContainerShape {
+    ContainerShape::from_spec(&ContainerSpec {
+        id: "cyl".into(),
+        height_mm: 120.0,
+        profile: vec![
+            ProfilePoint {
+                height_mm: 0.0,
+                radius_mm: 40.0,
+            },
+            ProfilePoint {
+                height_mm: 120.0,
+                radius_mm: 40.0,
+            },
+        ],
+        ..ContainerSpec::default()
+    })
+    .unwrap()
+}
+
+/// A cell whose air column falls at `rate` mm/s from 110 mm once started
+/// and keeps falling for `latency` after the stop (the robot's reaction).
+struct Sim {
+    ctl: Controller,
+    now: i64,
+    h: f32,
+    rate: f32,
+    latency: i64,
+    stop_at: Option<i64>,
+    robot: Vec<(i64, CommandKind)>,
+    states: Vec<(i64, PourState)>,
+    sensors: bool,
+}
+
+impl Sim {
+    fn new() -> Self {
+        Self {
+            ctl: Controller::new(ControllerConfig::default(), Some(cylinder())),
+            now: 1_000_000 * MS,
+            h: 110.0,
+            rate: 6.0,
+            latency: 300 * MS,
+            stop_at: None,
+            robot: Vec::new(),
+            states: Vec::new(),
+            sensors: true,
+        }
+    }
+
+    fn apply(&mut self, actions: Vec<Action>) {
+        for a in actions {
+            match a {
+                Action::Robot(k) => {
+                    if k == CommandKind::Stop && self.stop_at.is_none() {
+                        self.stop_at = Some(self.now);
+                    }
+                    self.robot.push((self.now, k));
+                }
+                Action::Status => self.states.push((self.now, self.ctl.state())),
+                Action::PourEnded => {}
+            }
+        }
+    }
+
+    fn flowing(&self) -> bool {
+        self.ctl.status().pour_started_ns > 0
+            && self.stop_at.is_none_or(|t| self.now - t < self.latency)
+    }
+
+    /// One 16 ms hop, with a tick every 4 ms in between.
+    fn hop(&mut self, estimate_offset: f32) {
+        for _ in 0..4 {
+            self.now += 4 * MS;
+            let mut a = Vec::new();
+            self.ctl.tick(self.now, &mut a);
+            self.apply(a);
+        }
+        let rate = if self.flowing() { self.rate } else { 0.0 };
+        self.h -= rate * 0.016;
+        if self.sensors {
+            self.ctl.saw_audio(self.now);
+            self.ctl.saw_ft(self.now);
+            let mut a = Vec::new();
+            self.ctl.observe(
+                Observation {
+                    t_ns: self.now,
+                    h_air_mm: self.h + estimate_offset,
+                    h_air_smoothed_mm: self.h + estimate_offset,
+                    dh_dt_mm_s: -rate,
+                },
+                &mut a,
+            );
+            self.apply(a);
+        }
+    }
+
+    fn start(&mut self, target: Target) {
+        self.stop_at = None;
+        self.h = 110.0;
+        let mut a = Vec::new();
+        self.ctl.set_target(target, self.now, &mut a).unwrap();
+        self.apply(std::mem::take(&mut a));
+        self.ctl
+            .command(CommandKind::Start, self.now, &mut a)
+            .unwrap();
+        self.apply(a);
+    }
+
+    fn run_until_done(&mut self) {
+        for _ in 0..3000 {
+            self.hop(0.0);
+            if self.ctl.state() == PourState::Done {
+                return;
+            }
+        }
+        panic!("no Done; states {:?}", self.states);
+    }
+}
+
+#[test]
+fn a_pour_stops_ahead_of_the_target_by_the_stopping_latency() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    sim.run_until_done();
+    let seq: Vec<PourState> = sim.states.iter().map(|s| s.1).collect();
+    assert_eq!(
+        seq,
+        [
+            PourState::Armed,
+            PourState::Pouring,
+            PourState::Stopping,
+            PourState::Settling,
+            PourState::Done
+        ]
+    );
+    // First pour: default latency 400 ms, true 300 ms -> ends ~0.6 mm high.
+    let final_h = sim.ctl.status().final_h_air_mm;
+    assert!((final_h - 40.0).abs() < 1.5, "final {final_h}");
+    let measured = sim.ctl.stop_latency_ns();
+    assert!(
+        (measured - 300 * MS).abs() <= 2 * HOP,
+        "measured {measured}"
+    );
+    // Second pour uses the measured latency and lands closer.
+    sim.states.clear();
+    sim.start(mm(40.0));
+    sim.run_until_done();
+    let second = sim.ctl.status().final_h_air_mm;
+    assert!((second - 40.0).abs() < 0.5, "second {second}");
+    assert_eq!(sim.ctl.status().pour_id, 2);
+}
+
+#[test]
+fn one_wild_estimate_does_not_stop_the_pour() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    for _ in 0..40 {
+        sim.hop(0.0);
+    }
+    // Three hops of nonsense far below the target.
+    for _ in 0..3 {
+        sim.hop(-60.0);
+    }
+    assert_eq!(sim.ctl.state(), PourState::Pouring);
+    sim.run_until_done();
+    assert!((sim.ctl.status().final_h_air_mm - 40.0).abs() < 1.5);
+}
+
+#[test]
+fn heartbeats_come_at_least_every_50_ms_while_pouring() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    sim.run_until_done();
+    let beats: Vec<i64> = sim
+        .robot
+        .iter()
+        .filter(|(_, k)| matches!(k, CommandKind::Heartbeat | CommandKind::Start))
+        .map(|(t, _)| *t)
+        .collect();
+    let stop = sim.stop_at.unwrap();
+    let before_stop: Vec<i64> = beats.iter().copied().filter(|t| *t <= stop).collect();
+    assert!(before_stop.len() > 50);
+    assert!(before_stop.windows(2).all(|w| w[1] - w[0] <= 50 * MS));
+}
+
+#[test]
+fn a_sensor_stall_stops_the_robot_within_50_ms() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    for _ in 0..30 {
+        sim.hop(0.0);
+    }
+    let silent_from = sim.now;
+    sim.sensors = false;
+    for _ in 0..20 {
+        sim.hop(0.0);
+    }
+    assert_eq!(sim.ctl.state(), PourState::Fault);
+    assert!(sim.ctl.status().fault_reason.contains("stalled"));
+    let stop = sim.stop_at.expect("a stop was sent");
+    assert!(
+        stop - silent_from <= 150 * MS + 50 * MS,
+        "{} ms",
+        (stop - silent_from) / MS
+    );
+    // A fault ends with a new target.
+    let mut a = Vec::new();
+    assert_eq!(sim.ctl.set_target(mm(50.0), sim.now, &mut a), Ok(50.0));
+}
+
+#[test]
+fn targets_are_validated_against_the_container() {
+    let mut ctl = Controller::new(ControllerConfig::default(), Some(cylinder()));
+    let mut a = Vec::new();
+    let now = 0;
+    assert!(matches!(
+        ctl.set_target(mm(130.0), now, &mut a),
+        Err(TargetError::OutsideContainer { .. })
+    ));
+    assert!(matches!(
+        ctl.set_target(mm(f32::NAN), now, &mut a),
+        Err(TargetError::NotFinite(_))
+    ));
+    assert!(matches!(
+        ctl.set_target(mm(-3.0), now, &mut a),
+        Err(TargetError::NotFinite(_))
+    ));
+    assert_eq!(
+        ctl.set_target(Target { value: None }, now, &mut a),
+        Err(TargetError::Missing)
+    );
+    assert!(matches!(
+        ctl.set_target(ml(900.0), now, &mut a),
+        Err(TargetError::OutsideVolume { .. })
+    ));
+    // Half of a 603 ml cylinder 120 mm tall: 60 mm of air.
+    let half = (std::f64::consts::PI * 1600.0 * 120.0 / 2000.0) as f32;
+    let got = ctl.set_target(ml(half), now, &mut a).unwrap();
+    assert!((got - 60.0).abs() < 0.01, "{got}");
+    assert_eq!(ctl.state(), PourState::Armed);
+    ctl.command(CommandKind::Start, now, &mut a).unwrap();
+    assert_eq!(
+        ctl.set_target(mm(30.0), now, &mut a),
+        Err(TargetError::Busy(PourState::Pouring))
+    );
+    // Without a shape, ml cannot be converted.
+    let mut blind = Controller::new(ControllerConfig::default(), None);
+    assert_eq!(
+        blind.set_target(ml(100.0), now, &mut a),
+        Err(TargetError::UnknownContainer)
+    );
+    assert_eq!(blind.set_target(mm(100.0), now, &mut a), Ok(100.0));
+}
+
+#[test]
+fn commands_out_of_turn_are_refused_and_abort_stops_the_robot() {
+    let mut ctl = Controller::new(ControllerConfig::default(), Some(cylinder()));
+    let mut a = Vec::new();
+    assert_eq!(
+        ctl.command(CommandKind::Start, 0, &mut a),
+        Err(CommandError::NotArmed(PourState::Idle))
+    );
+    assert_eq!(
+        ctl.command(CommandKind::Stop, 0, &mut a),
+        Err(CommandError::NotPouring(PourState::Idle))
+    );
+    ctl.set_target(mm(50.0), 0, &mut a).unwrap();
+    ctl.command(CommandKind::Start, 0, &mut a).unwrap();
+    a.clear();
+    ctl.command(CommandKind::Abort, 10 * MS, &mut a).unwrap();
+    assert_eq!(ctl.state(), PourState::Aborted);
+    assert!(a.contains(&Action::Robot(CommandKind::Abort)));
+    assert!(a.contains(&Action::PourEnded));
+    assert_eq!(
+        ctl.command(CommandKind::Heartbeat, 0, &mut a),
+        Err(CommandError::Unsupported(CommandKind::Heartbeat))
+    );
+}
