@@ -406,19 +406,17 @@ impl Controller {
                     }
                 }
             }
-            PourState::Stopping => {
-                if now_ns - self.status.stop_sent_ns > self.cfg.stopping_timeout_ns {
-                    self.status.settled_ns = now_ns;
-                    self.set_state(PourState::Settling, now_ns, actions);
-                }
+            PourState::Stopping
+                if now_ns - self.status.stop_sent_ns > self.cfg.stopping_timeout_ns =>
+            {
+                self.status.settled_ns = now_ns;
+                self.set_state(PourState::Settling, now_ns, actions);
             }
-            PourState::Settling => {
-                if now_ns - self.status.settled_ns >= self.cfg.settle_ns {
-                    self.status.final_h_air_mm = self
-                        .last_observation
-                        .map_or(f32::NAN, |o| o.h_air_smoothed_mm);
-                    self.set_state(PourState::Done, now_ns, actions);
-                }
+            PourState::Settling if now_ns - self.status.settled_ns >= self.cfg.settle_ns => {
+                self.status.final_h_air_mm = self
+                    .last_observation
+                    .map_or(f32::NAN, |o| o.h_air_smoothed_mm);
+                self.set_state(PourState::Done, now_ns, actions);
             }
             _ => {}
         }
