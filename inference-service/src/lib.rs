@@ -1,7 +1,16 @@
-//! The central inference service, in layers (as tokio's mini-redis):
+//! The central inference service, in layers (as tokio's mini-redis): pure
+//! cores first, then the model runner, then the thin Zenoh shell.
 //!
 //! - [`align`]: one cell's audio and F/T become model frames by acquisition
 //!   time (reordering, gaps, held F/T). Sans-IO.
+//! - [`shape`]: container geometry from a `ContainerSpec` (volume, height,
+//!   air-column conversions).
+//! - [`controller`]: the pour state machine (stop rule, outliers, stalls,
+//!   heartbeats, target validation). Sans-IO.
+//! - [`profile`]: container profile reconstruction from mass and height
+//!   (robust quadratic fit). Sans-IO.
+
 pub mod align;
 pub mod controller;
+pub mod profile;
 pub mod shape;

@@ -1,0 +1,315 @@
+//! Container profile from pouring (MP-Net Sec. V-C): the liquid's mass rises
+//! (F/T: the source bottle lightens) while its height rises (the estimated
+//! air column falls), so the cross-section is `dm/dh / rho` and the radius
+//! `r(h) = sqrt(dm/dh / (rho pi))`. Local slopes give scatter points; a
+//! quadratic `r(h) = c0 + c1 h + c2 h^2` is fitted to them with iterative
+//! outlier rejection (residuals beyond 3 robust sigmas are dropped).
+//!
+//! Heights are liquid heights above the bottom when the container's height
+//! is known, otherwise heights above the liquid level at the start of the pour.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::shape::ContainerShape;
+
+/// Tunables of the reconstruction.
+#[derive(Debug, Clone, Copy)]
+pub struct ProfileConfig {
+    /// Height span of the samples one slope is measured over, mm.
+    pub slope_span_mm: f64,
+    /// Spacing of the scatter points, mm.
+    pub step_mm: f64,
+    /// Radii outside this range are not physical for a drinking container.
+    pub min_radius_mm: f64,
+    pub max_radius_mm: f64,
+    /// Fewest surviving points for a fit.
+    pub min_points: usize,
+}
+
+impl Default for ProfileConfig {
+    fn default() -> Self {
+        Self {
+            slope_span_mm: 8.0,
+            step_mm: 2.0,
+            min_radius_mm: 5.0,
+            max_radius_mm: 150.0,
+            min_points: 6,
+        }
+    }
+}
+
+/// A fitted profile.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProfileFit {
+    /// `r(h) = c[0] + c[1] h + c[2] h^2`, mm.
+    pub coefficients: [f64; 3],
+    /// Scatter points (h, r) kept by the outlier rejection.
+    pub points: Vec<(f64, f64)>,
+    pub residual_rms_mm: f64,
+    pub valid_from_mm: f64,
+    pub valid_to_mm: f64,
+}
+
+impl ProfileFit {
+    pub fn radius_at(&self, h: f64) -> f64 {
+        let c = self.coefficients;
+        c[0] + c[1] * h + c[2] * h * h
+    }
+
+    /// Mean |r_fit - r_true| over the valid range, against a known shape.
+    pub fn mean_error_against(&self, shape: &ContainerShape) -> f64 {
+        let n = 50;
+        let span = self.valid_to_mm - self.valid_from_mm;
+        (0..=n)
+            .map(|i| {
+                let h = self.valid_from_mm + span * f64::from(i) / f64::from(n);
+                (self.radius_at(h) - shape.radius_at(h)).abs()
+            })
+            .sum::<f64>()
+            / f64::from(n + 1)
+    }
+}
+
+/// Collects (liquid height, poured mass) during a pour and fits the profile.
+#[derive(Debug, Clone)]
+pub struct ProfileBuilder {
+    cfg: ProfileConfig,
+    density_g_ml: f64,
+    /// Container height if known: heights become absolute.
+    container_height_mm: Option<f64>,
+    /// Air column at the first sample (heights are relative to it when the
+    /// container is unknown).
+    first_air_mm: Option<f64>,
+    samples: Vec<(f64, f64)>,
+}
+
+impl ProfileBuilder {
+    pub fn new(cfg: ProfileConfig, density_g_ml: f64, container_height_mm: Option<f64>) -> Self {
+        Self {
+            cfg,
+            density_g_ml,
+            container_height_mm,
+            first_air_mm: None,
+            samples: Vec::new(),
+        }
+    }
+
+    pub fn clear(&mut self) {
+        self.samples.clear();
+        self.first_air_mm = None;
+    }
+
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// One observation while pouring: estimated air column and the liquid
+    /// mass that has left the source so far. Non-finite values are ignored.
+    pub fn push(&mut self, h_air_mm: f64, poured_g: f64) {
+        if !(h_air_mm.is_finite() && poured_g.is_finite()) {
+            return;
+        }
+        let first = *self.first_air_mm.get_or_insert(h_air_mm);
+        let h = match self.container_height_mm {
+            Some(height) => height - h_air_mm,
+            None => first - h_air_mm,
+        };
+        self.samples.push((h, poured_g));
+    }
+
+    /// Scatter points: at every `step`, the least-squares slope dm/dh of the
+    /// samples within half a span, turned into a radius.
+    pub fn scatter(&self) -> Vec<(f64, f64)> {
+        if self.samples.len() < 8 {
+            return Vec::new();
+        }
+        let (lo, hi) = self
+            .samples
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), s| {
+                (lo.min(s.0), hi.max(s.0))
+            });
+        let half = self.cfg.slope_span_mm / 2.0;
+        let mut points = Vec::new();
+        let mut centre = lo + half;
+        while centre <= hi - half {
+            let near = self.samples.iter().filter(|s| (s.0 - centre).abs() <= half);
+            let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for &(x, y) in near {
+                n += 1.0;
+                sx += x;
+                sy += y;
+                sxx += x * x;
+                sxy += x * y;
+            }
+            let denom = n * sxx - sx * sx;
+            if n >= 4.0 && denom > 1e-9 {
+                let slope_g_mm = (n * sxy - sx * sy) / denom;
+                // dV/dh in mm^3/mm = pi r^2.
+                let area = slope_g_mm / self.density_g_ml * 1000.0;
+                if area > 0.0 {
+                    let r = (area / std::f64::consts::PI).sqrt();
+                    if (self.cfg.min_radius_mm..=self.cfg.max_radius_mm).contains(&r) {
+                        points.push((centre, r));
+                    }
+                }
+            }
+            centre += self.cfg.step_mm;
+        }
+        points
+    }
+
+    /// The robust quadratic fit, or `None` with too little data.
+    pub fn fit(&self) -> Option<ProfileFit> {
+        let mut points = self.scatter();
+        let mut coefficients = None;
+        for _ in 0..4 {
+            if points.len() < self.cfg.min_points {
+                return None;
+            }
+            let c = least_squares_quadratic(&points)?;
+            let residuals: Vec<f64> = points.iter().map(|p| p.1 - eval(c, p.0)).collect();
+            let sigma = 1.4826 * median(residuals.iter().map(|r| r.abs()).collect());
+            coefficients = Some(c);
+            let before = points.len();
+            let limit = (3.0 * sigma).max(0.5);
+            points = points
+                .iter()
+                .zip(&residuals)
+                .filter(|(_, r)| r.abs() <= limit)
+                .map(|(p, _)| *p)
+                .collect();
+            if points.len() == before {
+                break;
+            }
+        }
+        let c = least_squares_quadratic(&points).or(coefficients)?;
+        let rms = (points
+            .iter()
+            .map(|p| (p.1 - eval(c, p.0)).powi(2))
+            .sum::<f64>()
+            / points.len().max(1) as f64)
+            .sqrt();
+        let (from, to) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.0), b.max(p.0))
+            });
+        Some(ProfileFit {
+            coefficients: c,
+            points,
+            residual_rms_mm: rms,
+            valid_from_mm: from,
+            valid_to_mm: to,
+        })
+    }
+}
+
+fn eval(c: [f64; 3], h: f64) -> f64 {
+    c[0] + c[1] * h + c[2] * h * h
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Normal equations of `r = c0 + c1 h + c2 h^2`, with `h` centred and scaled
+/// for conditioning.
+fn least_squares_quadratic(points: &[(f64, f64)]) -> Option<[f64; 3]> {
+    if points.len() < 3 {
+        return None;
+    }
+    let mean = points.iter().map(|p| p.0).sum::<f64>() / points.len() as f64;
+    let scale = points
+        .iter()
+        .map(|p| (p.0 - mean).abs())
+        .fold(1e-6, f64::max);
+    let mut ata = Matrix3::<f64>::zeros();
+    let mut atb = Vector3::<f64>::zeros();
+    for &(h, r) in points {
+        let x = (h - mean) / scale;
+        let row = Vector3::new(1.0, x, x * x);
+        ata += row * row.transpose();
+        atb += row * r;
+    }
+    // A tiny ridge keeps a near-straight profile from blowing up c2.
+    ata += Matrix3::identity() * 1e-9;
+    let k = ata.cholesky()?.solve(&atb);
+    // Back to the unscaled variable: x = (h - m) / s.
+    let (m, s) = (mean, scale);
+    let c2 = k[2] / (s * s);
+    let c1 = k[1] / s - 2.0 * k[2] * m / (s * s);
+    let c0 = k[0] - k[1] * m / s + k[2] * m * m / (s * s);
+    Some([c0, c1, c2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pour into a frustum (r = 30 + 0.1 h) with noisy mass and height.
+    fn frustum_pour(noise_g: f64, outliers: bool) -> ProfileBuilder {
+        let mut b = ProfileBuilder::new(ProfileConfig::default(), 1.0, Some(100.0));
+        let mut rng = lcg(3);
+        for i in 0..2000 {
+            let h = 5.0 + 80.0 * f64::from(i) / 2000.0;
+            // V(h) = integral of pi (30 + 0.1 h)^2 dh, ml.
+            let v = std::f64::consts::PI * ((30.0 + 0.1 * h).powi(3) - 27_000.0) / 0.3 / 1000.0;
+            let mut m = v + noise_g * (rng() - 0.5);
+            if outliers && i % 97 == 0 {
+                m += 40.0;
+            }
+            b.push(100.0 - h, m);
+        }
+        b
+    }
+
+    fn lcg(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn a_frustum_is_recovered_within_a_millimetre() {
+        let fit = frustum_pour(0.5, false).fit().unwrap();
+        for h in [20.0, 40.0, 70.0] {
+            let r = fit.radius_at(h);
+            assert!((r - (30.0 + 0.1 * h)).abs() < 1.0, "r({h}) = {r}");
+        }
+        assert!(fit.valid_from_mm < 15.0 && fit.valid_to_mm > 75.0);
+    }
+
+    #[test]
+    fn mass_spikes_are_rejected() {
+        let fit = frustum_pour(0.5, true).fit().unwrap();
+        for h in [20.0, 40.0, 70.0] {
+            let r = fit.radius_at(h);
+            assert!((r - (30.0 + 0.1 * h)).abs() < 1.5, "r({h}) = {r}");
+        }
+    }
+
+    #[test]
+    fn too_little_data_gives_no_fit() {
+        let mut b = ProfileBuilder::new(ProfileConfig::default(), 1.0, None);
+        assert!(b.fit().is_none());
+        for i in 0..5 {
+            b.push(100.0 - f64::from(i), f64::from(i) * 3.0);
+        }
+        b.push(f64::NAN, 1.0);
+        assert!(b.fit().is_none());
+        assert_eq!(b.len(), 5);
+    }
+}
