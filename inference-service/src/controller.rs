@@ -365,6 +365,9 @@ impl Controller {
                         self.latencies_ns.push(since - self.status.stop_sent_ns);
                         self.status.stop_latency_ms = self.stop_latency_ns() as f32 / 1e6;
                         self.status.settled_ns = since;
+                        // Once the flow stops, nothing excites the air column:
+                        // the estimate as the flow ended is the pour's result.
+                        self.status.final_h_air_mm = obs.h_air_smoothed_mm;
                         self.set_state(PourState::Settling, now, actions);
                     }
                 } else {
@@ -413,9 +416,11 @@ impl Controller {
                 self.set_state(PourState::Settling, now_ns, actions);
             }
             PourState::Settling if now_ns - self.status.settled_ns >= self.cfg.settle_ns => {
-                self.status.final_h_air_mm = self
-                    .last_observation
-                    .map_or(f32::NAN, |o| o.h_air_smoothed_mm);
+                if self.status.final_h_air_mm == 0.0 {
+                    self.status.final_h_air_mm = self
+                        .last_observation
+                        .map_or(f32::NAN, |o| o.h_air_smoothed_mm);
+                }
                 self.set_state(PourState::Done, now_ns, actions);
             }
             _ => {}

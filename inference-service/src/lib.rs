@@ -11,6 +11,8 @@
 //!   (robust quadratic fit). Sans-IO.
 
 pub mod align;
+pub mod cell;
 pub mod controller;
 pub mod profile;
+pub mod runner;
 pub mod shape;

@@ -232,6 +232,9 @@ impl Variation {
         } else {
             rng.uniform(0.0, max_fill)
         };
+        // At least 15 % of the container is poured.
+        let lowest_stop =
+            (container.volume_at(initial_fill_mm) / container.volume_ml() + 0.15).clamp(0.3, 0.8);
         let mut s = Scenario::new(container, rng.next_u64());
         s.liquid = self.liquid;
         s.source = self.source;
@@ -249,7 +252,10 @@ impl Variation {
             index,
             scenario: s,
             start_s: rng.uniform(0.3, 1.5),
-            stop_fraction: rng.uniform(0.85, 0.95),
+            // Stops anywhere from a third to nearly full: a model must hold
+            // its estimate through the silence after any stop, not learn
+            // "silence after a pour means full".
+            stop_fraction: rng.uniform(lowest_stop, 0.95),
             tail_s: rng.uniform(2.0, 4.0),
         }
     }

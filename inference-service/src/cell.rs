@@ -1,0 +1,364 @@
+//! One cell's pipeline around the model: aligned frames in, published
+//! estimates, controller actions and profiles out. Sans-IO: the model step
+//! happens outside (batched across cells), and time is an argument.
+
+use std::collections::VecDeque;
+
+use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
+use pour_proto::v1::{
+    CommandKind, ContainerProfile, HeightEstimate, PourState, ProfilePoint, ScaleReading, Target,
+    WrenchBatch,
+};
+
+use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
+use crate::controller::{Action, CommandError, Controller, ControllerConfig, Observation, TargetError};
+use crate::profile::{ProfileBuilder, ProfileConfig};
+use crate::runner::LstmState;
+use crate::shape::ContainerShape;
+
+const GRAVITY: f64 = 9.80665;
+/// Frames in a 4 s window (window mode).
+pub const WINDOW_FRAMES: usize = 251;
+
+/// How the model is run for this cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// One step per hop, state kept between calls.
+    Streaming,
+    /// The latest 4 s re-run from a zero state every `every_hops` hops.
+    Window { every_hops: u32 },
+}
+
+/// Settings of one cell's pipeline.
+#[derive(Debug, Clone, Copy)]
+pub struct CellConfig {
+    pub mode: Mode,
+    pub align: AlignConfig,
+    pub controller: ControllerConfig,
+    pub profile: ProfileConfig,
+    /// Time constant of the smoothed estimate.
+    pub smoothing_s: f32,
+    /// Span of the dH/dt regression.
+    pub rate_span_ns: i64,
+    /// Liquid density for profiles, g/ml.
+    pub density_g_ml: f64,
+}
+
+impl Default for CellConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Streaming,
+            align: AlignConfig::default(),
+            controller: ControllerConfig::default(),
+            profile: ProfileConfig::default(),
+            smoothing_s: 0.15,
+            rate_span_ns: 500_000_000,
+            density_g_ml: 1.0,
+        }
+    }
+}
+
+/// What one estimate produced.
+#[derive(Debug, Clone, Default)]
+pub struct Outputs {
+    pub estimate: Option<HeightEstimate>,
+    pub actions: Vec<Action>,
+}
+
+/// One cell.
+#[derive(Debug)]
+pub struct CellPipeline {
+    cfg: CellConfig,
+    aligner: Aligner,
+    pub controller: Controller,
+    pub state: LstmState,
+    profile: ProfileBuilder,
+    frames: VecDeque<Frame>,
+    window: VecDeque<Frame>,
+    hops_since_window: u32,
+    smoothed: Option<f32>,
+    recent: VecDeque<(i64, f32)>,
+    /// Mean |F| (N) of the newest F/T batch, and at the start of the pour.
+    force_now: Option<f64>,
+    force_at_start: Option<f64>,
+    last_scale: Option<ScaleReading>,
+    sequence: u64,
+    pub last_seen_ns: i64,
+    pub degraded: bool,
+    model_id: String,
+}
+
+impl CellPipeline {
+    pub fn new(
+        cfg: CellConfig,
+        norm: Normalization,
+        shape: Option<ContainerShape>,
+        initial: LstmState,
+        model_id: String,
+    ) -> Self {
+        let height = shape.as_ref().map(|s| s.height_mm);
+        Self {
+            aligner: Aligner::new(norm, cfg.align),
+            controller: Controller::new(cfg.controller, shape),
+            state: initial,
+            profile: ProfileBuilder::new(cfg.profile, cfg.density_g_ml, height),
+            frames: VecDeque::new(),
+            window: VecDeque::with_capacity(WINDOW_FRAMES + 1),
+            hops_since_window: 0,
+            smoothed: None,
+            recent: VecDeque::new(),
+            force_now: None,
+            force_at_start: None,
+            last_scale: None,
+            sequence: 0,
+            last_seen_ns: 0,
+            degraded: false,
+            model_id,
+            cfg,
+        }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.cfg.mode
+    }
+
+    pub fn align_stats(&self) -> AlignStats {
+        self.aligner.stats()
+    }
+
+    pub fn set_shape(&mut self, shape: Option<ContainerShape>) {
+        self.profile = ProfileBuilder::new(
+            self.cfg.profile,
+            self.cfg.density_g_ml,
+            shape.as_ref().map(|s| s.height_mm),
+        );
+        self.controller.set_shape(shape);
+    }
+
+    pub fn push_audio(&mut self, msg: &pour_proto::v1::AudioFrame, now_ns: i64) -> Result<(), Reject> {
+        let mut out = Vec::new();
+        let gaps = self.aligner.stats().audio_gaps;
+        let r = self.aligner.push_audio(msg, now_ns, &mut out);
+        if r.is_ok() {
+            self.last_seen_ns = now_ns;
+            let n = (msg.pcm_s16le.len() / 2) as i64;
+            self.controller
+                .saw_audio(msg.first_sample_time_ns + n * 1_000_000_000 / 16_000);
+        }
+        self.degraded |= self.aligner.stats().audio_gaps > gaps;
+        self.frames.extend(out);
+        r
+    }
+
+    pub fn push_ft(&mut self, msg: &WrenchBatch, now_ns: i64) -> Result<(), Reject> {
+        let mut out = Vec::new();
+        let gaps = self.aligner.stats().ft_gaps;
+        let r = self.aligner.push_ft(msg, now_ns, &mut out);
+        if r.is_ok() {
+            self.last_seen_ns = now_ns;
+            let n = msg.samples.len() as f64;
+            let mean = msg
+                .samples
+                .iter()
+                .map(|w| {
+                    let (x, y, z) = (
+                        f64::from(w.force_x_n),
+                        f64::from(w.force_y_n),
+                        f64::from(w.force_z_n),
+                    );
+                    (x * x + y * y + z * z).sqrt()
+                })
+                .sum::<f64>()
+                / n;
+            self.force_now = Some(mean);
+            let dt = (n / f64::from(msg.sample_rate_hz.max(1.0)) * 1e9) as i64;
+            self.controller.saw_ft(msg.first_sample_time_ns + dt);
+        }
+        self.degraded |= self.aligner.stats().ft_gaps > gaps;
+        self.frames.extend(out);
+        r
+    }
+
+    /// Scale readings are not a model input; they give the truth for the log.
+    pub fn push_scale(&mut self, msg: &ScaleReading, now_ns: i64) {
+        if msg.mass_g.is_finite() {
+            self.last_seen_ns = now_ns;
+            self.last_scale = Some(msg.clone());
+        }
+    }
+
+    pub fn last_scale(&self) -> Option<&ScaleReading> {
+        self.last_scale.as_ref()
+    }
+
+    /// Timers: overdue F/T, controller heartbeats and stalls.
+    pub fn tick(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
+        let mut out = Vec::new();
+        self.aligner.poll(now_ns, &mut out);
+        self.frames.extend(out);
+        self.controller.tick(now_ns, actions);
+    }
+
+    /// The oldest frame waiting for the model, if any.
+    pub fn next_frame(&mut self) -> Option<Frame> {
+        self.frames.pop_front()
+    }
+
+    pub fn frames_waiting(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Keeps `frame` for window mode; returns the window to run now, if due.
+    pub fn window_due(&mut self, frame: &Frame) -> Option<(Vec<f32>, Vec<f32>, usize)> {
+        let Mode::Window { every_hops } = self.cfg.mode else {
+            return None;
+        };
+        self.window.push_back(frame.clone());
+        while self.window.len() > WINDOW_FRAMES {
+            self.window.pop_front();
+        }
+        self.hops_since_window += 1;
+        if self.hops_since_window < every_hops {
+            return None;
+        }
+        self.hops_since_window = 0;
+        let n = self.window.len();
+        let mut audio = Vec::with_capacity(n * AUDIO_BINS);
+        let mut ft = Vec::with_capacity(n * FT_VALUES);
+        for f in &self.window {
+            audio.extend_from_slice(&f.audio);
+            ft.extend_from_slice(&f.ft);
+        }
+        Some((audio, ft, n))
+    }
+
+    /// The model's estimate for `frame` is `h_raw_mm`: smooth, publish, control.
+    pub fn on_estimate(&mut self, frame: &Frame, h_raw_mm: f32, now_ns: i64) -> Outputs {
+        let mut out = Outputs::default();
+        let h_raw = if h_raw_mm.is_finite() { h_raw_mm } else { self.smoothed.unwrap_or(0.0) };
+        let pouring = self.controller.state() == PourState::Pouring;
+        let alpha = 1.0 - (-0.016 / self.cfg.smoothing_s).exp();
+        let ema = self.smoothed.map_or(h_raw, |s| s + alpha * (h_raw - s));
+        // The air column only shrinks while pouring.
+        let smoothed = match (pouring, self.smoothed) {
+            (true, Some(prev)) => ema.min(prev),
+            _ => ema,
+        };
+        self.smoothed = Some(smoothed);
+        self.recent.push_back((frame.t_ns, h_raw));
+        while self
+            .recent
+            .front()
+            .is_some_and(|(t, _)| frame.t_ns - t > self.cfg.rate_span_ns)
+        {
+            self.recent.pop_front();
+        }
+        let rate = slope_per_s(&self.recent);
+        self.controller.observe(
+            Observation {
+                t_ns: frame.t_ns,
+                h_air_mm: h_raw,
+                h_air_smoothed_mm: smoothed,
+                dh_dt_mm_s: rate,
+            },
+            &mut out.actions,
+        );
+        self.track_pour(smoothed, &out.actions);
+        let shape = self.controller.shape();
+        let liquid = shape.map_or(0.0, |s| s.liquid_height(f64::from(smoothed)) as f32);
+        let volume = shape.map(|s| s.volume_at(f64::from(liquid)) as f32);
+        self.sequence += 1;
+        out.estimate = Some(HeightEstimate {
+            h_air_mm: h_raw,
+            h_air_smoothed_mm: smoothed,
+            liquid_height_mm: liquid,
+            volume_ml: volume,
+            dh_air_dt_mm_s: rate,
+            model_id: self.model_id.clone(),
+            acquisition_time_ns: frame.t_ns,
+            published_time_ns: now_ns,
+            sequence: self.sequence,
+            degraded: self.degraded || frame.ft_held,
+            pour_id: self.controller.status().pour_id,
+        });
+        out
+    }
+
+    /// Feeds the profile while pouring and resets it when a pour starts.
+    fn track_pour(&mut self, smoothed: f32, actions: &[Action]) {
+        if actions.contains(&Action::Robot(CommandKind::Start)) {
+            self.profile.clear();
+            self.force_at_start = self.force_now;
+        }
+        let state = self.controller.state();
+        if matches!(state, PourState::Pouring | PourState::Stopping)
+            && let (Some(f0), Some(f)) = (self.force_at_start, self.force_now)
+        {
+            let poured_g = (f0 - f) / GRAVITY * 1000.0;
+            self.profile.push(f64::from(smoothed), poured_g);
+        }
+    }
+
+    /// Start, stop or abort; a start also resets the smoothing and profile.
+    pub fn command(&mut self, kind: CommandKind, now_ns: i64, actions: &mut Vec<Action>) -> Result<(), CommandError> {
+        self.controller.command(kind, now_ns, actions)?;
+        if kind == CommandKind::Start {
+            self.smoothed = None;
+            self.profile.clear();
+            self.force_at_start = self.force_now;
+        }
+        Ok(())
+    }
+
+    pub fn set_target(&mut self, target: Target, now_ns: i64, actions: &mut Vec<Action>) -> Result<f32, TargetError> {
+        self.controller.set_target(target, now_ns, actions)
+    }
+
+    /// The current profile fit as a message (`final` at the end of a pour).
+    pub fn profile_message(&self, now_ns: i64, is_final: bool) -> Option<ContainerProfile> {
+        let fit = self.profile.fit()?;
+        let shape = self.controller.shape();
+        Some(ContainerProfile {
+            container_id: shape.map(|s| s.id.clone()).unwrap_or_default(),
+            pour_id: self.controller.status().pour_id,
+            fit_coefficients: fit.coefficients.to_vec(),
+            points: fit
+                .points
+                .iter()
+                .map(|(h, r)| ProfilePoint {
+                    height_mm: *h as f32,
+                    radius_mm: *r as f32,
+                })
+                .collect(),
+            residual_rms_mm: fit.residual_rms_mm as f32,
+            valid_from_mm: fit.valid_from_mm as f32,
+            valid_to_mm: fit.valid_to_mm as f32,
+            r#final: is_final,
+            time_ns: now_ns,
+            mean_radius_error_mm: shape.map(|s| fit.mean_error_against(s) as f32),
+        })
+    }
+}
+
+/// Least-squares slope of (t ns, value) in value per second.
+fn slope_per_s(points: &VecDeque<(i64, f32)>) -> f32 {
+    if points.len() < 3 {
+        return 0.0;
+    }
+    let t0 = points[0].0;
+    let n = points.len() as f64;
+    let (mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0);
+    for &(t, v) in points {
+        let x = (t - t0) as f64 / 1e9;
+        let y = f64::from(v);
+        sx += x;
+        sy += y;
+        sxx += x * x;
+        sxy += x * y;
+    }
+    let denom = n * sxx - sx * sx;
+    if denom <= 1e-12 {
+        return 0.0;
+    }
+    ((n * sxy - sx * sy) / denom) as f32
+}

@@ -1,0 +1,151 @@
+//! Closed loop without Zenoh: a simulated cell's wire messages go through the
+//! aligner, the committed MP-Net (ONNX Runtime) and the controller, whose
+//! robot commands drive the simulated robot. The pour must end near its target.
+
+use std::path::PathBuf;
+
+use pour_inference::cell::{CellConfig, CellPipeline, Mode};
+use pour_inference::controller::Action;
+use pour_inference::runner::OnnxModel;
+use pour_inference::shape::ContainerShape;
+use pour_proto::v1::{CommandKind, PourState, Target, target};
+use pour_sim::cell::{Cell, Scenario, StepOutput};
+use pour_sim::container::Container;
+use pour_sim::robot::RobotCommand;
+use pour_sim::wire::{WireEncoder, WireMessage};
+
+const T0: i64 = 1_700_000_000_000_000_000;
+
+fn model_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet-v0.onnx")
+}
+
+struct Outcome {
+    final_truth_mm: f64,
+    final_estimate_mm: f32,
+    target_mm: f32,
+    profile_error_mm: Option<f32>,
+    estimates: usize,
+}
+
+fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
+    let mut model = OnnxModel::load(&model_path()).expect("the committed model loads");
+    let c = Container::builtin(container).unwrap();
+    let spec = c.to_spec();
+    let scenario = Scenario::new(c, seed);
+    let mic = scenario.mic_rate_hz;
+    let mut cell = Cell::new(scenario).unwrap();
+    let mut enc = WireEncoder::new(mic, T0).unwrap();
+    let cfg = CellConfig {
+        mode,
+        ..CellConfig::default()
+    };
+    let mut pipe = CellPipeline::new(
+        cfg,
+        model.info.norm,
+        Some(ContainerShape::from_spec(&spec).unwrap()),
+        model.zero_state(),
+        model.id.clone(),
+    );
+    let mut out = StepOutput::default();
+    let mut actions = Vec::new();
+    let mut estimates = 0;
+    let mut last_estimate = f32::NAN;
+    let mut profile_error = None;
+    let mut started = false;
+    while cell.time_s() < 70.0 {
+        cell.step(0.001, &mut out);
+        let now = T0 + (cell.time_s() * 1e9) as i64 + 2_000_000;
+        let mut msgs = Vec::new();
+        enc.encode(&out, |m| msgs.push(m)).unwrap();
+        for m in &msgs {
+            match m {
+                WireMessage::Audio(a) => pipe.push_audio(a, now).unwrap(),
+                WireMessage::Ft(f) => pipe.push_ft(f, now).unwrap(),
+                WireMessage::Scale(s) => pipe.push_scale(s, now),
+                WireMessage::Truth(_) => {}
+            }
+        }
+        if !started && cell.time_s() > 1.0 {
+            let t = Target {
+                value: Some(target::Value::HAirMm(target_mm)),
+            };
+            pipe.set_target(t, now, &mut actions).unwrap();
+            pipe.command(CommandKind::Start, now, &mut actions).unwrap();
+            started = true;
+        }
+        pipe.tick(now, &mut actions);
+        while let Some(frame) = pipe.next_frame() {
+            let h = match pipe.mode() {
+                Mode::Streaming => {
+                    let mut state = pipe.state.clone();
+                    let y = model.step(&[(&frame.audio, &frame.ft)], &mut [&mut state]).unwrap();
+                    pipe.state = state;
+                    Some(y[0])
+                }
+                Mode::Window { .. } => pipe
+                    .window_due(&frame)
+                    .map(|(a, f, n)| *model.window(&a, &f, n).unwrap().last().unwrap()),
+            };
+            if let Some(h) = h {
+                let o = pipe.on_estimate(&frame, h, now);
+                estimates += 1;
+                let e = o.estimate.unwrap();
+                last_estimate = e.h_air_smoothed_mm;
+                if std::env::var("TRACE").is_ok() && estimates % 10 == 0 {
+                    eprintln!("{:.2} s {:?} raw {:.1} smooth {:.1} truth {:.1} rate {:.1}", cell.time_s(), pipe.controller.state(), e.h_air_mm, e.h_air_smoothed_mm, cell.truth().h_air_mm, e.dh_air_dt_mm_s);
+                }
+                actions.extend(o.actions);
+            }
+        }
+        for a in actions.drain(..) {
+            match a {
+                Action::Robot(CommandKind::Start) => cell.command(RobotCommand::Start),
+                Action::Robot(CommandKind::Stop | CommandKind::Abort) => {
+                    cell.command(RobotCommand::Stop)
+                }
+                _ => {}
+            }
+        }
+        if pipe.controller.state() == PourState::Done {
+            last_estimate = pipe.controller.status().final_h_air_mm;
+            profile_error = pipe
+                .profile_message(now, true)
+                .and_then(|p| p.mean_radius_error_mm);
+            break;
+        }
+    }
+    assert_eq!(pipe.controller.state(), PourState::Done, "the pour did not finish");
+    Outcome {
+        final_truth_mm: cell.truth().h_air_mm,
+        final_estimate_mm: last_estimate,
+        target_mm,
+        profile_error_mm: profile_error,
+        estimates,
+    }
+}
+
+#[test]
+fn streaming_pours_end_near_their_target() {
+    for (container, seed, target) in [(1, 11, 50.0), (3, 12, 70.0)] {
+        let o = pour(container, seed, target, Mode::Streaming);
+        let err = o.final_truth_mm - f64::from(o.target_mm);
+        eprintln!(
+            "container {container}: target {target} mm, true final {:.1} mm, estimate {:.1} mm, \
+             profile error {:?} mm, {} estimates",
+            o.final_truth_mm, o.final_estimate_mm, o.profile_error_mm, o.estimates
+        );
+        assert!(err.abs() < 15.0, "container {container}: off by {err:.1} mm");
+        let est_err = f64::from(o.final_estimate_mm) - o.final_truth_mm;
+        assert!(est_err.abs() < 15.0, "container {container}: final estimate off by {est_err:.1} mm");
+        assert!(o.estimates > 500);
+    }
+}
+
+#[test]
+fn window_mode_also_closes_the_loop() {
+    let o = pour(2, 13, 45.0, Mode::Window { every_hops: 5 });
+    let err = o.final_truth_mm - f64::from(o.target_mm);
+    eprintln!("window mode: true final {:.1} mm, {} estimates", o.final_truth_mm, o.estimates);
+    assert!(err.abs() < 15.0, "off by {err:.1} mm");
+}
