@@ -11,7 +11,9 @@ use pour_proto::v1::{
 };
 
 use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
-use crate::controller::{Action, CommandError, Controller, ControllerConfig, Observation, TargetError};
+use crate::controller::{
+    Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
+};
 use crate::profile::{ProfileBuilder, ProfileConfig};
 use crate::runner::LstmState;
 use crate::shape::ContainerShape;
@@ -38,6 +40,9 @@ pub struct CellConfig {
     pub profile: ProfileConfig,
     /// Time constant of the smoothed estimate.
     pub smoothing_s: f32,
+    /// The smoothed estimate may only fall once this much liquid has left
+    /// the source (F/T): before the flow, estimates are guesses.
+    pub flow_onset_g: f64,
     /// Span of the dH/dt regression.
     pub rate_span_ns: i64,
     /// Liquid density for profiles, g/ml.
@@ -52,6 +57,7 @@ impl Default for CellConfig {
             controller: ControllerConfig::default(),
             profile: ProfileConfig::default(),
             smoothing_s: 0.15,
+            flow_onset_g: 15.0,
             rate_span_ns: 500_000_000,
             density_g_ml: 1.0,
         }
@@ -135,7 +141,11 @@ impl CellPipeline {
         self.controller.set_shape(shape);
     }
 
-    pub fn push_audio(&mut self, msg: &pour_proto::v1::AudioFrame, now_ns: i64) -> Result<(), Reject> {
+    pub fn push_audio(
+        &mut self,
+        msg: &pour_proto::v1::AudioFrame,
+        now_ns: i64,
+    ) -> Result<(), Reject> {
         let mut out = Vec::new();
         let gaps = self.aligner.stats().audio_gaps;
         let r = self.aligner.push_audio(msg, now_ns, &mut out);
@@ -235,11 +245,18 @@ impl CellPipeline {
     /// The model's estimate for `frame` is `h_raw_mm`: smooth, publish, control.
     pub fn on_estimate(&mut self, frame: &Frame, h_raw_mm: f32, now_ns: i64) -> Outputs {
         let mut out = Outputs::default();
-        let h_raw = if h_raw_mm.is_finite() { h_raw_mm } else { self.smoothed.unwrap_or(0.0) };
-        let pouring = self.controller.state() == PourState::Pouring;
+        let h_raw = if h_raw_mm.is_finite() {
+            h_raw_mm
+        } else {
+            self.smoothed.unwrap_or(0.0)
+        };
+        let pouring = matches!(
+            self.controller.state(),
+            PourState::Pouring | PourState::Stopping
+        ) && self.poured_g().is_some_and(|g| g >= self.cfg.flow_onset_g);
         let alpha = 1.0 - (-0.016 / self.cfg.smoothing_s).exp();
         let ema = self.smoothed.map_or(h_raw, |s| s + alpha * (h_raw - s));
-        // The air column only shrinks while pouring.
+        // The air column only shrinks while liquid flows in.
         let smoothed = match (pouring, self.smoothed) {
             (true, Some(prev)) => ema.min(prev),
             _ => ema,
@@ -284,6 +301,12 @@ impl CellPipeline {
         out
     }
 
+    /// Liquid that has left the source since the start (F/T), g.
+    fn poured_g(&self) -> Option<f64> {
+        let (f0, f) = (self.force_at_start?, self.force_now?);
+        Some((f0 - f) / GRAVITY * 1000.0)
+    }
+
     /// Feeds the profile while pouring and resets it when a pour starts.
     fn track_pour(&mut self, smoothed: f32, actions: &[Action]) {
         if actions.contains(&Action::Robot(CommandKind::Start)) {
@@ -292,15 +315,19 @@ impl CellPipeline {
         }
         let state = self.controller.state();
         if matches!(state, PourState::Pouring | PourState::Stopping)
-            && let (Some(f0), Some(f)) = (self.force_at_start, self.force_now)
+            && let Some(poured_g) = self.poured_g()
         {
-            let poured_g = (f0 - f) / GRAVITY * 1000.0;
             self.profile.push(f64::from(smoothed), poured_g);
         }
     }
 
     /// Start, stop or abort; a start also resets the smoothing and profile.
-    pub fn command(&mut self, kind: CommandKind, now_ns: i64, actions: &mut Vec<Action>) -> Result<(), CommandError> {
+    pub fn command(
+        &mut self,
+        kind: CommandKind,
+        now_ns: i64,
+        actions: &mut Vec<Action>,
+    ) -> Result<(), CommandError> {
         self.controller.command(kind, now_ns, actions)?;
         if kind == CommandKind::Start {
             self.smoothed = None;
@@ -310,7 +337,12 @@ impl CellPipeline {
         Ok(())
     }
 
-    pub fn set_target(&mut self, target: Target, now_ns: i64, actions: &mut Vec<Action>) -> Result<f32, TargetError> {
+    pub fn set_target(
+        &mut self,
+        target: Target,
+        now_ns: i64,
+        actions: &mut Vec<Action>,
+    ) -> Result<f32, TargetError> {
         self.controller.set_target(target, now_ns, actions)
     }
 

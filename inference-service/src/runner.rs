@@ -15,7 +15,9 @@ use pour_features::onnx::{ModelFileError, check_model};
 /// Why a model cannot be loaded or run.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
-    #[error("ONNX Runtime library not found: set ORT_DYLIB_PATH to libonnxruntime.so.1.31.1 (scripts/setup.sh fetches it)")]
+    #[error(
+        "ONNX Runtime library not found: set ORT_DYLIB_PATH to libonnxruntime.so.1.31.1 (scripts/setup.sh fetches it)"
+    )]
     NoRuntime,
     #[error("loading ONNX Runtime from {path}: {reason}")]
     Runtime { path: PathBuf, reason: String },

@@ -79,7 +79,9 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
             let h = match pipe.mode() {
                 Mode::Streaming => {
                     let mut state = pipe.state.clone();
-                    let y = model.step(&[(&frame.audio, &frame.ft)], &mut [&mut state]).unwrap();
+                    let y = model
+                        .step(&[(&frame.audio, &frame.ft)], &mut [&mut state])
+                        .unwrap();
                     pipe.state = state;
                     Some(y[0])
                 }
@@ -93,7 +95,15 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
                 let e = o.estimate.unwrap();
                 last_estimate = e.h_air_smoothed_mm;
                 if std::env::var("TRACE").is_ok() && estimates % 10 == 0 {
-                    eprintln!("{:.2} s {:?} raw {:.1} smooth {:.1} truth {:.1} rate {:.1}", cell.time_s(), pipe.controller.state(), e.h_air_mm, e.h_air_smoothed_mm, cell.truth().h_air_mm, e.dh_air_dt_mm_s);
+                    eprintln!(
+                        "{:.2} s {:?} raw {:.1} smooth {:.1} truth {:.1} rate {:.1}",
+                        cell.time_s(),
+                        pipe.controller.state(),
+                        e.h_air_mm,
+                        e.h_air_smoothed_mm,
+                        cell.truth().h_air_mm,
+                        e.dh_air_dt_mm_s
+                    );
                 }
                 actions.extend(o.actions);
             }
@@ -115,7 +125,11 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
             break;
         }
     }
-    assert_eq!(pipe.controller.state(), PourState::Done, "the pour did not finish");
+    assert_eq!(
+        pipe.controller.state(),
+        PourState::Done,
+        "the pour did not finish"
+    );
     Outcome {
         final_truth_mm: cell.truth().h_air_mm,
         final_estimate_mm: last_estimate,
@@ -135,9 +149,15 @@ fn streaming_pours_end_near_their_target() {
              profile error {:?} mm, {} estimates",
             o.final_truth_mm, o.final_estimate_mm, o.profile_error_mm, o.estimates
         );
-        assert!(err.abs() < 15.0, "container {container}: off by {err:.1} mm");
+        assert!(
+            err.abs() < 15.0,
+            "container {container}: off by {err:.1} mm"
+        );
         let est_err = f64::from(o.final_estimate_mm) - o.final_truth_mm;
-        assert!(est_err.abs() < 15.0, "container {container}: final estimate off by {est_err:.1} mm");
+        assert!(
+            est_err.abs() < 15.0,
+            "container {container}: final estimate off by {est_err:.1} mm"
+        );
         assert!(o.estimates > 500);
     }
 }
@@ -146,6 +166,9 @@ fn streaming_pours_end_near_their_target() {
 fn window_mode_also_closes_the_loop() {
     let o = pour(2, 13, 45.0, Mode::Window { every_hops: 5 });
     let err = o.final_truth_mm - f64::from(o.target_mm);
-    eprintln!("window mode: true final {:.1} mm, {} estimates", o.final_truth_mm, o.estimates);
+    eprintln!(
+        "window mode: true final {:.1} mm, {} estimates",
+        o.final_truth_mm, o.estimates
+    );
     assert!(err.abs() < 15.0, "off by {err:.1} mm");
 }
