@@ -242,6 +242,18 @@ pub fn stream_of_all_cells(site: Option<&str>, stream: Stream) -> Result<String,
     ))
 }
 
+/// Matches one queryable of every cell of a site (`None`: of every site).
+pub fn queryable_of_all_cells(site: Option<&str>, q: Queryable) -> Result<String, KeyError> {
+    Ok(format!("{ROOT}/{}/*/{}", site_chunk(site)?, q.suffix()))
+}
+
+/// Where the inference service of a site publishes its counters (JSON).
+/// The `_` chunk cannot be a cell id, so it never collides with a cell.
+pub fn service_stats(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/stats"))
+}
+
 /// Matches every liveliness token of a site (`None`: of every site).
 pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))

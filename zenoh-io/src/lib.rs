@@ -1,0 +1,209 @@
+//! Zenoh plumbing shared by every binary of the product.
+//!
+//! - [`ZenohArgs`]: the flags every binary accepts, as in Zenoh's own
+//!   examples: `--mode`, `--connect`, `--listen`, `--no-multicast-scouting`,
+//!   `--config`.
+//! - [`open`]: a session from those flags.
+//! - [`decode`] / [`encode`]: protobuf payloads, with errors that say what
+//!   arrived on which key.
+//!
+//! Key expressions are built only in `pour_proto::keys`.
+
+use std::path::PathBuf;
+
+pub use zenoh;
+use zenoh::{Config, Session};
+
+/// Zenoh options common to every binary.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ZenohArgs {
+    /// Zenoh mode: peer (the default; links directly with other peers),
+    /// client (through a router) or router.
+    #[arg(long, value_parser = ["peer", "client", "router"])]
+    pub mode: Option<String>,
+    /// Endpoints to connect to, e.g. tcp/10.0.0.2:7447 (repeatable).
+    #[arg(short = 'e', long)]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(short = 'l', long)]
+    pub listen: Vec<String>,
+    /// Do not discover peers by UDP multicast (use with --connect/--listen).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(short = 'c', long)]
+    pub config: Option<PathBuf>,
+}
+
+/// Why a session could not be configured or opened.
+#[derive(Debug, thiserror::Error)]
+pub enum ZenohError {
+    #[error("reading Zenoh config {path}: {reason}")]
+    ConfigFile { path: PathBuf, reason: String },
+    #[error("Zenoh config {key} = {value}: {reason}")]
+    ConfigValue {
+        key: &'static str,
+        value: String,
+        reason: String,
+    },
+    #[error("opening the Zenoh session: {0}")]
+    Open(String),
+}
+
+impl ZenohArgs {
+    /// Loopback-only peer settings for tests and the embedded demo: no
+    /// multicast, listening on 127.0.0.1 with an OS-chosen port.
+    pub fn loopback() -> Self {
+        Self {
+            mode: Some("peer".into()),
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            no_multicast_scouting: true,
+            ..Self::default()
+        }
+    }
+
+    /// Loopback peer that connects to `endpoints` (e.g. another session's locators).
+    pub fn loopback_connecting(endpoints: Vec<String>) -> Self {
+        Self {
+            connect: endpoints,
+            ..Self::loopback()
+        }
+    }
+
+    pub fn to_config(&self) -> Result<Config, ZenohError> {
+        let mut config = match &self.config {
+            Some(path) => Config::from_file(path).map_err(|e| ZenohError::ConfigFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?,
+            None => Config::default(),
+        };
+        let mut set = |key: &'static str, value: String| -> Result<(), ZenohError> {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| ZenohError::ConfigValue {
+                    key,
+                    value,
+                    reason: e.to_string(),
+                })
+        };
+        if let Some(mode) = &self.mode {
+            set("mode", json(mode))?;
+        }
+        if !self.connect.is_empty() {
+            set("connect/endpoints", json_list(&self.connect))?;
+        }
+        if !self.listen.is_empty() {
+            set("listen/endpoints", json_list(&self.listen))?;
+        }
+        if self.no_multicast_scouting {
+            set("scouting/multicast/enabled", "false".into())?;
+        }
+        Ok(config)
+    }
+}
+
+fn json(s: &str) -> String {
+    serde_json::Value::String(s.to_owned()).to_string()
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::Value::Array(
+        items
+            .iter()
+            .map(|s| serde_json::Value::String(s.clone()))
+            .collect(),
+    )
+    .to_string()
+}
+
+/// Opens a session with these options.
+pub async fn open(args: &ZenohArgs) -> Result<Session, ZenohError> {
+    let config = args.to_config()?;
+    zenoh::open(config)
+        .await
+        .map_err(|e| ZenohError::Open(e.to_string()))
+}
+
+/// A `tcp/127.0.0.1:PORT` endpoint on a port free right now, so that tests
+/// and the embedded demo can make one session listen where others connect.
+pub fn free_loopback_endpoint() -> std::io::Result<String> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(format!("tcp/{}", listener.local_addr()?))
+}
+
+/// A payload that is not the expected message.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("malformed {type_name} on {key}: {reason}")]
+pub struct DecodeError {
+    pub key: String,
+    pub type_name: &'static str,
+    pub reason: String,
+}
+
+/// Decodes a protobuf payload received on `key`.
+pub fn decode<M: prost::Message + Default>(
+    key: &str,
+    payload: &zenoh::bytes::ZBytes,
+) -> Result<M, DecodeError> {
+    let bytes = payload.to_bytes();
+    M::decode(bytes.as_ref()).map_err(|e| DecodeError {
+        key: key.to_owned(),
+        type_name: std::any::type_name::<M>()
+            .rsplit("::")
+            .next()
+            .unwrap_or("message"),
+        reason: e.to_string(),
+    })
+}
+
+/// Encodes a message for a put or a reply.
+pub fn encode<M: prost::Message>(msg: &M) -> Vec<u8> {
+    msg.encode_to_vec()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_become_config_entries() {
+        let args = ZenohArgs {
+            mode: Some("client".into()),
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: vec![],
+            no_multicast_scouting: true,
+            config: None,
+        };
+        let c = args.to_config().unwrap();
+        let text = format!("{c}");
+        assert!(text.contains("client"), "{text}");
+        assert!(text.contains("tcp/127.0.0.1:7447"));
+    }
+
+    #[test]
+    fn a_missing_config_file_is_a_clear_error() {
+        let args = ZenohArgs {
+            config: Some("/nonexistent/zenoh.json5".into()),
+            ..ZenohArgs::default()
+        };
+        let e = args.to_config().unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/zenoh.json5"), "{e}");
+    }
+
+    #[test]
+    fn bad_payloads_name_the_key_and_type() {
+        let payload = zenoh::bytes::ZBytes::from(vec![0xff, 0xff, 0xff]);
+        let e = decode::<prost_types_free::Dummy>("pour/v1/a/b/audio", &payload).unwrap_err();
+        assert!(e.to_string().contains("pour/v1/a/b/audio"));
+        assert!(e.to_string().contains("Dummy"));
+    }
+
+    mod prost_types_free {
+        #[derive(Clone, PartialEq, prost::Message)]
+        pub struct Dummy {
+            #[prost(uint64, tag = "1")]
+            pub x: u64,
+        }
+    }
+}
