@@ -62,6 +62,12 @@ fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
 
+/// `tanh` through one `exp` (glibc's `tanhf` was a sixth of a training step).
+fn tanh(x: f32) -> f32 {
+    // Beyond |x| = 15, tanh is +-1 in f32; clamping keeps exp finite.
+    2.0 / (1.0 + (-2.0 * x.clamp(-15.0, 15.0)).exp()) - 1.0
+}
+
 impl LayerWeights {
     /// Runs the layer over `x` (`[T*B, in]`, time-major) from the zero state.
     pub fn forward(&self, x: Vec<f32>, batch: usize) -> LayerTrace {
@@ -106,12 +112,12 @@ impl LayerWeights {
                 for j in 0..hd {
                     let i_g = sigmoid(g[j]);
                     let f_g = sigmoid(g[hd + j]);
-                    let g_g = g[2 * hd + j].tanh();
+                    let g_g = tanh(g[2 * hd + j]);
                     let o_g = sigmoid(g[3 * hd + j]);
                     let prev = c_prev.map_or(0.0, |cp| cp[b * hd + j]);
                     let cell = f_g * prev + i_g * g_g;
                     c_t[b * hd + j] = cell;
-                    h_t[b * hd + j] = o_g * cell.tanh();
+                    h_t[b * hd + j] = o_g * tanh(cell);
                     g[j] = i_g;
                     g[hd + j] = f_g;
                     g[2 * hd + j] = g_g;
@@ -148,7 +154,7 @@ impl LayerWeights {
                 for j in 0..hd {
                     let k = b * hd + j;
                     let (i_g, f_g, g_g, o_g) = (g[j], g[hd + j], g[2 * hd + j], g[3 * hd + j]);
-                    let tc = trace.c[r * hd + j].tanh();
+                    let tc = tanh(trace.c[r * hd + j]);
                     let dh_k = dh[r * hd + j] + dh_next[k];
                     let dc = dc_next[k] + dh_k * o_g * (1.0 - tc * tc);
                     let prev = if t > 0 {

@@ -37,6 +37,8 @@ pub struct TrainConfig {
     /// Probability that a clip loses its audio or its F/T.
     pub modality_dropout: f64,
     pub seed: u64,
+    /// Steps between checkpoints (0: none).
+    pub checkpoint_every: usize,
 }
 
 impl TrainConfig {
@@ -53,6 +55,7 @@ impl TrainConfig {
             alpha: 0.01,
             modality_dropout: 0.0,
             seed: 1,
+            checkpoint_every: 500,
         }
     }
 }
@@ -354,6 +357,8 @@ impl std::fmt::Debug for Trained {
 /// What a training run reports as it goes.
 pub trait Progress {
     fn step(&mut self, step: usize, loss: f32);
+    /// Every `checkpoint_every` steps: the weights so far.
+    fn checkpoint(&mut self, _step: usize, _weights: &VarMap, _info: &ModelInfo) {}
 }
 
 impl Progress for () {
@@ -387,27 +392,6 @@ pub fn train(
         noise: NoiseBank::new(30.0, cfg.seed ^ 0x006e_6f69_7365),
         device: device.clone(),
     };
-    let mut rng = Rng::new(cfg.seed);
-    for step in 0..cfg.steps {
-        // Cosine decay to a tenth of the initial rate.
-        let progress_frac = step as f64 / cfg.steps.max(1) as f64;
-        let lr = cfg.learning_rate
-            * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos()));
-        opt.set_learning_rate(lr);
-        let long = cfg.long_every > 0 && step % cfg.long_every == cfg.long_every - 1;
-        let (frames, batch) = if long {
-            (
-                cfg.clip_frames * cfg.long_factor,
-                (cfg.batch / cfg.long_factor).max(1),
-            )
-        } else {
-            (cfg.clip_frames, cfg.batch)
-        };
-        let b = sampler.batch(frames, batch, &mut rng)?;
-        let (loss, grads) = loss_and_grads(&net, &b, cfg.alpha)?;
-        opt.step(&grads)?;
-        progress.step(step, loss);
-    }
     let info = ModelInfo {
         kind: cfg.net.kind,
         version: "1".into(),
@@ -417,13 +401,61 @@ pub fn train(
         norm,
         h_air_scale_mm: H_AIR_SCALE_MM,
     };
+    let shape_of = |step: usize| {
+        let long = cfg.long_every > 0 && step % cfg.long_every == cfg.long_every - 1;
+        if long {
+            (
+                cfg.clip_frames * cfg.long_factor,
+                (cfg.batch / cfg.long_factor).max(1),
+            )
+        } else {
+            (cfg.clip_frames, cfg.batch)
+        }
+    };
+    // Batches are drawn on their own thread, ahead of the step that uses
+    // them (the same sequence as drawing them in line: one rng, in order).
+    let (tx, rx) = std::sync::mpsc::sync_channel::<candle_core::Result<Batch>>(2);
+    let sampler = &sampler;
+    std::thread::scope(|scope| -> candle_core::Result<()> {
+        scope.spawn(move || {
+            let mut rng = Rng::new(cfg.seed);
+            for step in 0..cfg.steps {
+                let (frames, batch) = shape_of(step);
+                if tx.send(sampler.batch(frames, batch, &mut rng)).is_err() {
+                    break;
+                }
+            }
+        });
+        for step in 0..cfg.steps {
+            // Cosine decay to a tenth of the initial rate.
+            let progress_frac = step as f64 / cfg.steps.max(1) as f64;
+            let lr = cfg.learning_rate
+                * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos()));
+            opt.set_learning_rate(lr);
+            let b = rx
+                .recv()
+                .map_err(|_| candle_core::Error::Msg("the batch sampler stopped".into()))??;
+            let (loss, grads) = loss_and_grads(&net, &b, cfg.alpha)?;
+            opt.step(&grads)?;
+            progress.step(step, loss);
+            if cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0 {
+                progress.checkpoint(step + 1, &varmap, &info);
+            }
+        }
+        Ok(())
+    })?;
     Ok(Trained { varmap, net, info })
 }
 
 /// Saves weights (safetensors) and the model info (JSON) side by side.
 pub fn save(trained: &Trained, path: &Path) -> anyhow::Result<()> {
-    trained.varmap.save(path)?;
-    let meta = serde_json::to_string_pretty(&trained.info.to_metadata())?;
+    save_weights(&trained.varmap, &trained.info, path)
+}
+
+/// As [`save`], from the parts (for checkpoints during training).
+pub fn save_weights(varmap: &VarMap, info: &ModelInfo, path: &Path) -> anyhow::Result<()> {
+    varmap.save(path)?;
+    let meta = serde_json::to_string_pretty(&info.to_metadata())?;
     std::fs::write(path.with_extension("json"), meta)?;
     Ok(())
 }

@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use pour_features::contract::ModelKind;
+use pour_features::contract::{ModelInfo, ModelKind};
 use pour_model::augment::{NoiseBank, SnrMode};
 use pour_model::data::{Pour, list_pours, load_pour};
 use pour_model::eval;
@@ -86,6 +86,9 @@ struct TrainArgs {
     lr: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Save the weights so far to --out every this many steps (0: only at the end).
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: usize,
     /// Weights file to write (`.safetensors`; the model info goes next to it as `.json`).
     #[arg(long)]
     out: PathBuf,
@@ -127,6 +130,8 @@ struct Bar {
     bar: ProgressBar,
     ema: Option<f32>,
     started: Instant,
+    /// Where checkpoints go (the output file, overwritten as training goes).
+    checkpoint: PathBuf,
 }
 
 impl Progress for Bar {
@@ -144,6 +149,18 @@ impl Progress for Bar {
         self.bar.set_message(msg);
         self.bar.inc(1);
     }
+
+    fn checkpoint(&mut self, step: usize, weights: &candle_nn::VarMap, info: &ModelInfo) {
+        let line = match train::save_weights(weights, info, &self.checkpoint) {
+            Ok(()) => format!("checkpoint at step {step}: {}", self.checkpoint.display()),
+            Err(e) => format!("checkpoint at step {step} failed: {e:#}"),
+        };
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
 }
 
 fn train_cmd(a: TrainArgs) -> Result<()> {
@@ -156,6 +173,7 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     cfg.learning_rate = a.lr;
     cfg.seed = a.seed;
     cfg.modality_dropout = a.modality_dropout;
+    cfg.checkpoint_every = a.checkpoint_every;
     let noise_label = match a.noise.as_str() {
         "paper" => "noise 0-20 dB mixed",
         "wide" => "noise -20..20 dB mixed",
@@ -182,6 +200,10 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         ProgressStyle::with_template("[{elapsed_precise}] {bar:40} {pos}/{len} {msg} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating {}", dir.display()))?;
+    }
     let started = Instant::now();
     let trained = train::train(
         &pours,
@@ -192,12 +214,10 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
             bar: bar.clone(),
             ema: None,
             started,
+            checkpoint: a.out.clone(),
         },
     )?;
     bar.finish_and_clear();
-    if let Some(dir) = a.out.parent() {
-        std::fs::create_dir_all(dir).ok();
-    }
     train::save(&trained, &a.out)?;
     println!(
         "trained {} ({} steps) in {:.1} min; wrote {}",
