@@ -13,6 +13,9 @@
 pub mod align;
 pub mod cell;
 pub mod controller;
+pub mod engine;
+pub mod pourlog;
 pub mod profile;
 pub mod runner;
 pub mod shape;
+pub mod stats;

@@ -162,15 +162,19 @@ pub enum Queryable {
     Target,
     /// `CellInfo`, served by the cell's agents.
     Info,
+    /// `PourCommand` (start, stop, abort) -> `TargetReply`, served by the
+    /// inference service: operators' commands to the pour controller.
+    Control,
 }
 
 impl Queryable {
-    pub const ALL: [Queryable; 2] = [Queryable::Target, Queryable::Info];
+    pub const ALL: [Queryable; 3] = [Queryable::Target, Queryable::Info, Queryable::Control];
 
     pub const fn suffix(self) -> &'static str {
         match self {
             Queryable::Target => "target",
             Queryable::Info => "info",
+            Queryable::Control => "control",
         }
     }
 }

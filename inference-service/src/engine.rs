@@ -1,0 +1,424 @@
+//! The engine of one worker thread: the cells assigned to it, one ONNX
+//! session, and the batching of every cell's due frame into one model call.
+//!
+//! Messages come in as decoded-or-not payloads with the time they arrived;
+//! what the world must see goes out as [`Outbound`] values. No Zenoh, no
+//! clock: the worker loop (see [`crate::service`]) moves bytes and time.
+
+use std::collections::HashMap;
+
+use pour_proto::keys::CellId;
+use pour_proto::v1::{
+    AudioFrame, CellInfo, CommandKind, ContainerProfile, HeightEstimate, PourCommand, PourState,
+    PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
+};
+use prost::Message;
+
+use crate::cell::{CellConfig, CellPipeline, Mode};
+use crate::controller::Action;
+use crate::runner::{ModelError, OnnxModel};
+use crate::shape::ContainerShape;
+use crate::stats::{CellStats, Drop, EngineStats};
+
+/// An input for one cell.
+#[derive(Debug)]
+pub enum Inbound {
+    Audio(Vec<u8>),
+    Ft(Vec<u8>),
+    Scale(Vec<u8>),
+    /// The cell's description (container, liquid), from its `info` queryable.
+    Info(CellInfo),
+    /// A target request; the reply goes back through `reply`.
+    Target(TargetRequest, tokio::sync::oneshot::Sender<TargetReply>),
+    /// An operator's start, stop or abort.
+    Command(
+        CommandKind,
+        tokio::sync::oneshot::Sender<Result<PourStatus, String>>,
+    ),
+}
+
+/// An output for one cell.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outbound {
+    Estimate(HeightEstimate),
+    Status(PourStatus),
+    Profile(ContainerProfile),
+    Robot(PourCommand),
+    /// A pour ended: its summary for the pour log.
+    PourEnded(PourSummary),
+}
+
+/// What the pour log keeps of a pour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PourSummary {
+    pub status: PourStatus,
+    pub profile: Option<ContainerProfile>,
+    /// Final volume from the scale, if the cell has one (ml of water).
+    pub scale_volume_ml: Option<f64>,
+    /// Final estimated volume (through the container shape), ml.
+    pub estimated_volume_ml: Option<f64>,
+}
+
+/// Engine settings.
+#[derive(Debug, Clone, Copy)]
+pub struct EngineConfig {
+    pub cell: CellConfig,
+    /// Cells silent this long (and not pouring) are dropped.
+    pub idle_timeout_ns: i64,
+    /// Live profiles go out this often while pouring.
+    pub profile_period_ns: i64,
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        Self {
+            cell: CellConfig::default(),
+            idle_timeout_ns: 30_000_000_000,
+            profile_period_ns: 500_000_000,
+        }
+    }
+}
+
+struct CellSlot {
+    pipe: CellPipeline,
+    stats: CellStats,
+    robot_seq: u64,
+    status_seq: u64,
+    last_profile_ns: i64,
+}
+
+/// One worker's cells and model.
+pub struct Engine {
+    cfg: EngineConfig,
+    model: OnnxModel,
+    cells: HashMap<CellId, CellSlot>,
+    pub stats: EngineStats,
+}
+
+impl std::fmt::Debug for Engine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Engine")
+            .field("model", &self.model.id)
+            .field("cells", &self.cells.len())
+            .finish()
+    }
+}
+
+impl Engine {
+    pub fn new(cfg: EngineConfig, model: OnnxModel) -> Self {
+        Self {
+            cfg,
+            model,
+            cells: HashMap::new(),
+            stats: EngineStats::default(),
+        }
+    }
+
+    pub fn cells(&self) -> impl Iterator<Item = (&CellId, &CellStats)> {
+        self.cells.iter().map(|(id, s)| (id, &s.stats))
+    }
+
+    pub fn cell_count(&self) -> usize {
+        self.cells.len()
+    }
+
+    pub fn status(&self, cell: &CellId) -> Option<&PourStatus> {
+        self.cells.get(cell).map(|s| s.pipe.controller.status())
+    }
+
+    fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
+        let (cfg, model) = (self.cfg.cell, &self.model);
+        self.cells.entry(cell.clone()).or_insert_with(|| {
+            tracing::info!(%cell, "new cell");
+            CellSlot {
+                pipe: CellPipeline::new(
+                    cfg,
+                    model.info.norm,
+                    None,
+                    model.zero_state(),
+                    model.id.clone(),
+                ),
+                stats: CellStats::default(),
+                robot_seq: 0,
+                status_seq: 0,
+                last_profile_ns: 0,
+            }
+        })
+    }
+
+    /// Takes one input; never panics on bad bytes (they are counted).
+    pub fn handle(
+        &mut self,
+        cell: &CellId,
+        msg: Inbound,
+        now_ns: i64,
+        out: &mut Vec<(CellId, Outbound)>,
+    ) {
+        let slot = self.slot(cell);
+        slot.stats.messages += 1;
+        let mut actions = Vec::new();
+        match msg {
+            Inbound::Audio(bytes) => match AudioFrame::decode(bytes.as_slice()) {
+                Ok(m) => {
+                    if let Err(e) = slot.pipe.push_audio(&m, now_ns) {
+                        slot.stats
+                            .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
+                    }
+                }
+                Err(e) => slot
+                    .stats
+                    .drop(Drop::Malformed, cell, &format!("audio: {e}"), now_ns),
+            },
+            Inbound::Ft(bytes) => match WrenchBatch::decode(bytes.as_slice()) {
+                Ok(m) => {
+                    if let Err(e) = slot.pipe.push_ft(&m, now_ns) {
+                        slot.stats
+                            .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
+                    }
+                }
+                Err(e) => slot
+                    .stats
+                    .drop(Drop::Malformed, cell, &format!("ft: {e}"), now_ns),
+            },
+            Inbound::Scale(bytes) => match ScaleReading::decode(bytes.as_slice()) {
+                Ok(m) => slot.pipe.push_scale(&m, now_ns),
+                Err(e) => slot
+                    .stats
+                    .drop(Drop::Malformed, cell, &format!("scale: {e}"), now_ns),
+            },
+            Inbound::Info(info) => {
+                let shape = info.container.as_ref().map(ContainerShape::from_spec);
+                match shape {
+                    Some(Ok(s)) => slot.pipe.set_shape(Some(s)),
+                    Some(Err(e)) => {
+                        slot.stats
+                            .drop(Drop::Rejected, cell, &format!("container: {e}"), now_ns)
+                    }
+                    None => slot.pipe.set_shape(None),
+                }
+            }
+            Inbound::Target(req, reply) => {
+                let result = match req.target {
+                    Some(t) => slot
+                        .pipe
+                        .set_target(t, now_ns, &mut actions)
+                        .map_err(|e| e.to_string()),
+                    None => Err("the request has no target".to_owned()),
+                };
+                let result = result.and_then(|mm| {
+                    if req.start {
+                        slot.pipe
+                            .command(CommandKind::Start, now_ns, &mut actions)
+                            .map(|()| mm)
+                            .map_err(|e| e.to_string())
+                    } else {
+                        Ok(mm)
+                    }
+                });
+                let state = slot.pipe.controller.state() as i32;
+                let _ = reply.send(match result {
+                    Ok(mm) => TargetReply {
+                        accepted: true,
+                        target_h_air_mm: mm,
+                        error: String::new(),
+                        state,
+                    },
+                    Err(error) => TargetReply {
+                        accepted: false,
+                        target_h_air_mm: 0.0,
+                        error,
+                        state,
+                    },
+                });
+            }
+            Inbound::Command(kind, reply) => {
+                let r = slot.pipe.command(kind, now_ns, &mut actions);
+                let status = slot.pipe.controller.status().clone();
+                let _ = reply.send(r.map(|()| status).map_err(|e| e.to_string()));
+            }
+        }
+        self.apply(cell, actions, now_ns, out);
+    }
+
+    /// Cells with a frame waiting.
+    pub fn due(&self) -> usize {
+        self.cells
+            .values()
+            .filter(|s| s.pipe.frames_waiting() > 0)
+            .count()
+    }
+
+    /// Runs the model on every waiting frame: streaming cells are stacked
+    /// into one batch per round (one frame per cell), window cells run alone.
+    pub fn run_due(
+        &mut self,
+        now_ns: i64,
+        out: &mut Vec<(CellId, Outbound)>,
+    ) -> Result<(), ModelError> {
+        loop {
+            let mut ids = Vec::new();
+            let mut frames = Vec::new();
+            for (id, slot) in self.cells.iter_mut() {
+                if let Some(f) = slot.pipe.next_frame() {
+                    ids.push(id.clone());
+                    frames.push(f);
+                }
+            }
+            if ids.is_empty() {
+                return Ok(());
+            }
+            let mut streaming = Vec::new();
+            for (i, id) in ids.iter().enumerate() {
+                let Some(slot) = self.cells.get_mut(id) else {
+                    continue;
+                };
+                match slot.pipe.mode() {
+                    Mode::Streaming => streaming.push(i),
+                    Mode::Window { .. } => {
+                        if let Some((a, f, n)) = slot.pipe.window_due(&frames[i]) {
+                            let y = self.model.window(&a, &f, n)?;
+                            let h = y.last().copied().unwrap_or(f32::NAN);
+                            self.publish_estimate(id, &frames[i], h, now_ns, out);
+                        }
+                    }
+                }
+            }
+            if streaming.is_empty() {
+                continue;
+            }
+            let mut states: Vec<_> = streaming
+                .iter()
+                .map(|&i| {
+                    self.cells
+                        .get(&ids[i])
+                        .map(|s| s.pipe.state.clone())
+                        .unwrap_or_else(|| self.model.zero_state())
+                })
+                .collect();
+            let inputs: Vec<(&[f32], &[f32])> = streaming
+                .iter()
+                .map(|&i| (frames[i].audio.as_slice(), frames[i].ft.as_slice()))
+                .collect();
+            let mut refs: Vec<&mut crate::runner::LstmState> = states.iter_mut().collect();
+            let y = self.model.step(&inputs, &mut refs)?;
+            self.stats.batch(streaming.len());
+            for ((&i, state), h) in streaming.iter().zip(states).zip(y) {
+                if let Some(slot) = self.cells.get_mut(&ids[i]) {
+                    slot.pipe.state = state;
+                }
+                self.publish_estimate(&ids[i], &frames[i], h, now_ns, out);
+            }
+        }
+    }
+
+    fn publish_estimate(
+        &mut self,
+        id: &CellId,
+        frame: &crate::align::Frame,
+        h: f32,
+        now_ns: i64,
+        out: &mut Vec<(CellId, Outbound)>,
+    ) {
+        let Some(slot) = self.cells.get_mut(id) else {
+            return;
+        };
+        let o = slot.pipe.on_estimate(frame, h, now_ns);
+        if let Some(e) = o.estimate {
+            slot.stats.estimate(now_ns - e.acquisition_time_ns);
+            out.push((id.clone(), Outbound::Estimate(e)));
+        }
+        self.apply(id, o.actions, now_ns, out);
+    }
+
+    /// Timers: controller heartbeats and stalls, live profiles, idle cells.
+    pub fn tick(&mut self, now_ns: i64, out: &mut Vec<(CellId, Outbound)>) {
+        let ids: Vec<CellId> = self.cells.keys().cloned().collect();
+        for id in ids {
+            let mut actions = Vec::new();
+            let Some(slot) = self.cells.get_mut(&id) else {
+                continue;
+            };
+            slot.pipe.tick(now_ns, &mut actions);
+            let pouring = matches!(
+                slot.pipe.controller.state(),
+                PourState::Pouring | PourState::Stopping
+            );
+            if pouring && now_ns - slot.last_profile_ns >= self.cfg.profile_period_ns {
+                slot.last_profile_ns = now_ns;
+                if let Some(p) = slot.pipe.profile_message(now_ns, false) {
+                    out.push((id.clone(), Outbound::Profile(p)));
+                }
+            }
+            self.apply(&id, actions, now_ns, out);
+        }
+        let timeout = self.cfg.idle_timeout_ns;
+        self.cells.retain(|id, slot| {
+            let active = matches!(
+                slot.pipe.controller.state(),
+                PourState::Pouring | PourState::Stopping | PourState::Settling
+            );
+            let keep = active || now_ns - slot.pipe.last_seen_ns < timeout;
+            if !keep {
+                tracing::info!(%id, "cell idle, dropped");
+            }
+            keep
+        });
+    }
+
+    fn apply(
+        &mut self,
+        id: &CellId,
+        actions: Vec<Action>,
+        now_ns: i64,
+        out: &mut Vec<(CellId, Outbound)>,
+    ) {
+        let Some(slot) = self.cells.get_mut(id) else {
+            return;
+        };
+        for a in actions {
+            match a {
+                Action::Robot(kind) => {
+                    slot.robot_seq += 1;
+                    out.push((
+                        id.clone(),
+                        Outbound::Robot(PourCommand {
+                            kind: kind as i32,
+                            pour_id: slot.pipe.controller.status().pour_id,
+                            issued_time_ns: now_ns,
+                            // The robot stops on its own if nothing newer comes by then.
+                            deadline_ns: now_ns + 100_000_000,
+                            sequence: slot.robot_seq,
+                            issuer: "pour-inference".into(),
+                        }),
+                    ));
+                }
+                Action::Status => {
+                    slot.status_seq += 1;
+                    let mut s = slot.pipe.controller.status().clone();
+                    s.sequence = slot.status_seq;
+                    s.time_ns = now_ns;
+                    out.push((id.clone(), Outbound::Status(s)));
+                }
+                Action::PourEnded => {
+                    let profile = slot.pipe.profile_message(now_ns, true);
+                    if let Some(p) = &profile {
+                        out.push((id.clone(), Outbound::Profile(p.clone())));
+                    }
+                    let status = slot.pipe.controller.status().clone();
+                    let shape = slot.pipe.controller.shape();
+                    let estimated_volume_ml = shape
+                        .map(|s| s.volume_at(s.liquid_height(f64::from(status.final_h_air_mm))));
+                    out.push((
+                        id.clone(),
+                        Outbound::PourEnded(PourSummary {
+                            scale_volume_ml: slot.pipe.last_scale().map(|s| s.mass_g),
+                            estimated_volume_ml,
+                            status,
+                            profile,
+                        }),
+                    ));
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,236 @@
+//! The pour log: one row per finished pour in SQLite (WAL), queryable by
+//! cell and time range, surviving restarts.
+
+use std::path::Path;
+
+use pour_proto::v1::{ContainerProfile, PourState};
+use prost::Message;
+use rusqlite::{Connection, params};
+
+use crate::engine::PourSummary;
+
+/// One logged pour.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PourRow {
+    pub id: i64,
+    pub cell: String,
+    pub pour_id: u64,
+    pub container_id: String,
+    pub outcome: String,
+    pub target_h_air_mm: f64,
+    pub final_h_air_mm: f64,
+    pub started_ns: i64,
+    pub ended_ns: i64,
+    pub duration_s: f64,
+    pub estimated_volume_ml: Option<f64>,
+    pub scale_volume_ml: Option<f64>,
+    /// Estimated minus scale volume, ml (where a scale exists).
+    pub volume_error_ml: Option<f64>,
+    pub stop_latency_ms: f64,
+    pub fault_reason: String,
+    pub profile_coefficients: Option<Vec<f64>>,
+    pub profile_error_mm: Option<f64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("pour log {path}: {source}")]
+    Open {
+        path: String,
+        source: rusqlite::Error,
+    },
+    #[error("pour log: {0}")]
+    Sql(#[from] rusqlite::Error),
+}
+
+/// The open log.
+#[derive(Debug)]
+pub struct PourLog {
+    conn: Connection,
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS pours (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    cell TEXT NOT NULL,
+    pour_id INTEGER NOT NULL,
+    container_id TEXT NOT NULL,
+    outcome TEXT NOT NULL,
+    target_h_air_mm REAL NOT NULL,
+    final_h_air_mm REAL NOT NULL,
+    started_ns INTEGER NOT NULL,
+    ended_ns INTEGER NOT NULL,
+    estimated_volume_ml REAL,
+    scale_volume_ml REAL,
+    stop_latency_ms REAL NOT NULL,
+    fault_reason TEXT NOT NULL,
+    profile BLOB
+);
+CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
+";
+
+impl PourLog {
+    /// Opens (creating if needed) the log at `path`.
+    pub fn open(path: &Path) -> Result<Self, LogError> {
+        let open = |source| LogError::Open {
+            path: path.display().to_string(),
+            source,
+        };
+        let conn = Connection::open(path).map_err(open)?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(open)?;
+        conn.pragma_update(None, "synchronous", "NORMAL")
+            .map_err(open)?;
+        conn.execute_batch(SCHEMA).map_err(open)?;
+        Ok(Self { conn })
+    }
+
+    /// An in-memory log (tests, or a demo without a file).
+    pub fn in_memory() -> Result<Self, LogError> {
+        let conn = Connection::open_in_memory()?;
+        conn.execute_batch(SCHEMA)?;
+        Ok(Self { conn })
+    }
+
+    pub fn record(&self, cell: &str, s: &PourSummary, ended_ns: i64) -> Result<i64, LogError> {
+        let st = &s.status;
+        let outcome = PourState::try_from(st.state)
+            .map(|p| {
+                p.as_str_name()
+                    .trim_start_matches("POUR_STATE_")
+                    .to_lowercase()
+            })
+            .unwrap_or_else(|_| "unknown".into());
+        self.conn.execute(
+            "INSERT INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
+                final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml,
+                stop_latency_ms, fault_reason, profile)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+            params![
+                cell,
+                st.pour_id as i64,
+                st.container_id,
+                outcome,
+                f64::from(st.target_h_air_mm),
+                f64::from(st.final_h_air_mm),
+                st.pour_started_ns,
+                ended_ns,
+                s.estimated_volume_ml,
+                s.scale_volume_ml,
+                f64::from(st.stop_latency_ms),
+                st.fault_reason,
+                s.profile.as_ref().map(|p| p.encode_to_vec()),
+            ],
+        )?;
+        Ok(self.conn.last_insert_rowid())
+    }
+
+    /// Pours of `cell` (all cells when `None`) that ended in `[from_ns, to_ns)`,
+    /// newest first, at most `limit`.
+    pub fn query(
+        &self,
+        cell: Option<&str>,
+        from_ns: i64,
+        to_ns: i64,
+        limit: usize,
+    ) -> Result<Vec<PourRow>, LogError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT id, cell, pour_id, container_id, outcome, target_h_air_mm, final_h_air_mm,
+                    started_ns, ended_ns, estimated_volume_ml, scale_volume_ml, stop_latency_ms,
+                    fault_reason, profile
+             FROM pours
+             WHERE (?1 IS NULL OR cell = ?1) AND ended_ns >= ?2 AND ended_ns < ?3
+             ORDER BY ended_ns DESC LIMIT ?4",
+        )?;
+        let rows = stmt.query_map(params![cell, from_ns, to_ns, limit as i64], |r| {
+            let profile: Option<Vec<u8>> = r.get(13)?;
+            let profile = profile.and_then(|b| ContainerProfile::decode(b.as_slice()).ok());
+            let (started, ended): (i64, i64) = (r.get(7)?, r.get(8)?);
+            let est: Option<f64> = r.get(9)?;
+            let scale: Option<f64> = r.get(10)?;
+            Ok(PourRow {
+                id: r.get(0)?,
+                cell: r.get(1)?,
+                pour_id: r.get::<_, i64>(2)? as u64,
+                container_id: r.get(3)?,
+                outcome: r.get(4)?,
+                target_h_air_mm: r.get(5)?,
+                final_h_air_mm: r.get(6)?,
+                started_ns: started,
+                ended_ns: ended,
+                duration_s: (ended - started) as f64 / 1e9,
+                estimated_volume_ml: est,
+                scale_volume_ml: scale,
+                volume_error_ml: est.zip(scale).map(|(e, s)| e - s),
+                stop_latency_ms: r.get(11)?,
+                fault_reason: r.get(12)?,
+                profile_coefficients: profile.as_ref().map(|p| p.fit_coefficients.clone()),
+                profile_error_mm: profile
+                    .as_ref()
+                    .and_then(|p| p.mean_radius_error_mm.map(f64::from)),
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pour_proto::v1::PourStatus;
+
+    fn summary(pour_id: u64, state: PourState) -> PourSummary {
+        PourSummary {
+            status: PourStatus {
+                state: state as i32,
+                pour_id,
+                container_id: "c1".into(),
+                target_h_air_mm: 50.0,
+                final_h_air_mm: 51.5,
+                pour_started_ns: 1_000_000_000,
+                stop_latency_ms: 320.0,
+                ..PourStatus::default()
+            },
+            profile: Some(ContainerProfile {
+                fit_coefficients: vec![30.0, 0.1, 0.0],
+                mean_radius_error_mm: Some(1.5),
+                ..ContainerProfile::default()
+            }),
+            scale_volume_ml: Some(210.0),
+            estimated_volume_ml: Some(205.0),
+        }
+    }
+
+    #[test]
+    fn pours_survive_a_restart_and_filter_by_cell_and_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("pours.db");
+        {
+            let log = PourLog::open(&path).unwrap();
+            log.record("lab/c1", &summary(1, PourState::Done), 20_000_000_000)
+                .unwrap();
+            log.record("lab/c2", &summary(1, PourState::Aborted), 21_000_000_000)
+                .unwrap();
+            log.record("lab/c1", &summary(2, PourState::Done), 40_000_000_000)
+                .unwrap();
+        }
+        let log = PourLog::open(&path).unwrap();
+        let all = log.query(None, 0, i64::MAX, 100).unwrap();
+        assert_eq!(all.len(), 3);
+        let c1 = log.query(Some("lab/c1"), 0, 30_000_000_000, 100).unwrap();
+        assert_eq!(c1.len(), 1);
+        let row = &c1[0];
+        assert_eq!((row.pour_id, row.outcome.as_str()), (1, "done"));
+        assert_eq!(row.volume_error_ml, Some(-5.0));
+        assert_eq!(row.profile_error_mm, Some(1.5));
+        assert!((row.duration_s - 19.0).abs() < 1e-9);
+        let c2 = log.query(Some("lab/c2"), 0, i64::MAX, 100).unwrap();
+        assert_eq!(c2[0].outcome, "aborted");
+    }
+
+    #[test]
+    fn an_unwritable_path_is_a_clear_error() {
+        let e = PourLog::open(Path::new("/nonexistent/dir/pours.db")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/dir/pours.db"), "{e}");
+    }
+}
