@@ -193,7 +193,7 @@ impl CellPipeline {
     pub fn push_scale(&mut self, msg: &ScaleReading, now_ns: i64) {
         if msg.mass_g.is_finite() {
             self.last_seen_ns = now_ns;
-            self.last_scale = Some(msg.clone());
+            self.last_scale = Some(*msg);
         }
     }
 

@@ -17,5 +17,6 @@ pub mod engine;
 pub mod pourlog;
 pub mod profile;
 pub mod runner;
+pub mod service;
 pub mod shape;
 pub mod stats;

@@ -71,6 +71,9 @@ pub struct LstmState {
     pub c: Vec<f32>,
 }
 
+/// `h_air_mm`, `hn`, `cn` of one call.
+type Outputs = (Vec<f32>, Vec<f32>, Vec<f32>);
+
 /// A loaded model file and its session.
 #[derive(Debug)]
 pub struct OnnxModel {
@@ -107,9 +110,12 @@ impl OnnxModel {
         })?;
         let session = Session::builder(environment()?)?
             .with_intra_threads(1)
-            .and_then(|b| b.with_inter_threads(1))
-            .and_then(|b| b.with_intra_op_spinning(false))
-            .and_then(|b| b.with_inter_op_spinning(false))
+            .map_err(ort::Error::from)?
+            .with_inter_threads(1)
+            .map_err(ort::Error::from)?
+            .with_intra_op_spinning(false)
+            .map_err(ort::Error::from)?
+            .with_inter_op_spinning(false)
             .map_err(ort::Error::from)?
             .commit_from_memory(bytes)?;
         Ok(Self {
@@ -135,7 +141,7 @@ impl OnnxModel {
         c0: Vec<f32>,
         batch: usize,
         frames: usize,
-    ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>), ModelError> {
+    ) -> Result<Outputs, ModelError> {
         let (layers, hidden) = (self.info.layers, self.info.hidden);
         let dims = |a: usize, b: usize, c: usize| vec![a as i64, b as i64, c as i64];
         let outputs = self.session.run(ort::inputs![

@@ -1,0 +1,103 @@
+//! `pour-inference`: the central service. Subscribes to every cell of a site,
+//! runs MP-Net, controls pours, reconstructs profiles, logs pours.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use pour_inference::cell::Mode;
+use pour_inference::service::{self, ServiceConfig};
+use pour_inference::stats::ServiceSnapshot;
+use pour_zenoh::ZenohArgs;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "MP-Net inference service: live air-column estimates, pour control and container profiles for every cell of a site"
+)]
+struct Cli {
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Site to serve (all sites when absent).
+    #[arg(long)]
+    site: Option<String>,
+    /// ONNX model (docs/model-contract.md).
+    #[arg(long, default_value = "models/mpnet.onnx")]
+    model: PathBuf,
+    /// Worker threads, one ONNX session each.
+    #[arg(long, default_value_t = 1)]
+    workers: usize,
+    /// `streaming` (state kept, one step per hop) or `window` (latest 4 s
+    /// re-run from a zero state at 12.5 Hz, as in the paper).
+    #[arg(long, default_value = "streaming")]
+    inference: String,
+    /// SQLite pour log (in memory when absent).
+    #[arg(long)]
+    pour_log: Option<PathBuf>,
+    /// Serve Prometheus text on this address (e.g. 127.0.0.1:9464).
+    #[arg(long)]
+    metrics_listen: Option<SocketAddr>,
+}
+
+async fn serve_metrics(addr: SocketAddr, snapshot: Arc<Mutex<ServiceSnapshot>>) -> Result<()> {
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("binding the metrics endpoint {addr}"))?;
+    tracing::info!(%addr, "metrics at http://{addr}/metrics");
+    loop {
+        let (mut sock, _) = listener.accept().await?;
+        let snapshot = snapshot.clone();
+        tokio::spawn(async move {
+            let mut buf = [0u8; 1024];
+            let _ = sock.read(&mut buf).await;
+            let body = snapshot.lock().map(|s| s.prometheus()).unwrap_or_default();
+            let head = format!(
+                "HTTP/1.1 200 OK\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+                body.len()
+            );
+            let _ = sock.write_all(head.as_bytes()).await;
+            let _ = sock.write_all(body.as_bytes()).await;
+        });
+    }
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .init();
+    let cli = Cli::parse();
+    let mut cfg = ServiceConfig {
+        site: cli.site.clone(),
+        model: cli.model.clone(),
+        workers: cli.workers,
+        pour_log: cli.pour_log.clone(),
+        ..ServiceConfig::default()
+    };
+    cfg.engine.cell.mode = match cli.inference.as_str() {
+        "streaming" => Mode::Streaming,
+        "window" => Mode::Window { every_hops: 5 },
+        other => anyhow::bail!("unknown --inference {other:?}; use streaming or window"),
+    };
+    let session = pour_zenoh::open(&cli.zenoh).await?;
+    let svc = service::start(session, cfg).await?;
+    tracing::info!(model = %cli.model.display(), workers = cli.workers, "serving");
+    if let Some(addr) = cli.metrics_listen {
+        let snap = svc.snapshot.clone();
+        tokio::spawn(async move {
+            if let Err(e) = serve_metrics(addr, snap).await {
+                tracing::error!("metrics endpoint: {e:#}");
+            }
+        });
+    }
+    tokio::signal::ctrl_c().await?;
+    tracing::info!("shutting down");
+    drop(svc);
+    Ok(())
+}

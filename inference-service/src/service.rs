@@ -1,0 +1,494 @@
+//! The thin async shell: Zenoh subscribers and queryables in, worker threads
+//! (one [`Engine`] and ONNX session each) in the middle, publications out.
+//!
+//! Cells are spread over workers by a hash of their id, so one cell's
+//! messages stay in order on one thread. A worker handles what is queued,
+//! runs every due frame of its cells as one batch, and ticks its controllers
+//! every few ms; it never waits for more input than is already there, so the
+//! queueing delay of a batch is bounded by one model call.
+
+use std::collections::HashSet;
+use std::hash::{Hash, Hasher};
+use std::path::PathBuf;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
+use pour_proto::v1::{CellInfo, CommandKind, PourCommand, TargetReply, TargetRequest};
+use pour_zenoh::zenoh::Session;
+use pour_zenoh::{decode, encode};
+use tokio::sync::mpsc::UnboundedSender;
+
+use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
+use crate::pourlog::PourLog;
+use crate::runner::{ModelError, OnnxModel};
+use crate::stats::{CellSnapshot, ServiceSnapshot};
+
+/// Service settings.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    /// Site to serve; `None` serves every site.
+    pub site: Option<String>,
+    pub model: PathBuf,
+    pub workers: usize,
+    pub engine: EngineConfig,
+    /// SQLite pour log; `None` keeps it in memory.
+    pub pour_log: Option<PathBuf>,
+    /// Controller and aligner timers.
+    pub tick: Duration,
+    /// Per-worker input queue (messages beyond it are dropped and counted).
+    pub queue: usize,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            site: None,
+            model: PathBuf::from("models/mpnet.onnx"),
+            workers: 1,
+            engine: EngineConfig::default(),
+            pour_log: None,
+            tick: Duration::from_millis(5),
+            queue: 1 << 16,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Log(#[from] crate::pourlog::LogError),
+    #[error(transparent)]
+    Key(#[from] pour_proto::keys::KeyError),
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Zenoh(e.to_string())
+}
+
+/// Wall-clock now, ns since the epoch.
+pub fn now_ns() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
+
+/// A running service; dropping it stops the workers.
+#[derive(Debug)]
+pub struct Service {
+    pub snapshot: Arc<Mutex<ServiceSnapshot>>,
+    pub log: Arc<Mutex<PourLog>>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+    }
+}
+
+struct Router {
+    workers: Vec<SyncSender<(CellId, Inbound, i64)>>,
+    overflow: std::sync::atomic::AtomicU64,
+    unroutable: std::sync::atomic::AtomicU64,
+}
+
+impl Router {
+    fn worker_of(&self, cell: &CellId) -> usize {
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        cell.hash(&mut h);
+        (h.finish() % self.workers.len() as u64) as usize
+    }
+
+    fn send(&self, cell: CellId, msg: Inbound) {
+        let w = self.worker_of(&cell);
+        match self.workers[w].try_send((cell, msg, now_ns())) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.overflow
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// Starts the service on `session`: workers, subscribers, queryables,
+/// publisher and stats. Runs until the returned value is dropped.
+pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, ServiceError> {
+    let site = cfg.site.as_deref();
+    let log = Arc::new(Mutex::new(match &cfg.pour_log {
+        Some(p) => PourLog::open(p)?,
+        None => PourLog::in_memory()?,
+    }));
+    let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<(CellId, Outbound)>();
+    let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
+    let per_worker: Arc<Mutex<Vec<ServiceSnapshot>>> =
+        Arc::new(Mutex::new(vec![
+            ServiceSnapshot::default();
+            cfg.workers.max(1)
+        ]));
+    let mut senders = Vec::new();
+    let mut ready = Vec::new();
+    for w in 0..cfg.workers.max(1) {
+        let (tx, rx) = std::sync::mpsc::sync_channel(cfg.queue);
+        senders.push(tx);
+        let (model_path, engine_cfg, tick, out) =
+            (cfg.model.clone(), cfg.engine, cfg.tick, out_tx.clone());
+        let snaps = per_worker.clone();
+        let (ok_tx, ok_rx) = std::sync::mpsc::channel();
+        ready.push(ok_rx);
+        std::thread::Builder::new()
+            .name(format!("pour-worker-{w}"))
+            .spawn(move || {
+                // Each worker owns its session (ort sessions are per thread here).
+                let model = match OnnxModel::load(&model_path) {
+                    Ok(m) => {
+                        let _ = ok_tx.send(Ok(()));
+                        m
+                    }
+                    Err(e) => {
+                        let _ = ok_tx.send(Err(e));
+                        return;
+                    }
+                };
+                worker_loop(w, Engine::new(engine_cfg, model), rx, out, tick, snaps);
+            })
+            .map_err(zerr)?;
+    }
+    for r in ready {
+        r.recv().map_err(zerr)??;
+    }
+    let router = Arc::new(Router {
+        workers: senders,
+        overflow: Default::default(),
+        unroutable: Default::default(),
+    });
+    let mut tasks = Vec::new();
+    let known = Arc::new(Mutex::new(HashSet::<CellId>::new()));
+
+    // Sensor streams of every cell.
+    let mut subscribers = Vec::new();
+    for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
+        let key = keys::stream_of_all_cells(site, stream)?;
+        let (router, known, session2) = (router.clone(), known.clone(), session.clone());
+        let sub = session
+            .declare_subscriber(&key)
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let Ok(Key::Stream { cell, stream }) = keys::parse(key) else {
+                    router
+                        .unroutable
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    return;
+                };
+                let bytes = sample.payload().to_bytes().to_vec();
+                let msg = match stream {
+                    Stream::Audio => Inbound::Audio(bytes),
+                    Stream::Ft => Inbound::Ft(bytes),
+                    _ => Inbound::Scale(bytes),
+                };
+                let first = known
+                    .lock()
+                    .map(|mut k| k.insert(cell.clone()))
+                    .unwrap_or(false);
+                if first {
+                    ask_info(session2.clone(), router.clone(), cell.clone());
+                }
+                router.send(cell, msg);
+            })
+            .await
+            .map_err(zerr)?;
+        subscribers.push(sub);
+    }
+
+    // Targets and operator commands.
+    let target_q = session
+        .declare_queryable(keys::queryable_of_all_cells(site, Queryable::Target)?)
+        .await
+        .map_err(zerr)?;
+    let control_q = session
+        .declare_queryable(keys::queryable_of_all_cells(site, Queryable::Control)?)
+        .await
+        .map_err(zerr)?;
+    {
+        let router = router.clone();
+        tasks.push(tokio::spawn(async move {
+            let _keep = subscribers;
+            while let Ok(query) = target_q.recv_async().await {
+                let router = router.clone();
+                tokio::spawn(async move {
+                    let reply = answer_target(&router, &query).await;
+                    let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
+                });
+            }
+        }));
+    }
+    {
+        let router = router.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(query) = control_q.recv_async().await {
+                let router = router.clone();
+                tokio::spawn(async move {
+                    let reply = answer_control(&router, &query).await;
+                    let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
+                });
+            }
+        }));
+    }
+
+    // Publications.
+    {
+        let (session, log) = (session.clone(), log.clone());
+        tasks.push(tokio::spawn(async move {
+            while let Some((cell, out)) = out_rx.recv().await {
+                let (key, bytes) = match out {
+                    Outbound::Estimate(m) => (cell.stream(Stream::EstHeight), encode(&m)),
+                    Outbound::Status(m) => (cell.stream(Stream::Status), encode(&m)),
+                    Outbound::Profile(m) => (cell.stream(Stream::Profile), encode(&m)),
+                    Outbound::Robot(m) => (cell.stream(Stream::Cmd), encode(&m)),
+                    Outbound::PourEnded(summary) => {
+                        if let Ok(log) = log.lock()
+                            && let Err(e) = log.record(&cell.to_string(), &summary, now_ns())
+                        {
+                            tracing::error!(%cell, "pour log: {e}");
+                        }
+                        continue;
+                    }
+                };
+                if let Err(e) = session.put(&key, bytes).await {
+                    tracing::warn!(%key, "publish failed: {e}");
+                }
+            }
+        }));
+    }
+
+    // Stats, once a second.
+    {
+        let (session, snapshot, router) = (session.clone(), snapshot.clone(), router.clone());
+        let stats_key = keys::service_stats(site.unwrap_or("all"))?;
+        let workers = cfg.workers.max(1);
+        let model_id = cfg.model.display().to_string();
+        tasks.push(tokio::spawn(async move {
+            let mut every = tokio::time::interval(Duration::from_secs(1));
+            loop {
+                every.tick().await;
+                let mut total = ServiceSnapshot {
+                    time_ns: now_ns(),
+                    model: model_id.clone(),
+                    workers,
+                    unroutable: router.unroutable.load(std::sync::atomic::Ordering::Relaxed)
+                        + router.overflow.load(std::sync::atomic::Ordering::Relaxed),
+                    ..ServiceSnapshot::default()
+                };
+                if let Ok(parts) = per_worker.lock() {
+                    let mut frames = 0.0;
+                    for p in parts.iter() {
+                        total.cells.extend(p.cells.iter().cloned());
+                        total.batches += p.batches;
+                        frames += p.mean_batch * p.batches as f64;
+                        total.largest_batch = total.largest_batch.max(p.largest_batch);
+                    }
+                    total.mean_batch = if total.batches > 0 {
+                        frames / total.batches as f64
+                    } else {
+                        0.0
+                    };
+                }
+                total.cells.sort_by(|a, b| a.cell.cmp(&b.cell));
+                if let Ok(json) = serde_json::to_vec(&total) {
+                    let _ = session.put(&stats_key, json).await;
+                }
+                if let Ok(mut s) = snapshot.lock() {
+                    *s = total;
+                }
+            }
+        }));
+    }
+    Ok(Service {
+        snapshot,
+        log,
+        tasks,
+    })
+}
+
+/// Asks a new cell's agents for its description (container, liquid).
+fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
+    let Ok(handle) = tokio::runtime::Handle::try_current() else {
+        return;
+    };
+    handle.spawn(async move {
+        for attempt in 0..3u64 {
+            let key = cell.queryable(Queryable::Info);
+            if let Ok(replies) = session.get(&key).timeout(Duration::from_secs(2)).await {
+                while let Ok(reply) = replies.recv_async().await {
+                    if let Ok(sample) = reply.result() {
+                        match decode::<CellInfo>(&key, sample.payload()) {
+                            Ok(info) => {
+                                router.send(cell.clone(), Inbound::Info(info));
+                                return;
+                            }
+                            Err(e) => tracing::warn!(%cell, "{e}"),
+                        }
+                    }
+                }
+            }
+            tokio::time::sleep(Duration::from_secs(2 + 3 * attempt)).await;
+        }
+        tracing::info!(%cell, "no cell info: container unknown (targets in mm only)");
+    });
+}
+
+fn query_cell(query: &pour_zenoh::zenoh::query::Query) -> Result<CellId, String> {
+    match keys::parse(query.key_expr().as_str()) {
+        Ok(Key::Queryable { cell, .. }) => Ok(cell),
+        Ok(_) => Err("not a queryable key".into()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn refused(error: String) -> TargetReply {
+    TargetReply {
+        accepted: false,
+        error,
+        ..TargetReply::default()
+    }
+}
+
+async fn answer_target(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
+    let cell = match query_cell(query) {
+        Ok(c) => c,
+        Err(e) => return refused(e),
+    };
+    let Some(payload) = query.payload() else {
+        return refused("the query carries no TargetRequest".into());
+    };
+    let req: TargetRequest = match decode(query.key_expr().as_str(), payload) {
+        Ok(r) => r,
+        Err(e) => return refused(e.to_string()),
+    };
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    router.send(cell, Inbound::Target(req, tx));
+    match tokio::time::timeout(Duration::from_secs(1), rx).await {
+        Ok(Ok(reply)) => reply,
+        _ => refused("the service is overloaded; try again".into()),
+    }
+}
+
+async fn answer_control(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
+    let cell = match query_cell(query) {
+        Ok(c) => c,
+        Err(e) => return refused(e),
+    };
+    let Some(payload) = query.payload() else {
+        return refused("the query carries no PourCommand".into());
+    };
+    let cmd: PourCommand = match decode(query.key_expr().as_str(), payload) {
+        Ok(r) => r,
+        Err(e) => return refused(e.to_string()),
+    };
+    let kind = CommandKind::try_from(cmd.kind).unwrap_or(CommandKind::Unspecified);
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    router.send(cell, Inbound::Command(kind, tx));
+    match tokio::time::timeout(Duration::from_secs(1), rx).await {
+        Ok(Ok(Ok(status))) => TargetReply {
+            accepted: true,
+            target_h_air_mm: status.target_h_air_mm,
+            error: String::new(),
+            state: status.state,
+        },
+        Ok(Ok(Err(e))) => refused(e),
+        _ => refused("the service is overloaded; try again".into()),
+    }
+}
+
+fn worker_loop(
+    index: usize,
+    mut engine: Engine,
+    rx: Receiver<(CellId, Inbound, i64)>,
+    out: UnboundedSender<(CellId, Outbound)>,
+    tick: Duration,
+    snaps: Arc<Mutex<Vec<ServiceSnapshot>>>,
+) {
+    let mut outputs = Vec::new();
+    let mut next_tick = Instant::now() + tick;
+    let mut next_snapshot = Instant::now();
+    loop {
+        let wait = next_tick.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok((cell, msg, _received)) => {
+                engine.handle(&cell, msg, now_ns(), &mut outputs);
+                // Take whatever else is already queued (bounded: 2 ms), then
+                // run every due frame in one batch.
+                let until = Instant::now() + Duration::from_millis(2);
+                while Instant::now() < until {
+                    match rx.try_recv() {
+                        Ok((cell, msg, _)) => engine.handle(&cell, msg, now_ns(), &mut outputs),
+                        Err(_) => break,
+                    }
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return,
+        }
+        if let Err(e) = engine.run_due(now_ns(), &mut outputs) {
+            tracing::error!(worker = index, "model call failed: {e}");
+        }
+        if Instant::now() >= next_tick {
+            engine.tick(now_ns(), &mut outputs);
+            next_tick = Instant::now() + tick;
+        }
+        for o in outputs.drain(..) {
+            if out.send(o).is_err() {
+                return;
+            }
+        }
+        if Instant::now() >= next_snapshot {
+            next_snapshot = Instant::now() + Duration::from_millis(500);
+            let s = snapshot_of(&engine);
+            if let Ok(mut all) = snaps.lock()
+                && let Some(slot) = all.get_mut(index)
+            {
+                *slot = s;
+            }
+        }
+    }
+}
+
+fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
+    let cells = engine
+        .cells()
+        .map(|(id, s)| CellSnapshot {
+            cell: id.to_string(),
+            messages: s.messages,
+            malformed: s.malformed,
+            rejected: s.rejected,
+            estimates: s.estimates,
+            latency_p50_ms: s.latency_ms(50.0),
+            latency_p99_ms: s.latency_ms(99.0),
+            state: engine
+                .status(id)
+                .and_then(|st| pour_proto::v1::PourState::try_from(st.state).ok())
+                .map(|p| format!("{p:?}"))
+                .unwrap_or_default(),
+        })
+        .collect();
+    let st = &engine.stats;
+    ServiceSnapshot {
+        cells,
+        batches: st.batches,
+        mean_batch: if st.batches > 0 {
+            st.batched_frames as f64 / st.batches as f64
+        } else {
+            0.0
+        },
+        largest_batch: st.largest_batch,
+        ..ServiceSnapshot::default()
+    }
+}
