@@ -129,8 +129,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     }));
     let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<(CellId, Outbound)>();
     let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
-    let per_worker: Arc<Mutex<Vec<ServiceSnapshot>>> =
-        Arc::new(Mutex::new(vec![
+    let per_worker: Arc<Mutex<Vec<ServiceSnapshot>>> = Arc::new(Mutex::new(vec![
             ServiceSnapshot::default();
             cfg.workers.max(1)
         ]));

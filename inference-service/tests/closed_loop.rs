@@ -17,7 +17,7 @@ use pour_sim::wire::{WireEncoder, WireMessage};
 const T0: i64 = 1_700_000_000_000_000_000;
 
 fn model_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet-v0.onnx")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx")
 }
 
 struct Outcome {
@@ -149,14 +149,16 @@ fn streaming_pours_end_near_their_target() {
              profile error {:?} mm, {} estimates",
             o.final_truth_mm, o.final_estimate_mm, o.profile_error_mm, o.estimates
         );
-        assert!(
-            err.abs() < 15.0,
-            "container {container}: off by {err:.1} mm"
-        );
+        assert!(err.abs() < 6.0, "container {container}: off by {err:.1} mm");
         let est_err = f64::from(o.final_estimate_mm) - o.final_truth_mm;
         assert!(
-            est_err.abs() < 15.0,
+            est_err.abs() < 6.0,
             "container {container}: final estimate off by {est_err:.1} mm"
+        );
+        let profile = o.profile_error_mm.expect("a final profile");
+        assert!(
+            profile < 8.0,
+            "container {container}: profile off by {profile:.1} mm"
         );
         assert!(o.estimates > 500);
     }
@@ -170,5 +172,5 @@ fn window_mode_also_closes_the_loop() {
         "window mode: true final {:.1} mm, {} estimates",
         o.final_truth_mm, o.estimates
     );
-    assert!(err.abs() < 15.0, "off by {err:.1} mm");
+    assert!(err.abs() < 8.0, "off by {err:.1} mm");
 }

@@ -21,7 +21,7 @@ use pour_zenoh::{ZenohArgs, decode, encode};
 use prost::Message;
 
 fn model() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet-v0.onnx")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx")
 }
 
 async fn pair() -> (Session, Session) {
