@@ -1,7 +1,7 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: test lint setup
+.PHONY: test lint setup bench
 # ONNX Runtime's library (from the PyPI wheel), for the tests that run models.
 setup:
 	@scripts/setup.sh > /dev/null
@@ -12,3 +12,7 @@ test:
 lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
+
+# The benchmark tables of docs/benchmarks.md.
+bench:
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) bench --workspace --locked
