@@ -20,6 +20,8 @@ use crate::runner::{ModelError, OnnxModel};
 use crate::shape::ContainerShape;
 use crate::stats::{CellStats, Drop, EngineStats};
 
+const STATUS_PERIOD_NS: i64 = 500_000_000;
+
 /// An input for one cell.
 #[derive(Debug)]
 pub enum Inbound {
@@ -85,6 +87,7 @@ struct CellSlot {
     robot_seq: u64,
     status_seq: u64,
     last_profile_ns: i64,
+    last_status_ns: i64,
 }
 
 /// One worker's cells and model.
@@ -142,6 +145,7 @@ impl Engine {
                 robot_seq: 0,
                 status_seq: 0,
                 last_profile_ns: 0,
+                last_status_ns: 0,
             }
         })
     }
@@ -343,6 +347,10 @@ impl Engine {
                 slot.pipe.controller.state(),
                 PourState::Pouring | PourState::Stopping
             );
+            // Status at 2 Hz besides every change, so late joiners see it.
+            if now_ns - slot.last_status_ns >= STATUS_PERIOD_NS {
+                actions.push(Action::Status);
+            }
             if pouring && now_ns - slot.last_profile_ns >= self.cfg.profile_period_ns {
                 slot.last_profile_ns = now_ns;
                 if let Some(p) = slot.pipe.profile_message(now_ns, false) {
@@ -393,6 +401,7 @@ impl Engine {
                     ));
                 }
                 Action::Status => {
+                    slot.last_status_ns = now_ns;
                     slot.status_seq += 1;
                     let mut s = slot.pipe.controller.status().clone();
                     s.sequence = slot.status_seq;
