@@ -42,7 +42,7 @@ fn main() {
     );
     println!("|---|---|---|---|");
     let audio = vec![0.1f32; AUDIO_BINS];
-    let ft = vec![0.1f32; FT_VALUES];
+    let ft = [0.1f32; FT_VALUES];
     let mut streaming_1 = 0.0;
     for batch in [1usize, 16, 64, 256] {
         let frames: Vec<(&[f32], &[f32])> = (0..batch).map(|_| (&audio[..], &ft[..])).collect();
