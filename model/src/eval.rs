@@ -106,8 +106,9 @@ pub fn stateful(
         feats.audio.truncate(n * AUDIO_BINS);
         feats.ft.truncate(n * FT_VALUES);
         let y = run(model, feats.audio, feats.ft, 1, n)?;
-        for k in s..e.min(n) {
-            errors.push(y[k], pour.h_air_mm[k], k);
+        let end = e.min(n);
+        for (k, (pred, truth)) in y.iter().zip(&pour.h_air_mm).enumerate().take(end).skip(s) {
+            errors.push(*pred, *truth, k);
         }
     }
     Ok(errors)
