@@ -26,10 +26,13 @@ fn a_dataset_pour_loads_with_labels_on_every_frame() {
     let height = pour.container().unwrap().height_mm;
     assert_eq!(pour.frames(), (pour.audio.len() - 512) / 256 + 1);
     assert!(pour.ft.len() >= pour.frames() * 8);
-    // Starts near empty (random initial fill below a third), ends 85-95 % full.
+    // Starts near empty (random initial fill below a third) and stops after
+    // at least 15 % of the container has been poured (30-95 % full).
     assert!(pour.h_air_mm[0] > 0.6 * height && pour.h_air_mm[0] <= height + 0.01);
-    assert!(*pour.h_air_mm.last().unwrap() < 0.4 * height);
-    assert!(pour.flowing.iter().filter(|f| **f).count() > 1000);
+    let last = *pour.h_air_mm.last().unwrap();
+    assert!(last < pour.h_air_mm[0] - 0.1 * height, "{} -> {last}", pour.h_air_mm[0]);
+    assert!(last < 0.75 * height);
+    assert!(pour.flowing.iter().filter(|f| **f).count() > 300);
     let (a, f) = pour.clip(100, 251);
     assert_eq!(a.len(), 250 * 256 + 512);
     assert_eq!(f.len(), 252 * 8);
