@@ -30,7 +30,11 @@ fn a_dataset_pour_loads_with_labels_on_every_frame() {
     // at least 15 % of the container has been poured (30-95 % full).
     assert!(pour.h_air_mm[0] > 0.6 * height && pour.h_air_mm[0] <= height + 0.01);
     let last = *pour.h_air_mm.last().unwrap();
-    assert!(last < pour.h_air_mm[0] - 0.1 * height, "{} -> {last}", pour.h_air_mm[0]);
+    assert!(
+        last < pour.h_air_mm[0] - 0.1 * height,
+        "{} -> {last}",
+        pour.h_air_mm[0]
+    );
     assert!(last < 0.75 * height);
     assert!(pour.flowing.iter().filter(|f| **f).count() > 300);
     let (a, f) = pour.clip(100, 251);
