@@ -1,0 +1,92 @@
+//! The engine without Zenoh: cells appear on first data, bad bytes are
+//! counted per cell, idle cells are dropped, and several cells' frames go
+//! through the model in one batch.
+
+use std::path::PathBuf;
+
+use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
+use pour_inference::runner::OnnxModel;
+use pour_proto::keys::CellId;
+use pour_sim::cell::{Cell, Scenario, StepOutput};
+use pour_sim::container::Container;
+use pour_sim::wire::{WireEncoder, WireMessage};
+use prost::Message;
+
+const T0: i64 = 1_700_000_000_000_000_000;
+
+fn engine() -> Engine {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
+    Engine::new(EngineConfig::default(), OnnxModel::load(&path).unwrap())
+}
+
+/// One second of a simulated cell, as encoded (is_audio, bytes, arrival) messages.
+fn second_of_cell() -> Vec<(bool, Vec<u8>, i64)> {
+    let scenario = Scenario::new(Container::builtin(2).unwrap(), 9);
+    let mic = scenario.mic_rate_hz;
+    let mut cell = Cell::new(scenario).unwrap();
+    let mut enc = WireEncoder::new(mic, T0).unwrap();
+    let mut out = StepOutput::default();
+    let mut msgs = Vec::new();
+    while cell.time_s() < 1.0 {
+        cell.step(0.001, &mut out);
+        enc.encode(&out, |m| match m {
+            WireMessage::Audio(a) => {
+                msgs.push((true, a.encode_to_vec(), a.first_sample_time_ns + 20_000_000))
+            }
+            WireMessage::Ft(f) => msgs.push((
+                false,
+                f.encode_to_vec(),
+                f.first_sample_time_ns + 20_000_000,
+            )),
+            _ => {}
+        })
+        .unwrap();
+    }
+    msgs
+}
+
+#[test]
+fn cells_come_batch_and_go() {
+    let mut e = engine();
+    let cells: Vec<CellId> = (0..3)
+        .map(|i| CellId::new("lab", &format!("c{i}")).unwrap())
+        .collect();
+    let mut out = Vec::new();
+    let msgs = second_of_cell();
+    let mut last = T0;
+    for (is_audio, bytes, t) in &msgs {
+        for c in &cells {
+            let m = if *is_audio {
+                Inbound::Audio(bytes.clone())
+            } else {
+                Inbound::Ft(bytes.clone())
+            };
+            e.handle(c, m, *t, &mut out);
+        }
+        e.run_due(*t, &mut out).unwrap();
+        last = *t;
+    }
+    assert_eq!(e.cell_count(), 3);
+    let estimates = out
+        .iter()
+        .filter(|(_, o)| matches!(o, Outbound::Estimate(_)))
+        .count();
+    assert!(estimates >= 3 * 55, "{estimates} estimates");
+    // All three cells were stepped together.
+    assert_eq!(e.stats.largest_batch, 3);
+    assert!(e.stats.batched_frames as f64 / e.stats.batches as f64 > 2.9);
+
+    // Garbage for one cell is counted against that cell only.
+    e.handle(&cells[1], Inbound::Ft(vec![0x0a, 0xff]), last, &mut out);
+    let malformed: Vec<u64> = cells
+        .iter()
+        .map(|c| e.cells().find(|(id, _)| *id == c).unwrap().1.malformed)
+        .collect();
+    assert_eq!(malformed, vec![0, 1, 0]);
+
+    // Thirty silent seconds later, idle cells are dropped.
+    e.tick(last + 29_000_000_000, &mut out);
+    assert_eq!(e.cell_count(), 3);
+    e.tick(last + 31_000_000_000, &mut out);
+    assert_eq!(e.cell_count(), 0);
+}
