@@ -79,7 +79,9 @@ fn a_small_network_learns_the_air_column() {
         layers: 2,
         hidden: 16,
     };
-    cfg.steps = 60;
+    // Weights start from candle's unseeded init: 400 steps leave margin
+    // for a slow start (60 did not, once the data stopped at any height).
+    cfg.steps = 400;
     cfg.batch = 8;
     cfg.clip_frames = 40;
     cfg.long_every = 0;
