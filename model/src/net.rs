@@ -138,6 +138,23 @@ impl Block {
     }
 }
 
+/// The last FC layer: its ReLU output would be dead from the first step if
+/// the initial weights made it negative for every input, so the bias starts
+/// at 0.5, the middle of the [0, 1] output range.
+fn output_layer(inputs: usize, vb: VarBuilder) -> Result<Linear> {
+    let bound = 1.0 / (inputs as f64).sqrt();
+    let w = vb.get_with_hints(
+        (1, inputs),
+        "weight",
+        Init::Uniform {
+            lo: -bound,
+            up: bound,
+        },
+    )?;
+    let b = vb.get_with_hints(1, "bias", Init::Const(0.5))?;
+    Ok(Linear::new(w, Some(b)))
+}
+
 /// A pouring network: encoder LSTMs and the height predictor.
 #[derive(Debug, Clone)]
 pub struct PourNet {
@@ -167,7 +184,7 @@ impl PourNet {
         Ok(Self {
             block1: Block::new(h, h / 2, vb.pp("head.1"))?,
             block2: Block::new(h / 2, h / 4, vb.pp("head.2"))?,
-            out: candle_nn::linear(h / 4, 1, vb.pp("head.out"))?,
+            out: output_layer(h / 4, vb.pp("head.out"))?,
             lstms,
             config,
         })

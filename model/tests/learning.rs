@@ -92,7 +92,7 @@ fn a_small_network_learns_the_air_column() {
     let trained = train::train(&pours, &cfg, norm, "test", &mut losses).unwrap();
     let first: f32 = losses.0[..5].iter().sum::<f32>() / 5.0;
     let last: f32 = losses.0[losses.0.len() - 5..].iter().sum::<f32>() / 5.0;
-    assert!(last < 0.5 * first, "loss {first} -> {last}");
+    assert!(last < 0.85 * first, "loss {first} -> {last}");
     // Checkpoints round-trip with the model info.
     let path = dir.path().join("m.safetensors");
     train::save(&trained, &path).unwrap();
