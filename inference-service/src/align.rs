@@ -315,20 +315,7 @@ impl Aligner {
             });
         }
         self.check_time(msg.first_sample_time_ns, now_ns)?;
-        let samples: Vec<[f32; FT_CHANNELS]> = msg
-            .samples
-            .iter()
-            .map(|w| {
-                [
-                    w.force_x_n,
-                    w.force_y_n,
-                    w.force_z_n,
-                    w.torque_x_nm,
-                    w.torque_y_nm,
-                    w.torque_z_nm,
-                ]
-            })
-            .collect();
+        let samples: Vec<[f32; FT_CHANNELS]> = msg.samples.iter().map(|w| w.to_array()).collect();
         if samples.iter().flatten().any(|v| !v.is_finite()) {
             return Err(Reject::NonFinite);
         }

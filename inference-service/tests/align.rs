@@ -61,16 +61,7 @@ fn training_features(msgs: &[WireMessage]) -> pour_features::frames::ClipFeature
             WireMessage::Audio(a) => {
                 audio.extend(pour_proto::pcm::decode_s16le(&a.pcm_s16le).unwrap());
             }
-            WireMessage::Ft(f) => ft.extend(f.samples.iter().map(|w| {
-                [
-                    w.force_x_n,
-                    w.force_y_n,
-                    w.force_z_n,
-                    w.torque_x_nm,
-                    w.torque_y_nm,
-                    w.torque_z_nm,
-                ]
-            })),
+            WireMessage::Ft(f) => ft.extend(f.samples.iter().map(|w| w.to_array())),
             _ => {}
         }
     }

@@ -143,14 +143,7 @@ pub fn load_pour(path: &Path) -> Result<Pour, DataError> {
             if i < 0 {
                 continue;
             }
-            let v = [
-                w.force_x_n,
-                w.force_y_n,
-                w.force_z_n,
-                w.torque_x_nm,
-                w.torque_y_nm,
-                w.torque_z_nm,
-            ];
+            let v = w.to_array();
             let i = i as usize;
             let fill = ft.last().copied().unwrap_or(v);
             if i > ft.len() {

@@ -22,6 +22,20 @@ pub mod v1 {
 
 pub use prost::{Message, Name};
 
+impl v1::Wrench {
+    /// `[Fx, Fy, Fz, Tx, Ty, Tz]`: the channel order of the model's F/T input.
+    pub fn to_array(&self) -> [f32; 6] {
+        [
+            self.force_x_n,
+            self.force_y_n,
+            self.force_z_n,
+            self.torque_x_nm,
+            self.torque_y_nm,
+            self.torque_z_nm,
+        ]
+    }
+}
+
 /// Encoded `google.protobuf.FileDescriptorSet` of every `pour.v1` file.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/pour_v1_descriptor.bin"));
