@@ -9,11 +9,19 @@
 //!   heartbeats, target validation). Sans-IO.
 //! - [`profile`]: container profile reconstruction from mass and height
 //!   (robust quadratic fit). Sans-IO.
+//! - [`cell`]: one cell's pipeline (aligner, smoothing, controller, profile).
+//! - [`stats`]: per-cell and per-worker counters, JSON and Prometheus text.
+//! - [`pourlog`]: the SQLite pour log.
+//! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
+//! - [`engine`]: one worker's cells and their batched model calls. No I/O.
+//! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
+//!   worker threads); [`metrics`]: the Prometheus endpoint.
 
 pub mod align;
 pub mod cell;
 pub mod controller;
 pub mod engine;
+pub mod metrics;
 pub mod pourlog;
 pub mod profile;
 pub mod runner;

@@ -7,7 +7,7 @@
 //! every few ms; it never waits for more input than is already there, so the
 //! queueing delay of a batch is bounded by one model call.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
@@ -17,6 +17,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
 use pour_proto::v1::{CellInfo, CommandKind, PourCommand, TargetReply, TargetRequest};
 use pour_zenoh::zenoh::Session;
+use pour_zenoh::zenoh::key_expr::KeyExpr;
+use pour_zenoh::zenoh::pubsub::Publisher;
 use pour_zenoh::{decode, encode};
 use tokio::sync::mpsc::UnboundedSender;
 
@@ -39,6 +41,9 @@ pub struct ServiceConfig {
     pub tick: Duration,
     /// Per-worker input queue (messages beyond it are dropped and counted).
     pub queue: usize,
+    /// How long a worker gathers messages before it runs a batch: the
+    /// queueing delay bought for larger batches (at most 2 ms).
+    pub batch_window: Duration,
 }
 
 impl Default for ServiceConfig {
@@ -51,6 +56,7 @@ impl Default for ServiceConfig {
             pour_log: None,
             tick: Duration::from_millis(5),
             queue: 1 << 16,
+            batch_window: Duration::from_millis(1),
         }
     }
 }
@@ -140,6 +146,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         senders.push(tx);
         let (model_path, engine_cfg, tick, out) =
             (cfg.model.clone(), cfg.engine, cfg.tick, out_tx.clone());
+        let batch_window = cfg.batch_window;
         let snaps = per_worker.clone();
         let (ok_tx, ok_rx) = std::sync::mpsc::channel();
         ready.push(ok_rx);
@@ -157,7 +164,15 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                         return;
                     }
                 };
-                worker_loop(w, Engine::new(engine_cfg, model), rx, out, tick, snaps);
+                worker_loop(
+                    w,
+                    Engine::new(engine_cfg, model),
+                    rx,
+                    out,
+                    tick,
+                    batch_window,
+                    snaps,
+                );
             })
             .map_err(zerr)?;
     }
@@ -171,12 +186,14 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     });
     let mut tasks = Vec::new();
     let known = Arc::new(Mutex::new(HashSet::<CellId>::new()));
+    let pinned: Pinned = Arc::default();
 
     // Sensor streams of every cell.
     let mut subscribers = Vec::new();
     for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
         let key = keys::stream_of_all_cells(site, stream)?;
         let (router, known, session2) = (router.clone(), known.clone(), session.clone());
+        let pinned = pinned.clone();
         let sub = session
             .declare_subscriber(&key)
             .callback(move |sample| {
@@ -199,6 +216,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                     .unwrap_or(false);
                 if first {
                     ask_info(session2.clone(), router.clone(), cell.clone());
+                    pin_routes(session2.clone(), cell.clone(), pinned.clone());
                 }
                 router.send(cell, msg);
             })
@@ -246,12 +264,13 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     {
         let (session, log) = (session.clone(), log.clone());
         tasks.push(tokio::spawn(async move {
+            let mut publishers = Publishers::default();
             while let Some((cell, out)) = out_rx.recv().await {
-                let (key, bytes) = match out {
-                    Outbound::Estimate(m) => (cell.stream(Stream::EstHeight), encode(&m)),
-                    Outbound::Status(m) => (cell.stream(Stream::Status), encode(&m)),
-                    Outbound::Profile(m) => (cell.stream(Stream::Profile), encode(&m)),
-                    Outbound::Robot(m) => (cell.stream(Stream::Cmd), encode(&m)),
+                let (stream, bytes) = match out {
+                    Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
+                    Outbound::Status(m) => (Stream::Status, encode(&m)),
+                    Outbound::Profile(m) => (Stream::Profile, encode(&m)),
+                    Outbound::Robot(m) => (Stream::Cmd, encode(&m)),
                     Outbound::PourEnded(summary) => {
                         if let Ok(log) = log.lock()
                             && let Err(e) = log.record(&cell.to_string(), &summary, now_ns())
@@ -261,9 +280,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                         continue;
                     }
                 };
-                if let Err(e) = session.put(&key, bytes).await {
-                    tracing::warn!(%key, "publish failed: {e}");
-                }
+                publishers.put(&session, &cell, stream, bytes).await;
             }
         }));
     }
@@ -315,6 +332,69 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         log,
         tasks,
     })
+}
+
+/// One declared publisher per cell and stream: a declared key expression
+/// travels as a number and receivers cache its routes, where a plain
+/// `session.put` with a string key is parsed and matched on every message.
+#[derive(Default)]
+struct Publishers {
+    by_key: HashMap<(CellId, Stream), Publisher<'static>>,
+}
+
+impl Publishers {
+    async fn put(&mut self, session: &Session, cell: &CellId, stream: Stream, bytes: Vec<u8>) {
+        let slot = (cell.clone(), stream);
+        if !self.by_key.contains_key(&slot) {
+            let key = cell.stream(stream);
+            let declared = match session.declare_keyexpr(key.clone()).await {
+                Ok(ke) => session.declare_publisher(ke).await,
+                Err(e) => Err(e),
+            };
+            match declared {
+                Ok(p) => {
+                    self.by_key.insert(slot.clone(), p);
+                }
+                Err(e) => {
+                    tracing::warn!(%key, "declaring a publisher failed: {e}");
+                    if let Err(e) = session.put(&key, bytes).await {
+                        tracing::warn!(%key, "publish failed: {e}");
+                    }
+                    return;
+                }
+            }
+        }
+        if let Some(p) = self.by_key.get(&slot)
+            && let Err(e) = p.put(bytes).await
+        {
+            tracing::warn!(key = %p.key_expr(), "publish failed: {e}");
+        }
+    }
+}
+
+/// Key expressions declared for the sensor streams of known cells.
+type Pinned = Arc<Mutex<Vec<KeyExpr<'static>>>>;
+
+/// Declares a new cell's sensor keys in this session. Zenoh caches the
+/// routes of declared resources; for keys it has never seen it matches each
+/// arriving message against every subscription again (measured: the largest
+/// cost of the service at 100 cells before this).
+fn pin_routes(session: Session, cell: CellId, pinned: Pinned) {
+    let Ok(handle) = tokio::runtime::Handle::try_current() else {
+        return;
+    };
+    handle.spawn(async move {
+        for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
+            match session.declare_keyexpr(cell.stream(stream)).await {
+                Ok(ke) => {
+                    if let Ok(mut p) = pinned.lock() {
+                        p.push(ke);
+                    }
+                }
+                Err(e) => tracing::debug!(%cell, "declaring a key expression: {e}"),
+            }
+        }
+    });
 }
 
 /// Asks a new cell's agents for its description (container, liquid).
@@ -413,6 +493,7 @@ fn worker_loop(
     rx: Receiver<(CellId, Inbound, i64)>,
     out: UnboundedSender<(CellId, Outbound)>,
     tick: Duration,
+    batch_window: Duration,
     snaps: Arc<Mutex<Vec<ServiceSnapshot>>>,
 ) {
     let mut outputs = Vec::new();
@@ -423,13 +504,19 @@ fn worker_loop(
         match rx.recv_timeout(wait) {
             Ok((cell, msg, _received)) => {
                 engine.handle(&cell, msg, now_ns(), &mut outputs);
-                // Take whatever else is already queued (bounded: 2 ms), then
-                // run every due frame in one batch.
-                let until = Instant::now() + Duration::from_millis(2);
-                while Instant::now() < until {
-                    match rx.try_recv() {
+                // Gather what arrives within the batch window, then run every
+                // due frame in one batch: fewer, larger model calls and fewer
+                // wake-ups, for at most `batch_window` of queueing delay.
+                let until = Instant::now() + batch_window;
+                loop {
+                    let left = until.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        break;
+                    }
+                    match rx.recv_timeout(left) {
                         Ok((cell, msg, _)) => engine.handle(&cell, msg, now_ns(), &mut outputs),
-                        Err(_) => break,
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => break,
+                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return,
                     }
                 }
             }
@@ -463,19 +550,22 @@ fn worker_loop(
 fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
     let cells = engine
         .cells()
-        .map(|(id, s)| CellSnapshot {
-            cell: id.to_string(),
-            messages: s.messages,
-            malformed: s.malformed,
-            rejected: s.rejected,
-            estimates: s.estimates,
-            latency_p50_ms: s.latency_ms(50.0),
-            latency_p99_ms: s.latency_ms(99.0),
-            state: engine
-                .status(id)
-                .and_then(|st| pour_proto::v1::PourState::try_from(st.state).ok())
-                .map(|p| format!("{p:?}"))
-                .unwrap_or_default(),
+        .map(|(id, s)| {
+            let (latency_p50_ms, latency_p99_ms) = s.latency_p50_p99_ms();
+            CellSnapshot {
+                cell: id.to_string(),
+                messages: s.messages,
+                malformed: s.malformed,
+                rejected: s.rejected,
+                estimates: s.estimates,
+                latency_p50_ms,
+                latency_p99_ms,
+                state: engine
+                    .status(id)
+                    .and_then(|st| pour_proto::v1::PourState::try_from(st.state).ok())
+                    .map(|p| format!("{p:?}"))
+                    .unwrap_or_default(),
+            }
         })
         .collect();
     let st = &engine.stats;

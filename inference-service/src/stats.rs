@@ -9,7 +9,9 @@ use serde::Serialize;
 /// Dropped input is logged at most this often per cell and kind.
 const LOG_INTERVAL_NS: i64 = 10_000_000_000;
 /// Latencies kept per cell for percentiles.
-const LATENCY_WINDOW: usize = 2048;
+/// Latest latencies kept per cell (8 s of hops); small, so snapshots of
+/// hundreds of cells do not stall a worker.
+const LATENCY_WINDOW: usize = 512;
 
 /// Why input was dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,6 +69,20 @@ impl CellStats {
     /// Latency percentile (0..=100) over the recent window, ms.
     pub fn latency_ms(&self, percentile: f64) -> Option<f64> {
         percentile_ms(self.latencies_ns.iter().copied(), percentile)
+    }
+
+    /// Median and 99th percentile latency over the recent window, ms, from
+    /// one pass (selection, not a sort).
+    pub fn latency_p50_p99_ms(&self) -> (Option<f64>, Option<f64>) {
+        let mut v: Vec<i64> = self.latencies_ns.iter().copied().collect();
+        if v.is_empty() {
+            return (None, None);
+        }
+        let rank = |p: f64| ((p / 100.0) * (v.len() - 1) as f64).round() as usize;
+        let (r50, r99) = (rank(50.0), rank(99.0));
+        let p99 = *v.select_nth_unstable(r99).1;
+        let p50 = *v[..=r99].select_nth_unstable(r50).1;
+        (Some(p50 as f64 / 1e6), Some(p99 as f64 / 1e6))
     }
 }
 
@@ -194,6 +210,7 @@ mod tests {
         }
         assert_eq!(c.latency_ms(50.0), Some(51.0));
         assert_eq!(c.latency_ms(99.0), Some(99.0));
+        assert_eq!(c.latency_p50_p99_ms(), (Some(51.0), Some(99.0)));
         let snap = ServiceSnapshot {
             cells: vec![CellSnapshot {
                 cell: "lab/c1".into(),

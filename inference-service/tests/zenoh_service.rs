@@ -77,6 +77,16 @@ async fn publish_cell(s: &Session, cell: &CellId, seconds: f64) {
     }
 }
 
+async fn http_get(addr: std::net::SocketAddr, path: &str) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut sock = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let req = format!("GET {path} HTTP/1.1\r\nhost: test\r\n\r\n");
+    sock.write_all(req.as_bytes()).await.unwrap();
+    let mut out = String::new();
+    sock.read_to_string(&mut out).await.unwrap();
+    out
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn estimates_targets_bad_input_and_a_stall_over_zenoh() {
     let (svc_session, cell_session) = pair().await;
@@ -231,6 +241,22 @@ async fn estimates_targets_bad_input_and_a_stall_over_zenoh() {
         snap.prometheus()
             .contains("pour_malformed_total{cell=\"lab/c1\"} 1")
     );
+    // The same counters over HTTP, as Prometheus scrapes them.
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let server = tokio::spawn(pour_inference::metrics::serve(
+        listener,
+        svc.snapshot.clone(),
+    ));
+    let scrape = http_get(addr, "/metrics").await;
+    assert!(scrape.starts_with("HTTP/1.1 200"), "{scrape}");
+    assert!(
+        scrape.contains("pour_malformed_total{cell=\"lab/c1\"} 1"),
+        "{scrape}"
+    );
+    assert!(scrape.contains("pour_latency_ms{cell=\"lab/c1\",quantile=\"0.99\"}"));
+    assert!(http_get(addr, "/nope").await.starts_with("HTTP/1.1 404"));
+    server.abort();
     // The faulted pour was logged.
     let rows = svc
         .log

@@ -3,15 +3,12 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use pour_inference::cell::Mode;
 use pour_inference::service::{self, ServiceConfig};
-use pour_inference::stats::ServiceSnapshot;
 use pour_zenoh::ZenohArgs;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -42,28 +39,6 @@ struct Cli {
     metrics_listen: Option<SocketAddr>,
 }
 
-async fn serve_metrics(addr: SocketAddr, snapshot: Arc<Mutex<ServiceSnapshot>>) -> Result<()> {
-    let listener = tokio::net::TcpListener::bind(addr)
-        .await
-        .with_context(|| format!("binding the metrics endpoint {addr}"))?;
-    tracing::info!(%addr, "metrics at http://{addr}/metrics");
-    loop {
-        let (mut sock, _) = listener.accept().await?;
-        let snapshot = snapshot.clone();
-        tokio::spawn(async move {
-            let mut buf = [0u8; 1024];
-            let _ = sock.read(&mut buf).await;
-            let body = snapshot.lock().map(|s| s.prometheus()).unwrap_or_default();
-            let head = format!(
-                "HTTP/1.1 200 OK\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
-                body.len()
-            );
-            let _ = sock.write_all(head.as_bytes()).await;
-            let _ = sock.write_all(body.as_bytes()).await;
-        });
-    }
-}
-
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
     tracing_subscriber::fmt()
@@ -89,12 +64,14 @@ async fn main() -> Result<()> {
     let svc = service::start(session, cfg).await?;
     tracing::info!(model = %cli.model.display(), workers = cli.workers, "serving");
     if let Some(addr) = cli.metrics_listen {
-        let snap = svc.snapshot.clone();
-        tokio::spawn(async move {
-            if let Err(e) = serve_metrics(addr, snap).await {
-                tracing::error!("metrics endpoint: {e:#}");
-            }
-        });
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("binding the metrics endpoint {addr}"))?;
+        tracing::info!(%addr, "metrics at http://{addr}/metrics");
+        tokio::spawn(pour_inference::metrics::serve(
+            listener,
+            svc.snapshot.clone(),
+        ));
     }
     tokio::signal::ctrl_c().await?;
     tracing::info!("shutting down");

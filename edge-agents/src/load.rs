@@ -1,0 +1,244 @@
+//! `pour-edge load`: many live cells from a few pours, to measure what the
+//! inference service can carry. The pours are simulated once at start-up (or
+//! read from recordings) and replayed in real time by one thread, every cell
+//! at its own phase so their hops spread over each 16 ms. Each message is
+//! published the moment its newest sample would have been acquired, so the
+//! service's acquisition-to-estimate latency is what a real cell would see.
+
+use std::collections::{BinaryHeap, HashMap};
+use std::io::Cursor;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result};
+use pour_proto::keys::{self, CellId, Queryable, Stream};
+use pour_recording::{PourRecording, PourWriter, Recording};
+use pour_sim::dataset::{self, record_pour};
+use pour_sim::wire::WireMessage;
+use pour_zenoh::encode;
+use pour_zenoh::zenoh::{Session, Wait};
+
+use crate::replay::{Player, Timeline};
+
+/// Wall-clock now, ns since the epoch (the time base of every acquisition time).
+pub fn now_ns() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
+
+/// `n` held-out simulated pours (containers 1-3), recorded in memory and read
+/// back, so they replay exactly as a dataset file would.
+pub fn simulated_timelines(n: usize, seed: u64) -> Result<Vec<Timeline>> {
+    let specs = dataset::recipe("heldout", seed, None)?;
+    specs
+        .iter()
+        .take(n.max(1))
+        .map(|spec| {
+            let mut writer = PourWriter::new(Cursor::new(Vec::new()))?;
+            record_pour(spec, &mut writer)?;
+            let bytes = writer.finish()?.into_inner();
+            let rec = Recording::from_bytes(&bytes, "simulated pour")?;
+            let cell = rec
+                .cells
+                .into_values()
+                .next()
+                .context("the simulated recording holds no cell")?;
+            let cell = PourRecording {
+                metadata: rec.metadata.clone(),
+                ..cell
+            };
+            Ok(Timeline::from_recording(&cell)?)
+        })
+        .collect()
+}
+
+/// The pours of a directory of single-cell `.mcap` files.
+pub fn recorded_timelines(dir: &Path, limit: usize) -> Result<Vec<Timeline>> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    anyhow::ensure!(!files.is_empty(), "no .mcap files in {}", dir.display());
+    files
+        .iter()
+        .take(limit.max(1))
+        .map(|p| {
+            let rec = PourRecording::read(p)?;
+            Timeline::from_recording(&rec).with_context(|| p.display().to_string())
+        })
+        .collect()
+}
+
+const LATENESS_WINDOW: usize = 1 << 18;
+
+/// What one run published.
+#[derive(Debug, Clone, Default)]
+pub struct LoadReport {
+    pub messages: u64,
+    pub failed: u64,
+    pub seconds: f64,
+    /// How late messages went out after they were due, ms.
+    pub lateness_p50_ms: f64,
+    pub lateness_p99_ms: f64,
+}
+
+struct CellOut {
+    player: Player,
+    publishers: [pour_zenoh::zenoh::pubsub::Publisher<'static>; 4],
+}
+
+fn slot(m: &WireMessage) -> usize {
+    match m {
+        WireMessage::Audio(_) => 0,
+        WireMessage::Ft(_) => 1,
+        WireMessage::Scale(_) => 2,
+        WireMessage::Truth(_) => 3,
+    }
+}
+
+fn payload(m: &WireMessage) -> Vec<u8> {
+    match m {
+        WireMessage::Audio(x) => encode(x),
+        WireMessage::Ft(x) => encode(x),
+        WireMessage::Scale(x) => encode(x),
+        WireMessage::Truth(x) => encode(x),
+    }
+}
+
+fn percentile(sorted: &[i64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
+    sorted[i.min(sorted.len() - 1)] as f64 / 1e6
+}
+
+/// Publishes `cells`, cell `i` playing `timelines[i % len]`, until `stop` is
+/// set or `duration` has passed. Blocking: run it on its own thread.
+/// Each cell answers its `info` queryable and holds a liveliness token.
+pub fn run(
+    session: &Session,
+    cells: &[CellId],
+    timelines: &[Arc<Timeline>],
+    with_truth: bool,
+    duration: Option<Duration>,
+    stop: &AtomicBool,
+) -> Result<LoadReport> {
+    anyhow::ensure!(!timelines.is_empty(), "no pours to replay");
+    let start = now_ns() + 200_000_000;
+    let mut infos = HashMap::new();
+    let mut outs = Vec::with_capacity(cells.len());
+    let mut tokens = Vec::with_capacity(cells.len());
+    for (i, cell) in cells.iter().enumerate() {
+        let tl = timelines[i % timelines.len()].clone();
+        infos.insert(
+            cell.queryable(Queryable::Info),
+            encode(&tl.cell_info(cell.site(), cell.cell(), "load")),
+        );
+        // Spread both the pour position and the hop phase over the cells.
+        let phase =
+            tl.period_ns() / cells.len().max(1) as i64 * i as i64 + (i as i64 % 16) * 1_000_000;
+        let player = Player::new(tl, start, phase);
+        // A declared key expression travels as a number and lets receivers
+        // cache its routes: without it every message's key is parsed and
+        // matched against every subscription.
+        let publisher = |s: Stream| {
+            let key = session
+                .declare_keyexpr(cell.stream(s))
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring a key expression: {e}"))?;
+            session
+                .declare_publisher(key)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
+        };
+        outs.push(CellOut {
+            player,
+            publishers: [
+                publisher(Stream::Audio)?,
+                publisher(Stream::Ft)?,
+                publisher(Stream::Scale)?,
+                publisher(Stream::Truth)?,
+            ],
+        });
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(cell.liveliness("load")?)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?,
+        );
+    }
+    let _info = match cells.first() {
+        Some(c) => Some(
+            session
+                .declare_queryable(keys::queryable_of_all_cells(
+                    Some(c.site()),
+                    Queryable::Info,
+                )?)
+                .callback(move |query| {
+                    if let Some(bytes) = infos.get(query.key_expr().as_str()) {
+                        let _ = query.reply(query.key_expr().clone(), bytes.clone()).wait();
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the info queryable: {e}"))?,
+        ),
+        None => None,
+    };
+
+    let mut heap: BinaryHeap<std::cmp::Reverse<(i64, usize)>> = outs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| std::cmp::Reverse((o.player.next_due_ns(), i)))
+        .collect();
+    let began = Instant::now();
+    let mut report = LoadReport::default();
+    // The most recent lateness figures (bounded, so a long run stays small).
+    let mut lateness = std::collections::VecDeque::with_capacity(LATENESS_WINDOW);
+    let mut next_log = Instant::now() + Duration::from_secs(5);
+    let mut logged = 0u64;
+    while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| began.elapsed() < d) {
+        let Some(&std::cmp::Reverse((due, i))) = heap.peek() else {
+            break;
+        };
+        let now = now_ns();
+        if due > now {
+            std::thread::sleep(Duration::from_nanos((due - now).min(50_000_000) as u64));
+            continue;
+        }
+        heap.pop();
+        let out = &mut outs[i];
+        let msg = out.player.pop();
+        let s = slot(&msg);
+        if s < 3 || with_truth {
+            match out.publishers[s].put(payload(&msg)).wait() {
+                Ok(()) => report.messages += 1,
+                Err(_) => report.failed += 1,
+            }
+            if lateness.len() == LATENESS_WINDOW {
+                lateness.pop_front();
+            }
+            lateness.push_back(now_ns() - due);
+        }
+        heap.push(std::cmp::Reverse((out.player.next_due_ns(), i)));
+        if Instant::now() >= next_log {
+            let rate = (report.messages - logged) as f64 / 5.0;
+            tracing::info!(cells = cells.len(), "published {rate:.0} messages/s");
+            logged = report.messages;
+            next_log += Duration::from_secs(5);
+        }
+    }
+    let mut lateness: Vec<i64> = lateness.into();
+    lateness.sort_unstable();
+    report.seconds = began.elapsed().as_secs_f64();
+    report.lateness_p50_ms = percentile(&lateness, 50.0);
+    report.lateness_p99_ms = percentile(&lateness, 99.0);
+    drop(tokens);
+    Ok(report)
+}

@@ -1,0 +1,128 @@
+//! `pour-edge`: the agents of a robot cell. See `pour-edge --help`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use pour_edge::args::{SiteArgs, numbered_cells};
+use pour_edge::load;
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "Agents of a robot cell: they publish audio, F/T and scale samples over Zenoh and execute pour commands"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Many live cells replayed from a few pours, to load an inference service
+    /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
+    Load {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Number of cells to publish.
+        #[arg(long, default_value_t = 100)]
+        cells: usize,
+        /// Cell id prefix.
+        #[arg(long, default_value = "load")]
+        prefix: String,
+        /// Distinct pours to replay (simulated at start-up, ~0.3 s each).
+        #[arg(long, default_value_t = 4)]
+        pours: usize,
+        /// Replay these recordings (a directory of `.mcap` pours) instead.
+        #[arg(long)]
+        from: Option<PathBuf>,
+        /// Also publish the simulator's ground truth.
+        #[arg(long)]
+        truth: bool,
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Seed of the simulated pours.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+    },
+}
+
+fn init_tracing() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .init();
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> Result<()> {
+    init_tracing();
+    match Cli::parse().command {
+        Command::Load {
+            site,
+            cells,
+            prefix,
+            pours,
+            from,
+            truth,
+            seconds,
+            seed,
+        } => {
+            site.validate()?;
+            let ids = numbered_cells(&site.site, &prefix, cells)?;
+            let timelines: Vec<_> = match &from {
+                Some(dir) => load::recorded_timelines(dir, pours)?,
+                None => load::simulated_timelines(pours, seed)?,
+            }
+            .into_iter()
+            .map(Arc::new)
+            .collect();
+            tracing::info!(cells, pours = timelines.len(), "replaying");
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let worker = {
+                let stop = stop.clone();
+                let session = session.clone();
+                std::thread::Builder::new()
+                    .name("pour-load".into())
+                    .spawn(move || {
+                        load::run(
+                            &session,
+                            &ids,
+                            &timelines,
+                            truth,
+                            seconds.map(Duration::from_secs_f64),
+                            &stop,
+                        )
+                    })?
+            };
+            let waiter = tokio::task::spawn_blocking(move || worker.join());
+            tokio::pin!(waiter);
+            let joined = tokio::select! {
+                j = &mut waiter => j,
+                _ = tokio::signal::ctrl_c() => {
+                    stop.store(true, Ordering::Relaxed);
+                    waiter.await
+                }
+            };
+            let report = joined
+                .context("joining the load thread")?
+                .map_err(|_| anyhow::anyhow!("the load thread panicked"))??;
+            println!(
+                "published {} messages in {:.1} s ({} failed); lateness p50 {:.2} ms, p99 {:.2} ms",
+                report.messages,
+                report.seconds,
+                report.failed,
+                report.lateness_p50_ms,
+                report.lateness_p99_ms
+            );
+            Ok(())
+        }
+    }
+}
