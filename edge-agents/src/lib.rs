@@ -4,6 +4,9 @@
 //! - [`args`]: the flags every agent shares (Zenoh options, site).
 //! - [`replay`]: sans-IO playback of recorded streams as live ones.
 //! - [`load`]: many replayed cells at once, to load the inference service.
+//! - [`bridge`]: the robot bridge's core (commands, deadman). Sans-IO.
+//! - [`simcell`]: one simulated cell: physics, wire encoding, bridge. Sans-IO.
+//! - [`sim_agent`]: simulated cells in real time over Zenoh.
 //!
 //! Every agent publishes the `pour.v1` messages of `docs/wire.md` on the keys
 //! built by `pour_proto::keys`, stamps each with the acquisition time of its
@@ -11,5 +14,8 @@
 //! while it runs.
 
 pub mod args;
+pub mod bridge;
 pub mod load;
 pub mod replay;
+pub mod sim_agent;
+pub mod simcell;

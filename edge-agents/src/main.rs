@@ -8,7 +8,9 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use pour_edge::args::{SiteArgs, numbered_cells};
-use pour_edge::load;
+use pour_edge::bridge::BridgeConfig;
+use pour_edge::simcell::{SimCell, SimCellConfig};
+use pour_edge::{load, sim_agent};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -22,6 +24,31 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Simulated cells in real time: audio, F/T, scale and ground truth from
+    /// the physics simulator; the robot obeys the pour commands on each
+    /// cell's `cmd` key and stops by itself 250 ms after the last heartbeat.
+    Sim {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Cell ids, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "c1")]
+        cells: Vec<String>,
+        /// Target containers, one per cell (cycled): built-in 1-9, a
+        /// built-in name, or a container JSON file (docs/sim.md).
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        containers: Vec<String>,
+        /// Interfering noise: none, ego, pr2, babble or music.
+        #[arg(long, default_value = "none")]
+        noise: String,
+        /// Signal-to-noise ratio of that noise, dB.
+        #[arg(long, default_value_t = 5.0)]
+        snr: f64,
+        /// Empty the target and start over this many seconds after a pour ends.
+        #[arg(long)]
+        repeat_after: Option<f64>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
     Load {
@@ -64,6 +91,48 @@ fn init_tracing() {
 async fn main() -> Result<()> {
     init_tracing();
     match Cli::parse().command {
+        Command::Sim {
+            site,
+            cells,
+            containers,
+            noise,
+            snr,
+            repeat_after,
+            seed,
+        } => {
+            site.validate()?;
+            let noise = pour_edge::simcell::noise_config(&noise, snr)?;
+            let mut sims = Vec::new();
+            for (i, cell) in cells.iter().enumerate() {
+                let id = site.cell(cell)?;
+                let spec = &containers[i % containers.len().max(1)];
+                let cfg = SimCellConfig {
+                    container: pour_edge::simcell::container(spec)?,
+                    noise: noise.clone(),
+                    seed: seed.wrapping_add(i as u64 * 1_000_003),
+                    repeat_after_s: repeat_after,
+                    bridge: BridgeConfig::default(),
+                };
+                sims.push((id, SimCell::new(cfg, load::now_ns())?));
+            }
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let worker = {
+                let (stop, session) = (stop.clone(), session.clone());
+                std::thread::Builder::new()
+                    .name("pour-sim".into())
+                    .spawn(move || sim_agent::run(&session, sims, &stop))?
+            };
+            tokio::signal::ctrl_c().await?;
+            stop.store(true, Ordering::Relaxed);
+            let done = tokio::task::spawn_blocking(move || worker.join())
+                .await?
+                .map_err(|_| anyhow::anyhow!("the simulation thread panicked"))??;
+            for f in done {
+                println!("{}: {} pours", f.id, f.sim.pours());
+            }
+            Ok(())
+        }
         Command::Load {
             site,
             cells,

@@ -21,6 +21,8 @@ use crate::shape::ContainerShape;
 use crate::stats::{CellStats, Drop, EngineStats};
 
 const STATUS_PERIOD_NS: i64 = 500_000_000;
+/// Validity of a robot command, ns: the robot bridge's deadman time.
+pub const ROBOT_DEADLINE_NS: i64 = 250_000_000;
 
 /// An input for one cell.
 #[derive(Debug)]
@@ -85,6 +87,7 @@ struct CellSlot {
     pipe: CellPipeline,
     stats: CellStats,
     robot_seq: u64,
+    issuer: String,
     status_seq: u64,
     last_profile_ns: i64,
     last_status_ns: i64,
@@ -96,6 +99,10 @@ pub struct Engine {
     model: OnnxModel,
     cells: HashMap<CellId, CellSlot>,
     pub stats: EngineStats,
+    /// Names this engine in its robot commands; with the slot number below it
+    /// tells a robot bridge that a restarted counter is a new sender.
+    issuer: String,
+    slots_made: u64,
 }
 
 impl std::fmt::Debug for Engine {
@@ -114,7 +121,15 @@ impl Engine {
             model,
             cells: HashMap::new(),
             stats: EngineStats::default(),
+            issuer: "pour-inference".into(),
+            slots_made: 0,
         }
+    }
+
+    /// Sets the issuer written into robot commands (unique per process and worker).
+    pub fn with_issuer(mut self, issuer: String) -> Self {
+        self.issuer = issuer;
+        self
     }
 
     pub fn cells(&self) -> impl Iterator<Item = (&CellId, &CellStats)> {
@@ -131,8 +146,10 @@ impl Engine {
 
     fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
         let (cfg, model) = (self.cfg.cell, &self.model);
+        let (issuer, made) = (&self.issuer, &mut self.slots_made);
         self.cells.entry(cell.clone()).or_insert_with(|| {
             tracing::info!(%cell, "new cell");
+            *made += 1;
             CellSlot {
                 pipe: CellPipeline::new(
                     cfg,
@@ -143,6 +160,7 @@ impl Engine {
                 ),
                 stats: CellStats::default(),
                 robot_seq: 0,
+                issuer: format!("{issuer}#{made}"),
                 status_seq: 0,
                 last_profile_ns: 0,
                 last_status_ns: 0,
@@ -393,10 +411,11 @@ impl Engine {
                             kind: kind as i32,
                             pour_id: slot.pipe.controller.status().pour_id,
                             issued_time_ns: now_ns,
-                            // The robot stops on its own if nothing newer comes by then.
-                            deadline_ns: now_ns + 100_000_000,
+                            // The robot stops on its own if nothing newer comes
+                            // by then: its deadman time (heartbeats every 40 ms).
+                            deadline_ns: now_ns + ROBOT_DEADLINE_NS,
                             sequence: slot.robot_seq,
-                            issuer: "pour-inference".into(),
+                            issuer: slot.issuer.clone(),
                         }),
                     ));
                 }

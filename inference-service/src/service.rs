@@ -166,7 +166,11 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                 };
                 worker_loop(
                     w,
-                    Engine::new(engine_cfg, model),
+                    Engine::new(engine_cfg, model).with_issuer(format!(
+                        "pour-inference/{}-{}/w{w}",
+                        std::process::id(),
+                        now_ns() / 1_000_000
+                    )),
                     rx,
                     out,
                     tick,

@@ -55,6 +55,9 @@ impl WireMessage {
 #[derive(Debug)]
 pub struct WireEncoder {
     t0_ns: i64,
+    /// Host time of the current [`Cell`]'s time zero (scale and truth are
+    /// stamped from the cell's clock); moves on with [`Self::next_cell`].
+    cell_t0_ns: i64,
     resampler: StreamingResampler,
     audio: Vec<f32>,
     audio_index: u64,
@@ -75,6 +78,7 @@ impl WireEncoder {
     pub fn new(mic_rate_hz: u32, t0_ns: i64) -> Result<Self, ResampleError> {
         Ok(Self {
             t0_ns,
+            cell_t0_ns: t0_ns,
             resampler: StreamingResampler::new(mic_rate_hz, MODEL_RATE_HZ)?,
             audio: Vec::with_capacity(4 * AUDIO_HOP),
             audio_index: 0,
@@ -86,6 +90,13 @@ impl WireEncoder {
             truth_seq: 0,
             device: format!("sim@{mic_rate_hz}Hz"),
         })
+    }
+
+    /// The next steps come from a new [`Cell`] (the next pour of a cell that
+    /// keeps running) that starts where the last one, `elapsed_s` long,
+    /// ended: the streams go on without a jump in time, index or sequence.
+    pub fn next_cell(&mut self, elapsed_s: f64) {
+        self.cell_t0_ns += (elapsed_s * 1e9).round() as i64;
     }
 
     /// Emits every message completed by this step, the truth at its end last.
@@ -147,7 +158,7 @@ impl WireEncoder {
             emit(WireMessage::Scale(ScaleReading {
                 mass_g: reading.mass_g,
                 stable: reading.stable,
-                time_ns: self.t0_ns + (reading.time_s * 1e9).round() as i64,
+                time_ns: self.cell_t0_ns + (reading.time_s * 1e9).round() as i64,
                 sequence: self.scale_seq,
                 net: false,
             }));
@@ -155,7 +166,7 @@ impl WireEncoder {
         }
         emit(WireMessage::Truth(truth_message(
             &step.truth,
-            self.t0_ns,
+            self.cell_t0_ns,
             self.truth_seq,
         )));
         self.truth_seq += 1;

@@ -1,0 +1,154 @@
+//! `pour-edge sim`: simulated cells in real time over Zenoh. Each cell
+//! publishes audio, F/T, scale and ground truth, answers its `info`
+//! queryable, holds a liveliness token, and obeys the pour commands on its
+//! `cmd` key through the robot bridge (deadman included). One thread runs
+//! every cell; commands reach it through a channel from Zenoh's callbacks.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use anyhow::Result;
+use pour_proto::keys::{CellId, Queryable, Stream};
+use pour_proto::v1::PourCommand;
+use pour_sim::wire::WireMessage;
+use pour_zenoh::zenoh::pubsub::Publisher;
+use pour_zenoh::zenoh::{Session, Wait};
+use pour_zenoh::{decode, encode};
+
+use crate::load::now_ns;
+use crate::simcell::SimCell;
+
+/// Agent name in liveliness tokens and `CellInfo.agents`.
+pub const AGENT: &str = "sim";
+/// Loop period: physics and publication catch up with the clock this often.
+const PERIOD: Duration = Duration::from_millis(2);
+
+fn zerr(what: &'static str) -> impl Fn(pour_zenoh::zenoh::Error) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e}")
+}
+
+/// A publisher on a declared key expression (receivers cache its routes).
+pub fn declared_publisher(session: &Session, key: String) -> Result<Publisher<'static>> {
+    let ke = session
+        .declare_keyexpr(key)
+        .wait()
+        .map_err(zerr("declaring a key expression"))?;
+    session
+        .declare_publisher(ke)
+        .wait()
+        .map_err(zerr("declaring a publisher"))
+}
+
+struct Running {
+    id: CellId,
+    sim: SimCell,
+    publishers: [Publisher<'static>; 4],
+    bad_commands: u64,
+}
+
+/// What a cell went through, returned when the agent stops.
+#[derive(Debug)]
+pub struct Finished {
+    pub id: CellId,
+    pub sim: SimCell,
+    /// Payloads on the `cmd` key that were not a `PourCommand`.
+    pub bad_commands: u64,
+}
+
+/// Runs `cells` until `stop` is set. Blocking: give it its own thread.
+pub fn run(
+    session: &Session,
+    cells: Vec<(CellId, SimCell)>,
+    stop: &AtomicBool,
+) -> Result<Vec<Finished>> {
+    let (tx, rx) = mpsc::channel::<(usize, Result<PourCommand, String>, i64)>();
+    let mut running = Vec::new();
+    let mut keep = Vec::new();
+    for (i, (id, sim)) in cells.into_iter().enumerate() {
+        let tx = tx.clone();
+        let cmd_key = id.stream(Stream::Cmd);
+        let sub = session
+            .declare_subscriber(&cmd_key)
+            .callback(move |sample| {
+                let cmd = decode::<PourCommand>(sample.key_expr().as_str(), sample.payload())
+                    .map_err(|e| e.to_string());
+                let _ = tx.send((i, cmd, now_ns()));
+            })
+            .wait()
+            .map_err(zerr("subscribing to commands"))?;
+        let info = encode(&sim.info(&id, &[AGENT.to_owned()]));
+        let q = session
+            .declare_queryable(id.queryable(Queryable::Info))
+            .callback(move |query| {
+                let _ = query.reply(query.key_expr().clone(), info.clone()).wait();
+            })
+            .wait()
+            .map_err(zerr("declaring the info queryable"))?;
+        let token = session
+            .liveliness()
+            .declare_token(id.liveliness(AGENT)?)
+            .wait()
+            .map_err(zerr("declaring a liveliness token"))?;
+        keep.push((sub, q, token));
+        let publishers = [
+            declared_publisher(session, id.stream(Stream::Audio))?,
+            declared_publisher(session, id.stream(Stream::Ft))?,
+            declared_publisher(session, id.stream(Stream::Scale))?,
+            declared_publisher(session, id.stream(Stream::Truth))?,
+        ];
+        tracing::info!(cell = %id, "simulated cell running");
+        running.push(Running {
+            id,
+            sim,
+            publishers,
+            bad_commands: 0,
+        });
+    }
+    drop(tx);
+    while !stop.load(Ordering::Relaxed) {
+        while let Ok((i, cmd, at)) = rx.try_recv() {
+            let Some(c) = running.get_mut(i) else {
+                continue;
+            };
+            match cmd {
+                Ok(cmd) => c.sim.command(&cmd, at),
+                Err(e) => {
+                    c.bad_commands += 1;
+                    if c.bad_commands.is_power_of_two() {
+                        tracing::warn!(cell = %c.id, count = c.bad_commands, "{e}");
+                    }
+                }
+            }
+        }
+        let now = now_ns();
+        for c in &mut running {
+            let publishers = &c.publishers;
+            let mut failed = None;
+            c.sim.advance_to(now, |m| {
+                let (slot, bytes) = match &m {
+                    WireMessage::Audio(x) => (0, encode(x)),
+                    WireMessage::Ft(x) => (1, encode(x)),
+                    WireMessage::Scale(x) => (2, encode(x)),
+                    WireMessage::Truth(x) => (3, encode(x)),
+                };
+                if let Err(e) = publishers[slot].put(bytes).wait() {
+                    failed = Some(e.to_string());
+                }
+            })?;
+            if let Some(e) = failed {
+                tracing::warn!(cell = %c.id, "publishing: {e}");
+            }
+        }
+        std::thread::sleep(PERIOD);
+    }
+    drop(keep);
+    Ok(running
+        .into_iter()
+        .map(|c| Finished {
+            id: c.id,
+            sim: c.sim,
+            bad_commands: c.bad_commands,
+        })
+        .collect())
+}

@@ -1,0 +1,170 @@
+//! The simulated cell agent over Zenoh on loopback: it describes itself,
+//! publishes its streams at their real rates with continuous sequences,
+//! pours on START, survives garbage on its command key, and its robot stops
+//! by itself within 300 ms of the last heartbeat.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use pour_edge::bridge::{BridgeConfig, Motion, Reason};
+use pour_edge::load::now_ns;
+use pour_edge::sim_agent;
+use pour_edge::simcell::{SimCell, SimCellConfig, container};
+use pour_proto::keys::{CellId, Queryable, Stream};
+use pour_proto::v1::{AudioFrame, CellInfo, CommandKind, GroundTruth, PourCommand, WrenchBatch};
+use pour_zenoh::{ZenohArgs, decode, encode};
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
+    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
+    let agent_session = pour_zenoh::open(&ZenohArgs {
+        listen: vec![endpoint.clone()],
+        ..ZenohArgs::loopback()
+    })
+    .await
+    .unwrap();
+    let client = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
+        .await
+        .unwrap();
+    let id = CellId::new("lab", "sim1").unwrap();
+    let cfg = SimCellConfig {
+        container: container("1").unwrap(),
+        noise: None,
+        seed: 3,
+        repeat_after_s: None,
+        bridge: BridgeConfig::default(),
+    };
+    let sim = SimCell::new(cfg, now_ns()).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let agent = {
+        let (stop, s) = (stop.clone(), agent_session.clone());
+        let id = id.clone();
+        std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
+    };
+
+    let audio: Arc<Mutex<Vec<AudioFrame>>> = Arc::default();
+    let ft: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();
+    let truth: Arc<Mutex<Vec<GroundTruth>>> = Arc::default();
+    let (a2, f2, t2) = (audio.clone(), ft.clone(), truth.clone());
+    let _subs = (
+        client
+            .declare_subscriber(id.stream(Stream::Audio))
+            .callback(move |s| {
+                a2.lock()
+                    .unwrap()
+                    .push(decode("audio", s.payload()).unwrap())
+            })
+            .await
+            .unwrap(),
+        client
+            .declare_subscriber(id.stream(Stream::Ft))
+            .callback(move |s| f2.lock().unwrap().push(decode("ft", s.payload()).unwrap()))
+            .await
+            .unwrap(),
+        client
+            .declare_subscriber(id.stream(Stream::Truth))
+            .callback(move |s| {
+                t2.lock()
+                    .unwrap()
+                    .push(decode("truth", s.payload()).unwrap())
+            })
+            .await
+            .unwrap(),
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    // It describes itself.
+    let replies = client
+        .get(id.queryable(Queryable::Info))
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("an info reply");
+    let info: CellInfo = decode("info", reply.result().unwrap().payload()).unwrap();
+    assert!(info.simulated && info.has_scale);
+    assert_eq!(info.container.unwrap().id, "c1");
+    assert_eq!(info.agents, vec!["sim".to_owned()]);
+
+    // Garbage on the command key is survived.
+    client
+        .put(id.stream(Stream::Cmd), vec![0xffu8; 9])
+        .await
+        .unwrap();
+
+    // Start, heartbeats every 40 ms for 2.5 s, then silence.
+    let command = |kind: CommandKind, sequence: u64| {
+        let now = now_ns();
+        PourCommand {
+            kind: kind as i32,
+            pour_id: 1,
+            issued_time_ns: now,
+            deadline_ns: now + 250_000_000,
+            sequence,
+            issuer: "test".into(),
+        }
+    };
+    client
+        .put(
+            id.stream(Stream::Cmd),
+            encode(&command(CommandKind::Start, 1)),
+        )
+        .await
+        .unwrap();
+    let mut last_heartbeat = now_ns();
+    for seq in 2..64 {
+        tokio::time::sleep(Duration::from_millis(40)).await;
+        last_heartbeat = now_ns();
+        client
+            .put(
+                id.stream(Stream::Cmd),
+                encode(&command(CommandKind::Heartbeat, seq)),
+            )
+            .await
+            .unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    stop.store(true, Ordering::Relaxed);
+    let done = agent.join().unwrap().unwrap();
+    let f = &done[0];
+    assert_eq!(f.bad_commands, 1);
+
+    let motions = &f.sim.motions;
+    assert_eq!(motions.len(), 2, "{motions:?}");
+    assert_eq!(
+        (motions[0].motion, motions[0].reason),
+        (Motion::Start, Reason::Commanded)
+    );
+    assert_eq!(motions[1].motion, Motion::Stop);
+    assert_ne!(motions[1].reason, Reason::Commanded);
+    let after = motions[1].host_ns - last_heartbeat;
+    assert!(
+        (0..=300_000_000).contains(&after),
+        "stopped {} ms after the last heartbeat",
+        after / 1_000_000
+    );
+
+    // The streams: real rates, continuous sequences, the robot really tilted.
+    let audio = audio.lock().unwrap();
+    let ft = ft.lock().unwrap();
+    let truth = truth.lock().unwrap();
+    let span_s =
+        (audio.last().unwrap().first_sample_time_ns - audio[0].first_sample_time_ns) as f64 / 1e9;
+    let audio_rate = (audio.len() - 1) as f64 / span_s;
+    assert!(
+        (audio_rate - 62.5).abs() < 1.0,
+        "{audio_rate} audio frames/s"
+    );
+    assert!(audio.windows(2).all(|w| w[1].sequence == w[0].sequence + 1));
+    assert!(
+        ft.windows(2)
+            .all(|w| w[1].first_sample_index == w[0].first_sample_index + 8)
+    );
+    assert!(
+        audio
+            .iter()
+            .all(|a| a.sample_rate_hz == 16_000 && a.pcm_s16le.len() == 512)
+    );
+    let max_tilt = truth.iter().map(|t| t.tilt_deg).fold(0.0f32, f32::max);
+    assert!(max_tilt > 20.0, "the robot tilted to {max_tilt} deg");
+}
