@@ -7,6 +7,9 @@
 //! - [`bridge`]: the robot bridge's core (commands, deadman). Sans-IO.
 //! - [`simcell`]: one simulated cell: physics, wire encoding, bridge. Sans-IO.
 //! - [`sim_agent`]: simulated cells in real time over Zenoh.
+//! - [`ur`] and [`robot_agent`]: the robot bridge in front of a Universal
+//!   Robots arm (URScript over TCP 30002).
+//! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface).
 //!
 //! Every agent publishes the `pour.v1` messages of `docs/wire.md` on the keys
 //! built by `pour_proto::keys`, stamps each with the acquisition time of its
@@ -15,7 +18,10 @@
 
 pub mod args;
 pub mod bridge;
+pub mod emulators;
 pub mod load;
 pub mod replay;
+pub mod robot_agent;
 pub mod sim_agent;
 pub mod simcell;
+pub mod ur;

@@ -9,7 +9,9 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use pour_edge::args::{SiteArgs, numbered_cells};
 use pour_edge::bridge::BridgeConfig;
+use pour_edge::robot_agent::{self, RobotConfig};
 use pour_edge::simcell::{SimCell, SimCellConfig};
+use pour_edge::ur::UrMotion;
 use pour_edge::{load, sim_agent};
 
 #[derive(Parser, Debug)]
@@ -48,6 +50,29 @@ enum Command {
         repeat_after: Option<f64>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+    },
+    /// Robot bridge for a Universal Robots arm: executes the cell's pour
+    /// commands as URScript on the secondary interface (TCP 30002); stops the
+    /// arm 250 ms after the last heartbeat, and every speedj expires on the
+    /// controller by itself.
+    Robot {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Cell id.
+        #[arg(long)]
+        cell: String,
+        /// The robot's secondary client interface, host:port.
+        #[arg(long, default_value = "192.168.1.10:30002")]
+        robot: String,
+        /// Joint that tilts the bottle (0-5; 5 is wrist 3).
+        #[arg(long, default_value_t = 5)]
+        joint: usize,
+        /// Tilt speed while pouring, rad/s.
+        #[arg(long, default_value_t = 0.15)]
+        tilt_speed: f64,
+        /// Deceleration of stopj, rad/s^2.
+        #[arg(long, default_value_t = 2.0)]
+        stop_decel: f64,
     },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
@@ -91,6 +116,38 @@ fn init_tracing() {
 async fn main() -> Result<()> {
     init_tracing();
     match Cli::parse().command {
+        Command::Robot {
+            site,
+            cell,
+            robot,
+            joint,
+            tilt_speed,
+            stop_decel,
+        } => {
+            anyhow::ensure!(joint < 6, "--joint must be 0-5, not {joint}");
+            anyhow::ensure!(
+                tilt_speed.is_finite() && tilt_speed.abs() <= 1.0,
+                "--tilt-speed must be within +-1 rad/s"
+            );
+            let cfg = RobotConfig {
+                cell: site.cell(&cell)?,
+                robot_addr: robot,
+                motion: UrMotion {
+                    joint,
+                    speed_rad_s: tilt_speed,
+                    stop_decel_rad_s2: stop_decel,
+                    ..UrMotion::default()
+                },
+                bridge: BridgeConfig::default(),
+            };
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let report = robot_agent::run(session, cfg, async {
+                let _ = tokio::signal::ctrl_c().await;
+            })
+            .await?;
+            println!("{report:?}");
+            Ok(())
+        }
         Command::Sim {
             site,
             cells,

@@ -1,0 +1,117 @@
+//! `pour-edge robot`: the robot bridge of one cell in front of a Universal
+//! Robots arm. Pour commands arrive on the cell's `cmd` key; the bridge
+//! ([`crate::bridge`]) decides, the URScript link ([`crate::ur`]) acts. The
+//! deadman is checked every 5 ms, and every `speedj` expires on the
+//! controller by itself, so the arm stops even if this process dies.
+
+use std::time::Duration;
+
+use anyhow::Result;
+use pour_proto::keys::{CellId, Stream};
+use pour_proto::v1::{CommandKind, PourCommand};
+use pour_zenoh::decode;
+use pour_zenoh::zenoh::Session;
+
+use crate::bridge::{Bridge, BridgeConfig, BridgeStats, Motion};
+use crate::load::now_ns;
+use crate::ur::{UrLink, UrMotion};
+
+pub const AGENT: &str = "robot";
+const TICK: Duration = Duration::from_millis(5);
+
+#[derive(Debug, Clone)]
+pub struct RobotConfig {
+    pub cell: CellId,
+    /// `host:port` of the robot's secondary interface.
+    pub robot_addr: String,
+    pub motion: UrMotion,
+    pub bridge: BridgeConfig,
+}
+
+/// What the agent did, when it stops.
+#[derive(Debug, Clone, Default)]
+pub struct RobotReport {
+    pub bridge: BridgeStats,
+    pub malformed: u64,
+    pub scripts_sent: u64,
+    pub send_failures: u64,
+}
+
+async fn act(link: &mut UrLink, script: String, what: &str) {
+    if let Err(e) = link.send(&script).await {
+        if link.failures.is_power_of_two() {
+            tracing::error!(failures = link.failures, "{what}: {e}");
+        }
+    }
+}
+
+/// Runs until `shutdown` resolves.
+pub async fn run(
+    session: Session,
+    cfg: RobotConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<RobotReport> {
+    let sub = session
+        .declare_subscriber(cfg.cell.stream(Stream::Cmd))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribing to commands: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(cfg.cell.liveliness(AGENT)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?;
+    let mut bridge = Bridge::new(cfg.bridge);
+    let mut link = UrLink::new(cfg.robot_addr.clone());
+    if let Err(e) = link.ensure_connected().await {
+        tracing::warn!("{e} (will retry on the first command)");
+    }
+    let mut report = RobotReport::default();
+    let mut tick = tokio::time::interval(TICK);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            sample = sub.recv_async() => {
+                let Ok(sample) = sample else { break };
+                let cmd = match decode::<PourCommand>(sample.key_expr().as_str(), sample.payload()) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        report.malformed += 1;
+                        if report.malformed.is_power_of_two() {
+                            tracing::warn!(count = report.malformed, "{e}");
+                        }
+                        continue;
+                    }
+                };
+                let accepted_before = bridge.stats.accepted;
+                match bridge.on_command(&cmd, now_ns()) {
+                    Some((Motion::Start, _)) => act(&mut link, cfg.motion.speedj(), "start").await,
+                    Some((Motion::Stop, _)) => act(&mut link, cfg.motion.stopj(), "stop").await,
+                    None => {
+                        // A fresh heartbeat renews the controller-side time limit.
+                        let renewed = bridge.stats.accepted > accepted_before
+                            && cmd.kind == CommandKind::Heartbeat as i32
+                            && bridge.moving();
+                        if renewed {
+                            act(&mut link, cfg.motion.speedj(), "heartbeat").await;
+                        }
+                    }
+                }
+            }
+            _ = tick.tick() => {
+                if let Some((Motion::Stop, reason)) = bridge.tick(now_ns()) {
+                    tracing::warn!(cell = %cfg.cell, ?reason, "no heartbeat: stopping the robot");
+                    act(&mut link, cfg.motion.stopj(), "deadman stop").await;
+                }
+            }
+        }
+    }
+    if bridge.moving() {
+        act(&mut link, cfg.motion.stopj(), "stop at shutdown").await;
+    }
+    report.bridge = bridge.stats;
+    report.scripts_sent = link.sent;
+    report.send_failures = link.failures;
+    Ok(report)
+}
