@@ -38,10 +38,10 @@ pub struct RobotReport {
 }
 
 async fn act(link: &mut UrLink, script: String, what: &str) {
-    if let Err(e) = link.send(&script).await {
-        if link.failures.is_power_of_two() {
-            tracing::error!(failures = link.failures, "{what}: {e}");
-        }
+    if let Err(e) = link.send(&script).await
+        && link.failures.is_power_of_two()
+    {
+        tracing::error!(failures = link.failures, "{what}: {e}");
     }
 }
 
