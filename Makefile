@@ -5,9 +5,11 @@ CARGO ?= cargo
 # ONNX Runtime's library (from the PyPI wheel), for the tests that run models.
 setup:
 	@scripts/setup.sh > /dev/null
+	@scripts/setup-python.sh > /dev/null
 
 test:
-	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) test --workspace --locked
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \
+		$(CARGO) test --workspace --locked
 
 lint:
 	$(CARGO) fmt --all -- --check

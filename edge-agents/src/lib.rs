@@ -9,7 +9,9 @@
 //! - [`sim_agent`]: simulated cells in real time over Zenoh.
 //! - [`ur`] and [`robot_agent`]: the robot bridge in front of a Universal
 //!   Robots arm (URScript over TCP 30002).
-//! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface).
+//! - [`netft`] and [`netft_agent`]: ATI Net F/T over RDT/UDP.
+//! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
+//!   Net F/T box).
 //!
 //! Every agent publishes the `pour.v1` messages of `docs/wire.md` on the keys
 //! built by `pour_proto::keys`, stamps each with the acquisition time of its
@@ -20,6 +22,8 @@ pub mod args;
 pub mod bridge;
 pub mod emulators;
 pub mod load;
+pub mod netft;
+pub mod netft_agent;
 pub mod replay;
 pub mod robot_agent;
 pub mod sim_agent;

@@ -9,6 +9,8 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use pour_edge::args::{SiteArgs, numbered_cells};
 use pour_edge::bridge::BridgeConfig;
+use pour_edge::netft::Calibration;
+use pour_edge::netft_agent::{self, NetFtConfig};
 use pour_edge::robot_agent::{self, RobotConfig};
 use pour_edge::simcell::{SimCell, SimCellConfig};
 use pour_edge::ur::UrMotion;
@@ -74,6 +76,34 @@ enum Command {
         #[arg(long, default_value_t = 2.0)]
         stop_decel: f64,
     },
+    /// ATI Net F/T box: its RDT stream (UDP) as the cell's F/T key, in
+    /// batches of 8 samples at 500 Hz; restarts the stream when the box goes
+    /// quiet; counts lost and malformed records.
+    Netft {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Cell id.
+        #[arg(long)]
+        cell: String,
+        /// The box's address (RDT on UDP 49152).
+        #[arg(long, default_value = "192.168.1.1:49152")]
+        netft: std::net::SocketAddr,
+        /// The box's web server for /netftapi2.xml (default: the box's IP, port 80).
+        #[arg(long)]
+        http: Option<String>,
+        /// Counts per N (skips reading the calibration XML; give with --counts-per-torque).
+        #[arg(long, requires = "counts_per_torque")]
+        counts_per_force: Option<f64>,
+        /// Counts per N·m.
+        #[arg(long, requires = "counts_per_force")]
+        counts_per_torque: Option<f64>,
+        /// The box's streaming rate, Hz.
+        #[arg(long, default_value_t = 500.0)]
+        rate: f64,
+        /// Tare the sensor when streaming starts.
+        #[arg(long)]
+        bias: bool,
+    },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
     Load {
@@ -116,6 +146,43 @@ fn init_tracing() {
 async fn main() -> Result<()> {
     init_tracing();
     match Cli::parse().command {
+        Command::Netft {
+            site,
+            cell,
+            netft,
+            http,
+            counts_per_force,
+            counts_per_torque,
+            rate,
+            bias,
+        } => {
+            anyhow::ensure!(rate.is_finite() && rate > 0.0, "--rate must be positive");
+            let calibration = match (counts_per_force, counts_per_torque) {
+                (Some(f), Some(t)) => {
+                    anyhow::ensure!(f > 0.0 && t > 0.0, "counts per unit must be positive");
+                    Some(Calibration {
+                        counts_per_force: f,
+                        counts_per_torque: t,
+                    })
+                }
+                _ => None,
+            };
+            let cfg = NetFtConfig {
+                cell: site.cell(&cell)?,
+                box_addr: netft,
+                calibration,
+                http_addr: http.unwrap_or_else(|| format!("{}:80", netft.ip())),
+                rate_hz: rate,
+                bias,
+            };
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let report = netft_agent::run(session, cfg, async {
+                let _ = tokio::signal::ctrl_c().await;
+            })
+            .await?;
+            println!("{report:?}");
+            Ok(())
+        }
         Command::Robot {
             site,
             cell,
