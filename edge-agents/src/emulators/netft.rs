@@ -43,6 +43,9 @@ impl Feed {
     }
 }
 
+/// Who asked for records, and how many are left (`None`: unlimited).
+type Streaming = (SocketAddr, Option<u32>);
+
 #[derive(Debug)]
 pub struct NetFtEmulator {
     pub rdt_addr: SocketAddr,
@@ -74,8 +77,7 @@ impl NetFtEmulator {
         let http = TcpListener::bind("127.0.0.1:0").await?;
         let http_addr = http.local_addr()?;
         let feed: Arc<Mutex<Feed>> = Arc::default();
-        // (peer, records left or None for unlimited), shared by the two tasks.
-        let streaming: Arc<Mutex<Option<(SocketAddr, Option<u32>)>>> = Arc::default();
+        let streaming: Arc<Mutex<Option<Streaming>>> = Arc::default();
 
         let commands = {
             let (udp, feed, streaming) = (udp.clone(), feed.clone(), streaming.clone());
