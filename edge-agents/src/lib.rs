@@ -10,6 +10,7 @@
 //! - [`ur`] and [`robot_agent`]: the robot bridge in front of a Universal
 //!   Robots arm (URScript over TCP 30002).
 //! - [`netft`] and [`netft_agent`]: ATI Net F/T over RDT/UDP.
+//! - [`scale`] and [`scale_agent`]: serial bench scales (configurable lines).
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
 //!   Net F/T box).
 //!
@@ -26,6 +27,8 @@ pub mod netft;
 pub mod netft_agent;
 pub mod replay;
 pub mod robot_agent;
+pub mod scale;
+pub mod scale_agent;
 pub mod sim_agent;
 pub mod simcell;
 pub mod ur;

@@ -12,6 +12,8 @@ use pour_edge::bridge::BridgeConfig;
 use pour_edge::netft::Calibration;
 use pour_edge::netft_agent::{self, NetFtConfig};
 use pour_edge::robot_agent::{self, RobotConfig};
+use pour_edge::scale::ScaleFormat;
+use pour_edge::scale_agent::{self, ScaleConfig};
 use pour_edge::simcell::{SimCell, SimCellConfig};
 use pour_edge::ur::UrMotion;
 use pour_edge::{load, sim_agent};
@@ -104,6 +106,35 @@ enum Command {
         #[arg(long)]
         bias: bool,
     },
+    /// Serial bench scale: one ASCII line per reading (e.g. "ST,GS,+  123.4 g")
+    /// as the cell's scale key; survives garbage, partial lines and unplugging.
+    Scale {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Cell id.
+        #[arg(long)]
+        cell: String,
+        /// Serial device.
+        #[arg(long, default_value = "/dev/ttyUSB0")]
+        device: String,
+        #[arg(long, default_value_t = 9600)]
+        baud: u32,
+        /// Token marking a stable reading.
+        #[arg(long, default_value = "ST")]
+        stable_token: String,
+        /// Token marking a reading in motion.
+        #[arg(long, default_value = "US")]
+        unstable_token: String,
+        /// Token marking a net (tared) reading.
+        #[arg(long, default_value = "NT")]
+        net_token: String,
+        /// Unit when a line has none (g, kg, mg, oz, lb).
+        #[arg(long, default_value = "g")]
+        unit: String,
+        /// The scale's display lag, ms (subtracted from arrival times).
+        #[arg(long, default_value_t = 0.0)]
+        delay_ms: f64,
+    },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
     Load {
@@ -146,6 +177,44 @@ fn init_tracing() {
 async fn main() -> Result<()> {
     init_tracing();
     match Cli::parse().command {
+        Command::Scale {
+            site,
+            cell,
+            device,
+            baud,
+            stable_token,
+            unstable_token,
+            net_token,
+            unit,
+            delay_ms,
+        } => {
+            let cfg = ScaleConfig {
+                cell: site.cell(&cell)?,
+                device,
+                baud,
+                format: ScaleFormat {
+                    stable_token,
+                    unstable_token,
+                    net_token,
+                    stable_by_default: false,
+                    default_unit: unit,
+                },
+                delay_ns: (delay_ms * 1e6) as i64,
+            };
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let worker = {
+                let (stop, session) = (stop.clone(), session.clone());
+                std::thread::spawn(move || scale_agent::run(&session, &cfg, &stop))
+            };
+            tokio::signal::ctrl_c().await?;
+            stop.store(true, Ordering::Relaxed);
+            let report = tokio::task::spawn_blocking(move || worker.join())
+                .await?
+                .map_err(|_| anyhow::anyhow!("the scale thread panicked"))??;
+            println!("{report:?}");
+            Ok(())
+        }
         Command::Netft {
             site,
             cell,

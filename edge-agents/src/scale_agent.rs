@@ -1,0 +1,117 @@
+//! `pour-edge scale`: a serial bench scale as the cell's `scale` key. One
+//! blocking thread reads the port; a missing or unplugged device is reported
+//! by name and retried every second; garbage and partial lines are counted.
+
+use std::io::Read;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::Result;
+use pour_proto::keys::{CellId, Stream};
+use pour_proto::v1::ScaleReading;
+use pour_zenoh::encode;
+use pour_zenoh::zenoh::{Session, Wait};
+
+use crate::load::now_ns;
+use crate::scale::{LineAssembler, ScaleFormat, parse_line};
+use crate::sim_agent::declared_publisher;
+
+pub const AGENT: &str = "scale";
+const RETRY: Duration = Duration::from_secs(1);
+
+#[derive(Debug, Clone)]
+pub struct ScaleConfig {
+    pub cell: CellId,
+    /// Serial device, e.g. /dev/ttyUSB0.
+    pub device: String,
+    pub baud: u32,
+    pub format: ScaleFormat,
+    /// The scale's display lag: acquisition time = line arrival minus this.
+    pub delay_ns: i64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ScaleReport {
+    pub readings: u64,
+    pub bad_lines: u64,
+    pub disconnects: u64,
+    pub open_failures: u64,
+}
+
+/// Reads until `stop` is set. Blocking: give it its own thread.
+pub fn run(session: &Session, cfg: &ScaleConfig, stop: &AtomicBool) -> Result<ScaleReport> {
+    let publisher = declared_publisher(session, cfg.cell.stream(Stream::Scale))?;
+    let _token = session
+        .liveliness()
+        .declare_token(cfg.cell.liveliness(AGENT)?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?;
+    let mut report = ScaleReport::default();
+    let mut sequence = 0u64;
+    let mut buf = [0u8; 256];
+    while !stop.load(Ordering::Relaxed) {
+        let port = serialport::new(&cfg.device, cfg.baud)
+            .timeout(Duration::from_millis(100))
+            .open();
+        let mut port = match port {
+            Ok(p) => p,
+            Err(e) => {
+                report.open_failures += 1;
+                if report.open_failures.is_power_of_two() {
+                    tracing::error!(
+                        device = %cfg.device,
+                        attempts = report.open_failures,
+                        "cannot open the scale's serial port {}: {e}; retrying",
+                        cfg.device
+                    );
+                }
+                std::thread::sleep(RETRY);
+                continue;
+            }
+        };
+        tracing::info!(device = %cfg.device, baud = cfg.baud, "reading the scale");
+        let mut lines = LineAssembler::new(128);
+        while !stop.load(Ordering::Relaxed) {
+            let n = match port.read(&mut buf) {
+                Ok(0) => {
+                    std::thread::sleep(Duration::from_millis(20));
+                    continue;
+                }
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
+                Err(e) => {
+                    report.disconnects += 1;
+                    tracing::warn!(device = %cfg.device, "scale disconnected: {e}");
+                    break;
+                }
+            };
+            let arrived = now_ns();
+            lines.push(&buf[..n], |line| {
+                match line.and_then(|l| parse_line(&l, &cfg.format)) {
+                    Ok(r) => {
+                        let msg = ScaleReading {
+                            mass_g: r.mass_g,
+                            stable: r.stable,
+                            time_ns: arrived - cfg.delay_ns,
+                            sequence,
+                            net: r.net,
+                        };
+                        sequence += 1;
+                        report.readings += 1;
+                        if let Err(e) = publisher.put(encode(&msg)).wait() {
+                            tracing::warn!("publishing a scale reading: {e}");
+                        }
+                    }
+                    Err(e) => {
+                        report.bad_lines += 1;
+                        if report.bad_lines.is_power_of_two() {
+                            tracing::warn!(count = report.bad_lines, "scale line dropped: {e}");
+                        }
+                    }
+                }
+            });
+        }
+        std::thread::sleep(RETRY.min(Duration::from_millis(200)));
+    }
+    Ok(report)
+}
