@@ -1,20 +1,24 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: test lint setup bench
+.PHONY: test lint setup setup-debian bench
 # ONNX Runtime's library (from the PyPI wheel), for the tests that run models.
-setup:
+# System packages the build needs (ALSA headers for the microphone agent).
+setup-debian:
+	@scripts/setup-debian.sh
+
+setup: setup-debian
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
 
-test:
+test: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \
 		$(CARGO) test --workspace --locked
 
-lint:
+lint: setup-debian
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 
 # The benchmark tables of docs/benchmarks.md.
-bench:
+bench: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) bench --workspace --locked

@@ -9,6 +9,8 @@
 //! - [`sim_agent`]: simulated cells in real time over Zenoh.
 //! - [`ur`] and [`robot_agent`]: the robot bridge in front of a Universal
 //!   Robots arm (URScript over TCP 30002).
+//! - [`mic`]: microphone frames (resampling, sample-count time). Sans-IO;
+//!   [`mic_agent`]: capture through cpal (ALSA) with a reconnect loop.
 //! - [`netft`] and [`netft_agent`]: ATI Net F/T over RDT/UDP.
 //! - [`scale`] and [`scale_agent`]: serial bench scales (configurable lines).
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
@@ -23,6 +25,8 @@ pub mod args;
 pub mod bridge;
 pub mod emulators;
 pub mod load;
+pub mod mic;
+pub mod mic_agent;
 pub mod netft;
 pub mod netft_agent;
 pub mod replay;

@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use pour_edge::args::{SiteArgs, numbered_cells};
 use pour_edge::bridge::BridgeConfig;
+use pour_edge::mic_agent::{self, MicConfig};
 use pour_edge::netft::Calibration;
 use pour_edge::netft_agent::{self, NetFtConfig};
 use pour_edge::robot_agent::{self, RobotConfig};
@@ -135,6 +136,21 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         delay_ms: f64,
     },
+    /// Microphone (ALSA through cpal): mono 16 kHz frames of one hop on the
+    /// cell's audio key, timed by sample count; reconnects when unplugged.
+    Mic {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Cell id.
+        #[arg(long, default_value = "c1")]
+        cell: String,
+        /// Part of the input device's name (see --list); default: the default input.
+        #[arg(long)]
+        device: Option<String>,
+        /// List input devices and exit.
+        #[arg(long)]
+        list: bool,
+    },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
     Load {
@@ -177,6 +193,36 @@ fn init_tracing() {
 async fn main() -> Result<()> {
     init_tracing();
     match Cli::parse().command {
+        Command::Mic {
+            site,
+            cell,
+            device,
+            list,
+        } => {
+            if list {
+                for d in mic_agent::list_devices()? {
+                    println!("{d}");
+                }
+                return Ok(());
+            }
+            let cfg = MicConfig {
+                cell: site.cell(&cell)?,
+                device,
+            };
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let worker = {
+                let (stop, session) = (stop.clone(), session.clone());
+                std::thread::spawn(move || mic_agent::run(&session, &cfg, &stop))
+            };
+            tokio::signal::ctrl_c().await?;
+            stop.store(true, Ordering::Relaxed);
+            let report = tokio::task::spawn_blocking(move || worker.join())
+                .await?
+                .map_err(|_| anyhow::anyhow!("the microphone thread panicked"))??;
+            println!("{report:?}");
+            Ok(())
+        }
         Command::Scale {
             site,
             cell,

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Debian packages the build needs: ALSA's headers for the microphone agent
+# (cpal) and pkg-config to find them. Installs only what is missing.
+set -euo pipefail
+need=()
+pkg-config --version > /dev/null 2>&1 || need+=(pkg-config)
+pkg-config --exists alsa 2> /dev/null || need+=(libasound2-dev)
+if [ ${#need[@]} -gt 0 ]; then
+  sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  echo "installing ${need[*]}" >&2
+  $sudo apt-get update -q >&2 || true
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q "${need[@]}" >&2
+fi
