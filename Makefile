@@ -2,11 +2,12 @@
 CARGO ?= cargo
 
 .PHONY: test lint setup setup-debian bench
-# ONNX Runtime's library (from the PyPI wheel), for the tests that run models.
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh
 
+# ONNX Runtime's library (from the PyPI wheel) for the tests that run models,
+# and the Python clients of the interop tests.
 setup: setup-debian
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
