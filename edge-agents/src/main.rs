@@ -9,12 +9,14 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use pour_edge::args::{SiteArgs, numbered_cells};
 use pour_edge::bridge::BridgeConfig;
+use pour_edge::emulators::netft::NetFtEmulator;
 use pour_edge::mic_agent::{self, MicConfig};
 use pour_edge::netft::Calibration;
 use pour_edge::netft_agent::{self, NetFtConfig};
 use pour_edge::robot_agent::{self, RobotConfig};
 use pour_edge::scale::ScaleFormat;
 use pour_edge::scale_agent::{self, ScaleConfig};
+use pour_edge::sim_agent::Hardware;
 use pour_edge::simcell::{SimCell, SimCellConfig};
 use pour_edge::ur::UrMotion;
 use pour_edge::{load, sim_agent};
@@ -55,6 +57,11 @@ enum Command {
         repeat_after: Option<f64>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Send the first cell's F/T to an emulated Net F/T box and its scale
+        /// to a pseudo-terminal instead of Zenoh, and print where they are, so
+        /// `pour-edge netft` and `pour-edge scale` can read them.
+        #[arg(long)]
+        emulate_hardware: bool,
     },
     /// Robot bridge for a Universal Robots arm: executes the cell's pour
     /// commands as URScript on the secondary interface (TCP 30002); stops the
@@ -338,6 +345,7 @@ async fn main() -> Result<()> {
             snr,
             repeat_after,
             seed,
+            emulate_hardware,
         } => {
             site.validate()?;
             let noise = pour_edge::simcell::noise_config(&noise, snr)?;
@@ -354,13 +362,36 @@ async fn main() -> Result<()> {
                 };
                 sims.push((id, SimCell::new(cfg, load::now_ns())?));
             }
+            let mut cells: Vec<_> = sims
+                .into_iter()
+                .map(|(id, sim)| (id, sim, Hardware::default()))
+                .collect();
+            // Kept alive while the simulation runs.
+            let mut _devices = None;
+            if emulate_hardware && let Some(first) = cells.first_mut() {
+                let emulator = NetFtEmulator::start(Calibration::default(), 500.0).await?;
+                let (master, slave) = serialport::TTYPort::pair()
+                    .map_err(|e| anyhow::anyhow!("opening a pseudo-terminal: {e}"))?;
+                println!(
+                    "{}: Net F/T box at {} (calibration: http://{}/netftapi2.xml), scale at {}",
+                    first.0,
+                    emulator.rdt_addr,
+                    emulator.http_addr,
+                    serialport::SerialPort::name(&slave).unwrap_or_default()
+                );
+                first.2 = Hardware {
+                    netft: Some(emulator.feed.clone()),
+                    scale: Some(Box::new(master)),
+                };
+                _devices = Some((emulator, slave));
+            }
             let session = pour_zenoh::open(&site.zenoh).await?;
             let stop = Arc::new(AtomicBool::new(false));
             let worker = {
                 let (stop, session) = (stop.clone(), session.clone());
                 std::thread::Builder::new()
                     .name("pour-sim".into())
-                    .spawn(move || sim_agent::run(&session, sims, &stop))?
+                    .spawn(move || sim_agent::run_with_hardware(&session, cells, &stop))?
             };
             tokio::signal::ctrl_c().await?;
             stop.store(true, Ordering::Relaxed);

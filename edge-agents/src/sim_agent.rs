@@ -3,9 +3,12 @@
 //! queryable, holds a liveliness token, and obeys the pour commands on its
 //! `cmd` key through the robot bridge (deadman included). One thread runs
 //! every cell; commands reach it through a channel from Zenoh's callbacks.
+//! With [`Hardware`], F/T and scale go to emulated devices instead, for the
+//! real Net F/T and scale agents to read.
 
+use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use anyhow::Result;
@@ -16,6 +19,7 @@ use pour_zenoh::zenoh::pubsub::Publisher;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{decode, encode};
 
+use crate::emulators::netft::Feed;
 use crate::load::now_ns;
 use crate::simcell::SimCell;
 
@@ -40,10 +44,36 @@ pub fn declared_publisher(session: &Session, key: String) -> Result<Publisher<'s
         .map_err(zerr("declaring a publisher"))
 }
 
+/// Where a cell's F/T and scale go instead of Zenoh, so the real agents can
+/// read them from emulated hardware: a Net F/T emulator's feed and a serial
+/// line (the master side of a pseudo-terminal).
+#[derive(Default)]
+pub struct Hardware {
+    pub netft: Option<Arc<Mutex<Feed>>>,
+    pub scale: Option<Box<dyn Write + Send>>,
+}
+
+impl std::fmt::Debug for Hardware {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Hardware")
+            .field("netft", &self.netft.is_some())
+            .field("scale", &self.scale.is_some())
+            .finish()
+    }
+}
+
+/// A scale line in the common "ST,GS,+  123.4 g" form.
+pub fn scale_line(r: &pour_proto::v1::ScaleReading) -> String {
+    let sign = if r.mass_g < 0.0 { '-' } else { '+' };
+    let status = if r.stable { "ST" } else { "US" };
+    format!("{status},GS,{sign}{:7.1} g\r\n", r.mass_g.abs())
+}
+
 struct Running {
     id: CellId,
     sim: SimCell,
     publishers: [Publisher<'static>; 4],
+    hardware: Hardware,
     bad_commands: u64,
 }
 
@@ -62,10 +92,23 @@ pub fn run(
     cells: Vec<(CellId, SimCell)>,
     stop: &AtomicBool,
 ) -> Result<Vec<Finished>> {
+    let cells = cells
+        .into_iter()
+        .map(|(id, sim)| (id, sim, Hardware::default()))
+        .collect();
+    run_with_hardware(session, cells, stop)
+}
+
+/// As [`run`], with some streams going to emulated hardware.
+pub fn run_with_hardware(
+    session: &Session,
+    cells: Vec<(CellId, SimCell, Hardware)>,
+    stop: &AtomicBool,
+) -> Result<Vec<Finished>> {
     let (tx, rx) = mpsc::channel::<(usize, Result<PourCommand, String>, i64)>();
     let mut running = Vec::new();
     let mut keep = Vec::new();
-    for (i, (id, sim)) in cells.into_iter().enumerate() {
+    for (i, (id, sim, hardware)) in cells.into_iter().enumerate() {
         let tx = tx.clone();
         let cmd_key = id.stream(Stream::Cmd);
         let sub = session
@@ -102,6 +145,7 @@ pub fn run(
             id,
             sim,
             publishers,
+            hardware,
             bad_commands: 0,
         });
     }
@@ -124,8 +168,27 @@ pub fn run(
         let now = now_ns();
         for c in &mut running {
             let publishers = &c.publishers;
+            let hw = &mut c.hardware;
             let mut failed = None;
             c.sim.advance_to(now, |m| {
+                match (&m, &hw.netft, &mut hw.scale) {
+                    (WireMessage::Ft(b), Some(feed), _) => {
+                        if let Ok(mut f) = feed.lock() {
+                            f.samples.extend(b.samples.iter().map(|w| w.to_array()));
+                            // Nobody streaming: keep the last 5 s, like a box would.
+                            let excess = f.samples.len().saturating_sub(2500);
+                            f.samples.drain(..excess);
+                        }
+                        return;
+                    }
+                    (WireMessage::Scale(r), _, Some(line)) => {
+                        if let Err(e) = line.write_all(scale_line(r).as_bytes()) {
+                            failed = Some(format!("writing the scale line: {e}"));
+                        }
+                        return;
+                    }
+                    _ => {}
+                }
                 let (slot, bytes) = match &m {
                     WireMessage::Audio(x) => (0, encode(x)),
                     WireMessage::Ft(x) => (1, encode(x)),
