@@ -46,15 +46,24 @@ enum Command {
         /// built-in name, or a container JSON file (docs/sim.md).
         #[arg(long, value_delimiter = ',', default_value = "1")]
         containers: Vec<String>,
-        /// Interfering noise: none, ego, pr2, babble or music.
+        /// Liquid: water, orange_juice or milk.
+        #[arg(long, default_value = "water")]
+        liquid: String,
+        /// Interfering noise: none, ego, pr2, babble, music or wav:PATH.
         #[arg(long, default_value = "none")]
         noise: String,
+        /// Simulated seconds per second. Above 1, timestamps run ahead of the
+        /// clock (for recorders and tests; the inference service refuses data
+        /// more than 10 s ahead).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
         /// Signal-to-noise ratio of that noise, dB.
         #[arg(long, default_value_t = 5.0)]
         snr: f64,
         /// Empty the target and start over this many seconds after a pour ends.
         #[arg(long)]
         repeat_after: Option<f64>,
+        /// Seed of the first pour (each cell and each new pour draws its own).
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Send the first cell's F/T to an emulated Net F/T box and its scale
@@ -341,20 +350,28 @@ async fn main() -> Result<()> {
             site,
             cells,
             containers,
+            liquid,
             noise,
+            speed,
             snr,
             repeat_after,
             seed,
             emulate_hardware,
         } => {
             site.validate()?;
+            anyhow::ensure!(
+                speed.is_finite() && (0.01..=100.0).contains(&speed),
+                "--speed must be within 0.01-100"
+            );
             let noise = pour_edge::simcell::noise_config(&noise, snr)?;
+            let liquid = pour_sim::material::Liquid::by_name(&liquid)?;
             let mut sims = Vec::new();
             for (i, cell) in cells.iter().enumerate() {
                 let id = site.cell(cell)?;
                 let spec = &containers[i % containers.len().max(1)];
                 let cfg = SimCellConfig {
                     container: pour_edge::simcell::container(spec)?,
+                    liquid,
                     noise: noise.clone(),
                     seed: seed.wrapping_add(i as u64 * 1_000_003),
                     repeat_after_s: repeat_after,
@@ -391,7 +408,13 @@ async fn main() -> Result<()> {
                 let (stop, session) = (stop.clone(), session.clone());
                 std::thread::Builder::new()
                     .name("pour-sim".into())
-                    .spawn(move || sim_agent::run_with_hardware(&session, cells, &stop))?
+                    .spawn(move || {
+                        let pace = sim_agent::Pace {
+                            start_ns: load::now_ns(),
+                            speed,
+                        };
+                        sim_agent::run_with_hardware(&session, cells, pace, &stop)
+                    })?
             };
             tokio::signal::ctrl_c().await?;
             stop.store(true, Ordering::Relaxed);

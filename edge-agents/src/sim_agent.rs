@@ -86,6 +86,30 @@ pub struct Finished {
     pub bad_commands: u64,
 }
 
+/// How fast simulated time runs against the host clock. Timestamps always
+/// follow the sample count from the start, so at `speed` above 1 they run
+/// ahead of the host clock: for recorders and tests, not for the inference
+/// service (which refuses data more than 10 s away from its clock).
+#[derive(Debug, Clone, Copy)]
+pub struct Pace {
+    pub start_ns: i64,
+    pub speed: f64,
+}
+
+impl Pace {
+    pub fn real_time(start_ns: i64) -> Self {
+        Self {
+            start_ns,
+            speed: 1.0,
+        }
+    }
+
+    /// The simulated cell's clock at host time `now_ns`.
+    pub fn sim_now(&self, now_ns: i64) -> i64 {
+        self.start_ns + ((now_ns - self.start_ns) as f64 * self.speed) as i64
+    }
+}
+
 /// Runs `cells` until `stop` is set. Blocking: give it its own thread.
 pub fn run(
     session: &Session,
@@ -96,13 +120,14 @@ pub fn run(
         .into_iter()
         .map(|(id, sim)| (id, sim, Hardware::default()))
         .collect();
-    run_with_hardware(session, cells, stop)
+    run_with_hardware(session, cells, Pace::real_time(now_ns()), stop)
 }
 
 /// As [`run`], with some streams going to emulated hardware.
 pub fn run_with_hardware(
     session: &Session,
     cells: Vec<(CellId, SimCell, Hardware)>,
+    pace: Pace,
     stop: &AtomicBool,
 ) -> Result<Vec<Finished>> {
     let (tx, rx) = mpsc::channel::<(usize, Result<PourCommand, String>, i64)>();
@@ -165,7 +190,7 @@ pub fn run_with_hardware(
                 }
             }
         }
-        let now = now_ns();
+        let now = pace.sim_now(now_ns());
         for c in &mut running {
             let publishers = &c.publishers;
             let hw = &mut c.hardware;

@@ -25,6 +25,7 @@ const MAX_STEP_S: f64 = 0.004;
 #[derive(Debug, Clone)]
 pub struct SimCellConfig {
     pub container: Container,
+    pub liquid: pour_sim::material::Liquid,
     pub noise: Option<NoiseConfig>,
     pub seed: u64,
     /// Start a fresh pour this long after the last one ended (None: never).
@@ -93,6 +94,7 @@ pub struct SimCell {
 fn scenario(cfg: &SimCellConfig, pour: u64) -> Scenario {
     let mut s = Scenario::new(cfg.container.clone(), cfg.seed.wrapping_add(pour * 7919));
     s.noise = cfg.noise.clone();
+    s.liquid = cfg.liquid;
     s
 }
 

@@ -30,6 +30,7 @@ async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
     let id = CellId::new("lab", "sim1").unwrap();
     let cfg = SimCellConfig {
         container: container("1").unwrap(),
+        liquid: pour_sim::material::Liquid::WATER,
         noise: None,
         seed: 3,
         repeat_after_s: None,

@@ -89,6 +89,7 @@ async fn real_agents_read_the_simulated_cell_through_emulators() {
     let sim = SimCell::new(
         SimCellConfig {
             container: container("3").unwrap(),
+            liquid: pour_sim::material::Liquid::WATER,
             noise: None,
             seed: 9,
             repeat_after_s: None,
@@ -106,7 +107,8 @@ async fn real_agents_read_the_simulated_cell_through_emulators() {
     let sim_thread = {
         let (stop, s, id) = (stop.clone(), hub.clone(), cell.clone());
         std::thread::spawn(move || {
-            sim_agent::run_with_hardware(&s, vec![(id, sim, hardware)], &stop)
+            let pace = sim_agent::Pace::real_time(now_ns());
+            sim_agent::run_with_hardware(&s, vec![(id, sim, hardware)], pace, &stop)
         })
     };
     // The real agents.
