@@ -15,7 +15,8 @@
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
 //! - [`engine`]: one worker's cells and their batched model calls. No I/O.
 //! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
-//!   worker threads); [`metrics`]: the Prometheus endpoint.
+//!   worker threads); [`queries`]: what its queryables answer; [`metrics`]:
+//!   the Prometheus endpoint.
 
 pub mod align;
 pub mod cell;
@@ -24,6 +25,7 @@ pub mod engine;
 pub mod metrics;
 pub mod pourlog;
 pub mod profile;
+pub mod queries;
 pub mod runner;
 pub mod service;
 pub mod shape;

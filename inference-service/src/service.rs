@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
-use pour_proto::v1::{CellInfo, CommandKind, PourCommand, TargetReply, TargetRequest};
+use pour_proto::v1::CellInfo;
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::zenoh::key_expr::KeyExpr;
 use pour_zenoh::zenoh::pubsub::Publisher;
@@ -24,6 +24,7 @@ use tokio::sync::mpsc::UnboundedSender;
 
 use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
 use crate::pourlog::PourLog;
+use crate::queries::{answer_control, answer_pours, answer_target};
 use crate::runner::{ModelError, OnnxModel};
 use crate::stats::{CellSnapshot, ServiceSnapshot};
 
@@ -100,7 +101,7 @@ impl Drop for Service {
     }
 }
 
-struct Router {
+pub(crate) struct Router {
     workers: Vec<SyncSender<(CellId, Inbound, i64)>>,
     overflow: std::sync::atomic::AtomicU64,
     unroutable: std::sync::atomic::AtomicU64,
@@ -113,7 +114,7 @@ impl Router {
         (h.finish() % self.workers.len() as u64) as usize
     }
 
-    fn send(&self, cell: CellId, msg: Inbound) {
+    pub(crate) fn send(&self, cell: CellId, msg: Inbound) {
         let w = self.worker_of(&cell);
         match self.workers[w].try_send((cell, msg, now_ns())) {
             Ok(()) => {}
@@ -260,6 +261,21 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                     let reply = answer_control(&router, &query).await;
                     let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
                 });
+            }
+        }));
+    }
+
+    // Pour history, for the gateway (which reaches the log only through Zenoh).
+    if let Some(site) = site {
+        let pours_q = session
+            .declare_queryable(keys::service_pours(site)?)
+            .await
+            .map_err(zerr)?;
+        let log = log.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(query) = pours_q.recv_async().await {
+                let body = answer_pours(&log, query.parameters().as_str());
+                let _ = query.reply(query.key_expr().clone(), body).await;
             }
         }));
     }
@@ -426,69 +442,6 @@ fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
         }
         tracing::info!(%cell, "no cell info: container unknown (targets in mm only)");
     });
-}
-
-fn query_cell(query: &pour_zenoh::zenoh::query::Query) -> Result<CellId, String> {
-    match keys::parse(query.key_expr().as_str()) {
-        Ok(Key::Queryable { cell, .. }) => Ok(cell),
-        Ok(_) => Err("not a queryable key".into()),
-        Err(e) => Err(e.to_string()),
-    }
-}
-
-fn refused(error: String) -> TargetReply {
-    TargetReply {
-        accepted: false,
-        error,
-        ..TargetReply::default()
-    }
-}
-
-async fn answer_target(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
-    let cell = match query_cell(query) {
-        Ok(c) => c,
-        Err(e) => return refused(e),
-    };
-    let Some(payload) = query.payload() else {
-        return refused("the query carries no TargetRequest".into());
-    };
-    let req: TargetRequest = match decode(query.key_expr().as_str(), payload) {
-        Ok(r) => r,
-        Err(e) => return refused(e.to_string()),
-    };
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    router.send(cell, Inbound::Target(req, tx));
-    match tokio::time::timeout(Duration::from_secs(1), rx).await {
-        Ok(Ok(reply)) => reply,
-        _ => refused("the service is overloaded; try again".into()),
-    }
-}
-
-async fn answer_control(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
-    let cell = match query_cell(query) {
-        Ok(c) => c,
-        Err(e) => return refused(e),
-    };
-    let Some(payload) = query.payload() else {
-        return refused("the query carries no PourCommand".into());
-    };
-    let cmd: PourCommand = match decode(query.key_expr().as_str(), payload) {
-        Ok(r) => r,
-        Err(e) => return refused(e.to_string()),
-    };
-    let kind = CommandKind::try_from(cmd.kind).unwrap_or(CommandKind::Unspecified);
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    router.send(cell, Inbound::Command(kind, tx));
-    match tokio::time::timeout(Duration::from_secs(1), rx).await {
-        Ok(Ok(Ok(status))) => TargetReply {
-            accepted: true,
-            target_h_air_mm: status.target_h_air_mm,
-            error: String::new(),
-            state: status.state,
-        },
-        Ok(Ok(Err(e))) => refused(e),
-        _ => refused("the service is overloaded; try again".into()),
-    }
 }
 
 fn worker_loop(

@@ -266,4 +266,32 @@ async fn estimates_targets_bad_input_and_a_stall_over_zenoh() {
         .unwrap();
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0].outcome, "fault");
+    // The same row through the pour-history queryable, as the gateway asks.
+    let key = format!(
+        "{}?cell=lab/c1;limit=5",
+        pour_proto::keys::service_pours("lab").unwrap()
+    );
+    let replies = cell_session
+        .get(&key)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("a pour-history reply");
+    let body = reply.result().unwrap().payload().to_bytes().to_vec();
+    let json: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(json[0]["outcome"], "fault", "{json}");
+    assert_eq!(json[0]["cell"], "lab/c1");
+    let bad = format!(
+        "{}?limit=many",
+        pour_proto::keys::service_pours("lab").unwrap()
+    );
+    let replies = cell_session
+        .get(&bad)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("a reply");
+    let body = reply.result().unwrap().payload().to_bytes().to_vec();
+    let json: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert!(json["error"].as_str().unwrap().contains("limit"), "{json}");
 }

@@ -258,6 +258,13 @@ pub fn service_stats(site: &str) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{site}/_inference/stats"))
 }
 
+/// The inference service's pour-log queryable (JSON rows). Selector
+/// parameters: `cell` (a cell id), `from_ns`, `to_ns`, `limit`.
+pub fn service_pours(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/pours"))
+}
+
 /// Matches every liveliness token of a site (`None`: of every site).
 pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))

@@ -1,0 +1,151 @@
+//! What the service's queryables answer: targets, operator commands and the
+//! pour history. Each answer is a reply, never an error the asker cannot see.
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use pour_proto::keys::{self, CellId, Key};
+use pour_proto::v1::{CommandKind, PourCommand, TargetReply, TargetRequest};
+use pour_zenoh::decode;
+
+use crate::engine::Inbound;
+use crate::pourlog::PourLog;
+use crate::service::Router;
+
+/// Parameters of a pour-history query (`cell=lab/c1;from_ns=..;to_ns=..;limit=..`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PourQuery {
+    pub cell: Option<String>,
+    pub from_ns: i64,
+    pub to_ns: i64,
+    pub limit: usize,
+}
+
+impl PourQuery {
+    /// Parses Zenoh selector parameters; unknown names are an error.
+    pub fn parse(params: &str) -> Result<Self, String> {
+        let mut q = PourQuery {
+            cell: None,
+            from_ns: 0,
+            to_ns: i64::MAX,
+            limit: 100,
+        };
+        for pair in params.split([';', '&']).filter(|p| !p.is_empty()) {
+            let (k, v) = pair.split_once('=').unwrap_or((pair, ""));
+            let num = |v: &str| {
+                v.parse::<i64>()
+                    .map_err(|_| format!("{k}={v:?} is not an integer"))
+            };
+            match k {
+                "cell" => q.cell = Some(v.to_owned()),
+                "from_ns" => q.from_ns = num(v)?,
+                "to_ns" => q.to_ns = num(v)?,
+                "limit" => q.limit = num(v)?.clamp(1, 1000) as usize,
+                other => return Err(format!("unknown parameter {other:?}")),
+            }
+        }
+        Ok(q)
+    }
+}
+
+/// The JSON answer of the pour-history queryable: rows, or `{"error": ..}`.
+pub(crate) fn answer_pours(log: &Mutex<PourLog>, params: &str) -> Vec<u8> {
+    let rows = PourQuery::parse(params).and_then(|q| {
+        log.lock()
+            .map_err(|_| "pour log unavailable".to_owned())?
+            .query(q.cell.as_deref(), q.from_ns, q.to_ns, q.limit)
+            .map_err(|e| e.to_string())
+    });
+    match rows {
+        Ok(rows) => serde_json::to_vec(&rows).unwrap_or_default(),
+        Err(e) => serde_json::to_vec(&serde_json::json!({ "error": e })).unwrap_or_default(),
+    }
+}
+
+fn query_cell(query: &pour_zenoh::zenoh::query::Query) -> Result<CellId, String> {
+    match keys::parse(query.key_expr().as_str()) {
+        Ok(Key::Queryable { cell, .. }) => Ok(cell),
+        Ok(_) => Err("not a queryable key".into()),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn refused(error: String) -> TargetReply {
+    TargetReply {
+        accepted: false,
+        error,
+        ..TargetReply::default()
+    }
+}
+
+pub(crate) async fn answer_target(
+    router: &Router,
+    query: &pour_zenoh::zenoh::query::Query,
+) -> TargetReply {
+    let cell = match query_cell(query) {
+        Ok(c) => c,
+        Err(e) => return refused(e),
+    };
+    let Some(payload) = query.payload() else {
+        return refused("the query carries no TargetRequest".into());
+    };
+    let req: TargetRequest = match decode(query.key_expr().as_str(), payload) {
+        Ok(r) => r,
+        Err(e) => return refused(e.to_string()),
+    };
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    router.send(cell, Inbound::Target(req, tx));
+    match tokio::time::timeout(Duration::from_secs(1), rx).await {
+        Ok(Ok(reply)) => reply,
+        _ => refused("the service is overloaded; try again".into()),
+    }
+}
+
+pub(crate) async fn answer_control(
+    router: &Router,
+    query: &pour_zenoh::zenoh::query::Query,
+) -> TargetReply {
+    let cell = match query_cell(query) {
+        Ok(c) => c,
+        Err(e) => return refused(e),
+    };
+    let Some(payload) = query.payload() else {
+        return refused("the query carries no PourCommand".into());
+    };
+    let cmd: PourCommand = match decode(query.key_expr().as_str(), payload) {
+        Ok(r) => r,
+        Err(e) => return refused(e.to_string()),
+    };
+    let kind = CommandKind::try_from(cmd.kind).unwrap_or(CommandKind::Unspecified);
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    router.send(cell, Inbound::Command(kind, tx));
+    match tokio::time::timeout(Duration::from_secs(1), rx).await {
+        Ok(Ok(Ok(status))) => TargetReply {
+            accepted: true,
+            target_h_air_mm: status.target_h_air_mm,
+            error: String::new(),
+            state: status.state,
+        },
+        Ok(Ok(Err(e))) => refused(e),
+        _ => refused("the service is overloaded; try again".into()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pour_queries_parse_and_refuse_what_they_do_not_know() {
+        let q = PourQuery::parse("cell=lab/c1;from_ns=5;limit=5000").unwrap();
+        assert_eq!(q.cell.as_deref(), Some("lab/c1"));
+        assert_eq!((q.from_ns, q.to_ns, q.limit), (5, i64::MAX, 1000));
+        assert_eq!(PourQuery::parse("").unwrap().limit, 100);
+        assert!(PourQuery::parse("limit=x").unwrap_err().contains("limit"));
+        assert!(
+            PourQuery::parse("colour=red")
+                .unwrap_err()
+                .contains("colour")
+        );
+    }
+}
