@@ -1,0 +1,99 @@
+//! `pour-web`: the gateway and dashboard of one site.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use pour_web::api::{AppState, HttpConfig, router};
+use pour_web::auth::{Auth, RateLimiter, hash_token};
+use pour_web::link::Link;
+use pour_zenoh::ZenohArgs;
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "Web gateway: REST and live streams of every cell of a site, and the operator dashboard"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Site to show.
+    #[arg(long, default_value = "lab")]
+    site: String,
+    /// HTTP address.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    http: SocketAddr,
+    /// Tokens file (JSON: {"open_read": true, "tokens": [{"name", "role", "hash"}]});
+    /// without it every call is open (fine on loopback only).
+    #[arg(long)]
+    tokens: Option<PathBuf>,
+    /// Origins allowed to call the API from a browser (repeatable).
+    #[arg(long)]
+    cors: Vec<String>,
+    /// Directory of the dashboard's files.
+    #[arg(long, default_value = "web/ui")]
+    ui: PathBuf,
+    /// Mutating calls per second per token (burst 10).
+    #[arg(long, default_value_t = 5.0)]
+    rate: f64,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Prints the argon2 hash of a token, for the tokens file.
+    HashToken { token: String },
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn,tower_http=info".into()),
+        )
+        .init();
+    let cli = Cli::parse();
+    if let Some(Command::HashToken { token }) = &cli.command {
+        println!("{}", hash_token(token).map_err(anyhow::Error::msg)?);
+        return Ok(());
+    }
+    pour_proto::keys::validate_id(pour_proto::keys::IdKind::Site, &cli.site)?;
+    let auth = match &cli.tokens {
+        Some(p) => Auth::from_file(p)?,
+        None => {
+            if !cli.http.ip().is_loopback() {
+                tracing::warn!(
+                    "no --tokens: every call is open to anyone who can reach {}",
+                    cli.http
+                );
+            }
+            Auth::open()
+        }
+    };
+    let session = pour_zenoh::open(&cli.zenoh).await?;
+    let link = Link::start(session, &cli.site).await?;
+    let state = Arc::new(AppState {
+        link,
+        auth,
+        limiter: RateLimiter::new(10, cli.rate),
+    });
+    let http = HttpConfig {
+        cors_origins: cli.cors.clone(),
+        ui_dir: Some(cli.ui.clone()),
+    };
+    let app = router(state, &http);
+    let listener = tokio::net::TcpListener::bind(cli.http)
+        .await
+        .with_context(|| format!("binding {}", cli.http))?;
+    tracing::info!("dashboard at http://{}/", cli.http);
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async {
+            let _ = tokio::signal::ctrl_c().await;
+        })
+        .await?;
+    Ok(())
+}

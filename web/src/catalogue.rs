@@ -1,0 +1,36 @@
+//! The container catalogue: the nine containers of the MP-Net paper, as the
+//! simulator models them (their documented shapes), for the operator to
+//! pick from and for profiles to be compared against.
+
+use serde::Serialize;
+use utoipa::ToSchema;
+
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct ContainerView {
+    pub id: String,
+    pub name: String,
+    pub height_mm: f32,
+    pub volume_ml: f32,
+    /// (height mm, inner radius mm) from the bottom up.
+    pub profile: Vec<[f32; 2]>,
+}
+
+pub fn catalogue() -> Vec<ContainerView> {
+    (1..=9)
+        .filter_map(|n| pour_sim::container::Container::builtin(n).ok())
+        .map(|c| {
+            let spec = c.to_spec();
+            ContainerView {
+                id: spec.id,
+                name: spec.name,
+                height_mm: spec.height_mm,
+                volume_ml: spec.volume_ml,
+                profile: spec
+                    .profile
+                    .iter()
+                    .map(|p| [p.height_mm, p.radius_mm])
+                    .collect(),
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,18 @@
+//! The web gateway: what operators see and touch. It talks to the rest of the
+//! system only through Zenoh.
+//!
+//! - [`view`]: every cell as heard on Zenoh, as JSON views. Sans-IO.
+//! - [`auth`]: bearer tokens (argon2 hashes), roles, rate limits.
+//! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
+//!   inference service and the agents.
+//! - [`api`]: routes, handlers, layers and the OpenAPI document;
+//!   [`sse`]: live streams; [`error`]: JSON errors;
+//!   [`catalogue`]: the container catalogue.
+
+pub mod api;
+pub mod auth;
+pub mod catalogue;
+pub mod error;
+pub mod link;
+pub mod sse;
+pub mod view;

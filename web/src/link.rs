@@ -1,0 +1,245 @@
+//! The gateway's only way to the rest of the system: Zenoh. Subscribers feed
+//! the [`View`]; queries reach the inference service's `target`, `control`
+//! and pour-history queryables and the agents' `info`.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
+use pour_proto::v1::{
+    CellInfo, ContainerProfile, GroundTruth, HeightEstimate, PourCommand, PourStatus, TargetReply,
+    TargetRequest,
+};
+use pour_zenoh::zenoh::Session;
+use pour_zenoh::{decode, encode};
+use prost::Message;
+
+use crate::view::{Update, View};
+
+const QUERY_TIMEOUT: Duration = Duration::from_secs(2);
+
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("no answer from {0} (is the inference service running?)")]
+    NoAnswer(String),
+    #[error("{0}")]
+    Zenoh(String),
+    #[error(transparent)]
+    Decode(#[from] pour_zenoh::DecodeError),
+}
+
+/// Counters of what could not be used.
+#[derive(Debug, Default)]
+pub struct LinkStats {
+    pub malformed: std::sync::atomic::AtomicU64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Link {
+    pub session: Session,
+    pub site: String,
+    pub view: Arc<Mutex<View>>,
+    /// The latest service counters (JSON), for model info.
+    pub service_stats: Arc<Mutex<Option<serde_json::Value>>>,
+    pub stats: Arc<LinkStats>,
+}
+
+fn update_of(stream: Stream, bytes: &[u8]) -> Option<Update> {
+    Some(match stream {
+        Stream::EstHeight => Update::Estimate(HeightEstimate::decode(bytes).ok()?),
+        Stream::Status => Update::Status(PourStatus::decode(bytes).ok()?),
+        Stream::Profile => Update::Profile(ContainerProfile::decode(bytes).ok()?),
+        Stream::Truth => Update::Truth(GroundTruth::decode(bytes).ok()?),
+        _ => return None,
+    })
+}
+
+impl Link {
+    /// Subscribes to everything the dashboard shows. The subscribers live as
+    /// long as the session.
+    pub async fn start(session: Session, site: &str) -> Result<Self, LinkError> {
+        let link = Link {
+            session: session.clone(),
+            site: site.to_owned(),
+            view: Arc::default(),
+            service_stats: Arc::default(),
+            stats: Arc::default(),
+        };
+        let zerr = |e: pour_zenoh::zenoh::Error| LinkError::Zenoh(e.to_string());
+        let kerr = |e: keys::KeyError| LinkError::Zenoh(e.to_string());
+        for stream in [
+            Stream::EstHeight,
+            Stream::Status,
+            Stream::Profile,
+            Stream::Truth,
+        ] {
+            let l = link.clone();
+            session
+                .declare_subscriber(keys::stream_of_all_cells(Some(site), stream).map_err(kerr)?)
+                .callback(move |sample| {
+                    let Ok(Key::Stream { cell, stream }) = keys::parse(sample.key_expr().as_str())
+                    else {
+                        return;
+                    };
+                    match update_of(stream, &sample.payload().to_bytes()) {
+                        Some(u) => l.apply(&cell, u),
+                        None => {
+                            l.stats
+                                .malformed
+                                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                    }
+                })
+                .background()
+                .await
+                .map_err(zerr)?;
+        }
+        let l = link.clone();
+        session
+            .liveliness()
+            .declare_subscriber(keys::liveliness_of_all_cells(Some(site)).map_err(kerr)?)
+            .history(true)
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let Some((cell, agent)) = parse_alive(key) else {
+                    return;
+                };
+                let present = sample.kind() == pour_zenoh::zenoh::sample::SampleKind::Put;
+                l.apply(&cell, Update::Agent { agent, present });
+            })
+            .background()
+            .await
+            .map_err(zerr)?;
+        let l = link.clone();
+        session
+            .declare_subscriber(keys::service_stats(site).map_err(kerr)?)
+            .callback(move |sample| {
+                if let Ok(v) = serde_json::from_slice(&sample.payload().to_bytes())
+                    && let Ok(mut s) = l.service_stats.lock()
+                {
+                    *s = Some(v);
+                }
+            })
+            .background()
+            .await
+            .map_err(zerr)?;
+        Ok(link)
+    }
+
+    fn apply(&self, cell: &CellId, u: Update) {
+        let new = match self.view.lock() {
+            Ok(mut v) => {
+                let new = !v.has_info(cell) && !v.contains(cell);
+                v.apply(cell, u, now_ns());
+                new
+            }
+            Err(_) => return,
+        };
+        if new {
+            self.ask_info(cell.clone());
+        }
+    }
+
+    fn ask_info(&self, cell: CellId) {
+        let Ok(handle) = tokio::runtime::Handle::try_current() else {
+            return;
+        };
+        let l = self.clone();
+        handle.spawn(async move {
+            for _ in 0..3 {
+                if let Ok(info) = l
+                    .query::<(), CellInfo>(&cell.queryable(Queryable::Info), None)
+                    .await
+                {
+                    l.apply(&cell, Update::Info(info));
+                    return;
+                }
+                tokio::time::sleep(Duration::from_secs(3)).await;
+            }
+        });
+    }
+
+    async fn query<M: Message, R: Message + Default>(
+        &self,
+        key: &str,
+        req: Option<&M>,
+    ) -> Result<R, LinkError> {
+        let mut get = self.session.get(key).timeout(QUERY_TIMEOUT);
+        if let Some(m) = req {
+            get = get.payload(encode(m));
+        }
+        let replies = get.await.map_err(|e| LinkError::Zenoh(e.to_string()))?;
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                return Ok(decode::<R>(key, sample.payload())?);
+            }
+        }
+        Err(LinkError::NoAnswer(key.to_owned()))
+    }
+
+    pub async fn set_target(
+        &self,
+        cell: &CellId,
+        req: &TargetRequest,
+    ) -> Result<TargetReply, LinkError> {
+        self.query(&cell.queryable(Queryable::Target), Some(req))
+            .await
+    }
+
+    pub async fn command(
+        &self,
+        cell: &CellId,
+        cmd: &PourCommand,
+    ) -> Result<TargetReply, LinkError> {
+        self.query(&cell.queryable(Queryable::Control), Some(cmd))
+            .await
+    }
+
+    /// Pour-log rows (JSON) from the inference service.
+    pub async fn pours(&self, params: &str) -> Result<serde_json::Value, LinkError> {
+        let key = keys::service_pours(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
+        let selector = format!("{key}?{params}");
+        let replies = self
+            .session
+            .get(&selector)
+            .timeout(QUERY_TIMEOUT)
+            .await
+            .map_err(|e| LinkError::Zenoh(e.to_string()))?;
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                return serde_json::from_slice(&sample.payload().to_bytes())
+                    .map_err(|e| LinkError::Zenoh(format!("pour history: {e}")));
+            }
+        }
+        Err(LinkError::NoAnswer(key))
+    }
+}
+
+/// `pour/v1/{site}/{cell}/alive/{agent}` -> (cell, agent).
+fn parse_alive(key: &str) -> Option<(CellId, String)> {
+    let parts: Vec<&str> = key.split('/').collect();
+    match parts.as_slice() {
+        ["pour", "v1", site, cell, "alive", agent] => {
+            Some((CellId::new(site, cell).ok()?, (*agent).to_owned()))
+        }
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn liveliness_keys_name_cell_and_agent() {
+        let (c, a) = parse_alive("pour/v1/lab/c1/alive/sim").unwrap();
+        assert_eq!((c.to_string(), a.as_str()), ("lab/c1".into(), "sim"));
+        assert!(parse_alive("pour/v1/lab/c1/status").is_none());
+    }
+}

@@ -1,0 +1,93 @@
+//! Live streams over server-sent events. Each stream is computed from the
+//! latest state when the client is ready for it, at most 10 times a second,
+//! so a slow client gets the newest values and never an unbounded queue.
+
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::extract::{Path, State};
+use axum::http::HeaderMap;
+use axum::response::sse::{Event, KeepAlive, Sse};
+use futures_util::stream::{self, Stream};
+
+use crate::api::Shared;
+use crate::auth::Role;
+use crate::error::ApiError;
+use crate::link::now_ns;
+
+const PERIOD: Duration = Duration::from_millis(100);
+
+fn authorize(s: &Shared, headers: &HeaderMap) -> Result<(), ApiError> {
+    let h = headers
+        .get(axum::http::header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok());
+    s.auth.check(h, Role::Viewer).map(|_| ()).map_err(|_| {
+        ApiError::new(
+            axum::http::StatusCode::UNAUTHORIZED,
+            "a valid bearer token is required",
+        )
+    })
+}
+
+/// Emits `snapshot()` as event `name` whenever it changed, polled every 100 ms.
+fn changes(
+    name: &'static str,
+    snapshot: impl Fn() -> Option<String> + Send + 'static,
+) -> impl Stream<Item = Result<Event, Infallible>> {
+    let mut tick = tokio::time::interval(PERIOD);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    stream::unfold(
+        (tick, String::new(), snapshot),
+        move |(mut tick, last, snap)| async move {
+            loop {
+                tick.tick().await;
+                match snap() {
+                    Some(now) if now != last => {
+                        let ev = Event::default().event(name).data(now.clone());
+                        return Some((Ok(ev), (tick, now, snap)));
+                    }
+                    Some(_) => continue,
+                    None => return None,
+                }
+            }
+        },
+    )
+}
+
+#[utoipa::path(get, path = "/api/events",
+    responses((status = 200, description = "event `cells`: the overview (a CellSummary array) whenever it changes")))]
+pub async fn overview(
+    State(s): State<Shared>,
+    headers: HeaderMap,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    authorize(&s, &headers)?;
+    let view = s.link.view.clone();
+    let stream = changes("cells", move || {
+        let list = view.lock().ok()?.list(now_ns());
+        // Ages change every tick; leave them out of the comparison's input.
+        serde_json::to_string(&list).ok()
+    });
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+}
+
+#[utoipa::path(get, path = "/api/cells/{cell}/events", params(("cell" = String, Path)),
+    responses((status = 200, description = "event `cell`: the CellDetail whenever it changes"),
+        (status = 404, body = crate::error::ErrorBody)))]
+pub async fn cell_events(
+    State(s): State<Shared>,
+    headers: HeaderMap,
+    Path(cell): Path<String>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    authorize(&s, &headers)?;
+    let id = pour_proto::keys::CellId::new(&s.link.site, &cell)
+        .map_err(|e| ApiError::bad_request(format!("cell {cell:?}: {e}")))?;
+    if !s.link.view.lock().map(|v| v.contains(&id)).unwrap_or(false) {
+        return Err(ApiError::not_found(format!("no cell {cell:?}")));
+    }
+    let view = s.link.view.clone();
+    let stream = changes("cell", move || {
+        let d = view.lock().ok()?.detail(&id, now_ns())?;
+        serde_json::to_string(&d).ok()
+    });
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+}

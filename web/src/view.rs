@@ -1,0 +1,342 @@
+//! What the gateway knows of every cell, built only from what it hears on
+//! Zenoh (estimates, status, profiles, ground truth, cell info, liveliness).
+//! Sans-IO: updates and the time come in as arguments; JSON views come out.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use pour_proto::keys::CellId;
+use pour_proto::v1::{
+    CellInfo, ContainerProfile, GroundTruth, HeightEstimate, PourState, PourStatus,
+};
+use serde::Serialize;
+use utoipa::ToSchema;
+
+/// A cell not heard from for this long is shown as stale.
+pub const STALE_NS: i64 = 2_000_000_000;
+
+/// One thing heard about a cell.
+#[derive(Debug, Clone)]
+pub enum Update {
+    Estimate(HeightEstimate),
+    Status(PourStatus),
+    Profile(ContainerProfile),
+    Truth(GroundTruth),
+    Info(CellInfo),
+    /// An agent's liveliness token appeared or went away.
+    Agent {
+        agent: String,
+        present: bool,
+    },
+}
+
+#[derive(Debug, Clone, Default)]
+struct CellState {
+    info: Option<CellInfo>,
+    estimate: Option<HeightEstimate>,
+    status: Option<PourStatus>,
+    profile: Option<ContainerProfile>,
+    truth: Option<GroundTruth>,
+    agents: BTreeSet<String>,
+    last_seen_ns: i64,
+}
+
+/// Health of a cell as the operator sees it.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct Health {
+    /// Agents holding a liveliness token for the cell.
+    pub agents: Vec<String>,
+    /// Some input was missing or lost in the newest estimate.
+    pub degraded: bool,
+    /// Nothing heard for 2 s.
+    pub stale: bool,
+    /// Milliseconds since anything was heard from or about the cell.
+    pub last_seen_ms: Option<i64>,
+}
+
+/// A cell on the overview.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct CellSummary {
+    /// `site/cell`.
+    pub id: String,
+    pub site: String,
+    pub cell: String,
+    /// Pour state (`Idle`, `Armed`, `Pouring`, ...); `Unknown` before any status.
+    pub state: String,
+    pub container_id: Option<String>,
+    pub container_name: Option<String>,
+    pub container_height_mm: Option<f32>,
+    pub target_h_air_mm: Option<f32>,
+    /// Smoothed estimate of the air column, mm.
+    pub h_air_mm: Option<f32>,
+    /// Raw model output, mm.
+    pub h_air_raw_mm: Option<f32>,
+    pub liquid_height_mm: Option<f32>,
+    pub volume_ml: Option<f32>,
+    /// Liquid height over container height, 0-1.
+    pub fill: Option<f32>,
+    pub dh_air_dt_mm_s: Option<f32>,
+    /// Simulator ground truth, where the cell is simulated.
+    pub true_h_air_mm: Option<f32>,
+    /// Acquisition-to-publication latency of the newest estimate, ms.
+    pub latency_ms: Option<f32>,
+    pub estimate_time_ns: Option<i64>,
+    pub fault_reason: Option<String>,
+    pub health: Health,
+}
+
+/// A reconstructed container profile.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct ProfileView {
+    pub pour_id: u64,
+    pub final_profile: bool,
+    /// Ascending powers of h: r(h) = c0 + c1 h + c2 h^2 (mm).
+    pub coefficients: Vec<f64>,
+    /// (height mm, radius mm) points kept by the fit.
+    pub points: Vec<[f32; 2]>,
+    pub valid_from_mm: f32,
+    pub valid_to_mm: f32,
+    pub residual_rms_mm: f32,
+    pub mean_radius_error_mm: Option<f32>,
+}
+
+/// Everything about one cell.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct CellDetail {
+    #[serde(flatten)]
+    pub summary: CellSummary,
+    pub liquid: Option<String>,
+    pub simulated: Option<bool>,
+    pub has_scale: Option<bool>,
+    pub description: Option<String>,
+    /// The container's true profile, (height mm, radius mm), when known.
+    pub container_profile: Vec<[f32; 2]>,
+    pub container_volume_ml: Option<f32>,
+    pub pour_id: Option<u64>,
+    pub stop_latency_ms: Option<f32>,
+    pub final_h_air_mm: Option<f32>,
+    pub profile: Option<ProfileView>,
+}
+
+fn state_name(s: &PourStatus) -> String {
+    PourState::try_from(s.state)
+        .map(|p| format!("{p:?}").trim_start_matches("PourState").to_owned())
+        .unwrap_or_else(|_| "Unknown".into())
+}
+
+/// Every cell the gateway has heard of.
+#[derive(Debug, Clone, Default)]
+pub struct View {
+    cells: BTreeMap<CellId, CellState>,
+}
+
+impl View {
+    pub fn apply(&mut self, cell: &CellId, update: Update, now_ns: i64) {
+        let c = self.cells.entry(cell.clone()).or_default();
+        match update {
+            Update::Estimate(e) => c.estimate = Some(e),
+            Update::Status(s) => c.status = Some(s),
+            Update::Profile(p) => c.profile = Some(p),
+            Update::Truth(t) => c.truth = Some(t),
+            Update::Info(i) => c.info = Some(i),
+            Update::Agent { agent, present } => {
+                if present {
+                    c.agents.insert(agent);
+                } else {
+                    c.agents.remove(&agent);
+                }
+            }
+        }
+        c.last_seen_ns = now_ns;
+    }
+
+    pub fn contains(&self, cell: &CellId) -> bool {
+        self.cells.contains_key(cell)
+    }
+
+    /// Whether the cell's description has arrived (to ask for it otherwise).
+    pub fn has_info(&self, cell: &CellId) -> bool {
+        self.cells.get(cell).is_some_and(|c| c.info.is_some())
+    }
+
+    pub fn ids(&self) -> impl Iterator<Item = &CellId> {
+        self.cells.keys()
+    }
+
+    pub fn summary(&self, cell: &CellId, now_ns: i64) -> Option<CellSummary> {
+        let c = self.cells.get(cell)?;
+        let container = c.info.as_ref().and_then(|i| i.container.as_ref());
+        let e = c.estimate.as_ref();
+        let height = container.map(|k| k.height_mm).filter(|h| *h > 0.0);
+        let liquid = e.map(|e| e.liquid_height_mm).filter(|_| height.is_some());
+        Some(CellSummary {
+            id: cell.to_string(),
+            site: cell.site().to_owned(),
+            cell: cell.cell().to_owned(),
+            state: c.status.as_ref().map_or("Unknown".into(), state_name),
+            container_id: container.map(|k| k.id.clone()),
+            container_name: container.map(|k| k.name.clone()),
+            container_height_mm: height,
+            target_h_air_mm: c
+                .status
+                .as_ref()
+                .filter(|s| s.target.as_ref().and_then(|t| t.value.as_ref()).is_some())
+                .map(|s| s.target_h_air_mm),
+            h_air_mm: e.map(|e| e.h_air_smoothed_mm),
+            h_air_raw_mm: e.map(|e| e.h_air_mm),
+            liquid_height_mm: liquid,
+            volume_ml: e.and_then(|e| e.volume_ml),
+            fill: liquid.zip(height).map(|(l, h)| (l / h).clamp(0.0, 1.0)),
+            dh_air_dt_mm_s: e.map(|e| e.dh_air_dt_mm_s),
+            true_h_air_mm: c.truth.as_ref().map(|t| t.h_air_mm),
+            latency_ms: e.map(|e| (e.published_time_ns - e.acquisition_time_ns) as f32 / 1e6),
+            estimate_time_ns: e.map(|e| e.acquisition_time_ns),
+            fault_reason: c
+                .status
+                .as_ref()
+                .map(|s| s.fault_reason.clone())
+                .filter(|r| !r.is_empty()),
+            health: Health {
+                agents: c.agents.iter().cloned().collect(),
+                degraded: e.is_some_and(|e| e.degraded),
+                stale: now_ns - c.last_seen_ns > STALE_NS,
+                last_seen_ms: Some((now_ns - c.last_seen_ns) / 1_000_000),
+            },
+        })
+    }
+
+    pub fn list(&self, now_ns: i64) -> Vec<CellSummary> {
+        self.cells
+            .keys()
+            .filter_map(|id| self.summary(id, now_ns))
+            .collect()
+    }
+
+    pub fn detail(&self, cell: &CellId, now_ns: i64) -> Option<CellDetail> {
+        let summary = self.summary(cell, now_ns)?;
+        let c = self.cells.get(cell)?;
+        let info = c.info.as_ref();
+        let container = info.and_then(|i| i.container.as_ref());
+        Some(CellDetail {
+            summary,
+            liquid: info.map(|i| i.liquid.clone()),
+            simulated: info.map(|i| i.simulated),
+            has_scale: info.map(|i| i.has_scale),
+            description: info.map(|i| i.description.clone()),
+            container_profile: container
+                .map(|k| {
+                    k.profile
+                        .iter()
+                        .map(|p| [p.height_mm, p.radius_mm])
+                        .collect()
+                })
+                .unwrap_or_default(),
+            container_volume_ml: container.map(|k| k.volume_ml),
+            pour_id: c.status.as_ref().map(|s| s.pour_id),
+            stop_latency_ms: c.status.as_ref().map(|s| s.stop_latency_ms),
+            final_h_air_mm: c
+                .status
+                .as_ref()
+                .filter(|s| s.state == PourState::Done as i32)
+                .map(|s| s.final_h_air_mm),
+            profile: c.profile.as_ref().map(|p| ProfileView {
+                pour_id: p.pour_id,
+                final_profile: p.r#final,
+                coefficients: p.fit_coefficients.clone(),
+                points: p
+                    .points
+                    .iter()
+                    .map(|q| [q.height_mm, q.radius_mm])
+                    .collect(),
+                valid_from_mm: p.valid_from_mm,
+                valid_to_mm: p.valid_to_mm,
+                residual_rms_mm: p.residual_rms_mm,
+                mean_radius_error_mm: p.mean_radius_error_mm,
+            }),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pour_proto::v1::{ContainerSpec, Target, target};
+
+    fn cell() -> CellId {
+        CellId::new("lab", "c1").unwrap()
+    }
+
+    #[test]
+    fn a_cell_appears_on_first_word_and_fills_in() {
+        let mut v = View::default();
+        let id = cell();
+        v.apply(
+            &id,
+            Update::Agent {
+                agent: "sim".into(),
+                present: true,
+            },
+            0,
+        );
+        let s = v.summary(&id, 0).unwrap();
+        assert_eq!(s.state, "Unknown");
+        assert_eq!(s.health.agents, vec!["sim".to_owned()]);
+        assert_eq!(s.h_air_mm, None);
+        v.apply(
+            &id,
+            Update::Info(CellInfo {
+                container: Some(ContainerSpec {
+                    id: "c3".into(),
+                    height_mm: 120.0,
+                    ..ContainerSpec::default()
+                }),
+                ..CellInfo::default()
+            }),
+            1,
+        );
+        v.apply(
+            &id,
+            Update::Estimate(HeightEstimate {
+                h_air_mm: 41.0,
+                h_air_smoothed_mm: 40.0,
+                liquid_height_mm: 80.0,
+                acquisition_time_ns: 1_000_000,
+                published_time_ns: 3_500_000,
+                ..HeightEstimate::default()
+            }),
+            2,
+        );
+        v.apply(
+            &id,
+            Update::Status(PourStatus {
+                state: PourState::Pouring as i32,
+                target: Some(Target {
+                    value: Some(target::Value::HAirMm(30.0)),
+                }),
+                target_h_air_mm: 30.0,
+                ..PourStatus::default()
+            }),
+            3,
+        );
+        let s = v.summary(&id, 3).unwrap();
+        assert_eq!(s.state, "Pouring");
+        assert_eq!((s.h_air_mm, s.h_air_raw_mm), (Some(40.0), Some(41.0)));
+        assert_eq!(s.target_h_air_mm, Some(30.0));
+        assert!((s.fill.unwrap() - 80.0 / 120.0).abs() < 1e-6);
+        assert_eq!(s.latency_ms, Some(2.5));
+        assert!(!s.health.stale);
+        assert!(v.summary(&id, 3 + STALE_NS + 1).unwrap().health.stale);
+        v.apply(
+            &id,
+            Update::Agent {
+                agent: "sim".into(),
+                present: false,
+            },
+            4,
+        );
+        assert!(v.summary(&id, 4).unwrap().health.agents.is_empty());
+        assert_eq!(
+            v.detail(&id, 4).unwrap().summary.container_id.as_deref(),
+            Some("c3")
+        );
+    }
+}

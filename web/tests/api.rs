@@ -1,0 +1,298 @@
+//! The gateway's API against a real site on loopback Zenoh: a cell's agent
+//! (publishing an estimate, answering `info`) and the real inference service
+//! with the committed model. Requests go through the whole router with
+//! tower's `oneshot`: reading, auth, every 4xx path, targets and commands
+//! relayed to the service, pour history, the OpenAPI document, SSE.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use http_body_util::BodyExt;
+use pour_inference::service::{self, ServiceConfig};
+use pour_proto::keys::{CellId, Queryable, Stream};
+use pour_proto::v1::{CellInfo, HeightEstimate};
+use pour_web::api::{AppState, HttpConfig, router};
+use pour_web::auth::{Auth, RateLimiter, Role, TokenEntry, TokensFile, hash_token};
+use pour_web::link::{Link, now_ns};
+use pour_zenoh::{ZenohArgs, encode};
+use tower::ServiceExt;
+
+struct Site {
+    app: Router,
+    _svc: service::Service,
+    _cell: pour_zenoh::zenoh::Session,
+}
+
+fn tokens(open_read: bool) -> Auth {
+    Auth::new(TokensFile {
+        open_read,
+        tokens: vec![
+            TokenEntry {
+                name: "viewer".into(),
+                role: Role::Viewer,
+                hash: hash_token("v-token").unwrap(),
+            },
+            TokenEntry {
+                name: "operator".into(),
+                role: Role::Operator,
+                hash: hash_token("o-token").unwrap(),
+            },
+        ],
+    })
+    .unwrap()
+}
+
+async fn site(auth: Auth, limiter: RateLimiter) -> Site {
+    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
+    let gw_session = pour_zenoh::open(&ZenohArgs {
+        listen: vec![endpoint.clone()],
+        ..ZenohArgs::loopback()
+    })
+    .await
+    .unwrap();
+    let cell_session = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
+        .await
+        .unwrap();
+    let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
+    let svc = service::start(
+        cell_session.clone(),
+        ServiceConfig {
+            site: Some("lab".into()),
+            model,
+            ..ServiceConfig::default()
+        },
+    )
+    .await
+    .expect("the inference service starts (ORT_DYLIB_PATH set by make test)");
+    let cell = CellId::new("lab", "c1").unwrap();
+    let info = encode(&CellInfo {
+        site: "lab".into(),
+        cell: "c1".into(),
+        container: Some(
+            pour_sim::container::Container::builtin(3)
+                .unwrap()
+                .to_spec(),
+        ),
+        simulated: true,
+        ..CellInfo::default()
+    });
+    cell_session
+        .declare_queryable(cell.queryable(Queryable::Info))
+        .callback(move |q| {
+            use pour_zenoh::zenoh::Wait;
+            let _ = q.reply(q.key_expr().clone(), info.clone()).wait();
+        })
+        .background()
+        .await
+        .unwrap();
+    let link = Link::start(gw_session, "lab").await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let now = now_ns();
+    cell_session
+        .put(
+            cell.stream(Stream::EstHeight),
+            encode(&HeightEstimate {
+                h_air_mm: 61.0,
+                h_air_smoothed_mm: 60.0,
+                liquid_height_mm: 60.0,
+                acquisition_time_ns: now - 2_000_000,
+                published_time_ns: now,
+                ..HeightEstimate::default()
+            }),
+        )
+        .await
+        .unwrap();
+    // The estimate arrives and the gateway asks the cell for its info.
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let state = Arc::new(AppState {
+        link,
+        auth,
+        limiter,
+    });
+    Site {
+        app: router(state, &HttpConfig::default()),
+        _svc: svc,
+        _cell: cell_session,
+    }
+}
+
+async fn call(
+    app: &Router,
+    method: &str,
+    uri: &str,
+    token: Option<&str>,
+    body: Option<&str>,
+) -> (StatusCode, serde_json::Value) {
+    let mut req = Request::builder().method(method).uri(uri);
+    if let Some(t) = token {
+        req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
+    }
+    let req = match body {
+        Some(b) => req
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(b.to_owned())),
+        None => req.body(Body::empty()),
+    }
+    .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
+    let json = serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null);
+    (status, json)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn reading_auth_targets_commands_and_every_refusal() {
+    let s = site(tokens(true), RateLimiter::new(10, 5.0)).await;
+    let app = &s.app;
+
+    // Reading is open.
+    let (st, cells) = call(app, "GET", "/api/cells", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(cells[0]["id"], "lab/c1", "{cells}");
+    assert_eq!(cells[0]["h_air_mm"], 60.0);
+    assert_eq!(
+        cells[0]["container_id"], "c3",
+        "the info came through Zenoh"
+    );
+    let (st, d) = call(app, "GET", "/api/cells/c1", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(d["container_profile"].as_array().unwrap().len() > 2);
+    let (st, e) = call(app, "GET", "/api/cells/nope", None, None).await;
+    assert_eq!((st, e["error"].is_string()), (StatusCode::NOT_FOUND, true));
+    let (st, e) = call(app, "GET", "/api/cells/a%2Ab", None, None).await;
+    assert_eq!(st, StatusCode::BAD_REQUEST, "{e}");
+    assert!(e["error"].as_str().unwrap().contains("cell"), "{e}");
+    let (st, _) = call(app, "GET", "/api/nothing-here", None, None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    let (st, c) = call(app, "GET", "/api/containers", None, None).await;
+    assert_eq!((st, c.as_array().unwrap().len()), (StatusCode::OK, 9));
+
+    // Acting needs an operator's token.
+    let target = r#"{"h_air_mm": 40.0}"#;
+    let uri = "/api/cells/c1/target";
+    let (st, e) = call(app, "PUT", uri, None, Some(target)).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED, "{e}");
+    let (st, _) = call(app, "PUT", uri, Some("wrong"), Some(target)).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    let (st, e) = call(app, "PUT", uri, Some("v-token"), Some(target)).await;
+    assert_eq!(st, StatusCode::FORBIDDEN, "{e}");
+
+    // Bad bodies.
+    let op = Some("o-token");
+    for (body, want) in [
+        ("{not json", StatusCode::BAD_REQUEST),
+        (
+            r#"{"h_air_mm": 40, "colour": "red"}"#,
+            StatusCode::BAD_REQUEST,
+        ),
+        (r#"{"h_air_mm": "forty"}"#, StatusCode::BAD_REQUEST),
+        (
+            r#"{"h_air_mm": 40, "volume_ml": 100}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (r#"{}"#, StatusCode::UNPROCESSABLE_ENTITY),
+        (r#"{"h_air_mm": -3}"#, StatusCode::UNPROCESSABLE_ENTITY),
+    ] {
+        let (st, e) = call(app, "PUT", uri, op, Some(body)).await;
+        assert_eq!(st, want, "{body}: {e}");
+        assert!(e["error"].is_string(), "{body}: {e}");
+    }
+    let big = format!(r#"{{"h_air_mm": 40, "pad": "{}"}}"#, "x".repeat(20_000));
+    let (st, _) = call(app, "PUT", uri, op, Some(&big)).await;
+    assert_eq!(st, StatusCode::PAYLOAD_TOO_LARGE);
+    let req = Request::builder()
+        .method("PUT")
+        .uri(uri)
+        .header(header::AUTHORIZATION, "Bearer o-token")
+        .body(Body::from(target))
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::UNSUPPORTED_MEDIA_TYPE);
+
+    // The service decides: a target outside the container is refused with its reason.
+    let (st, e) = call(app, "PUT", uri, op, Some(r#"{"h_air_mm": 5000}"#)).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{e}");
+    assert!(e["error"].as_str().unwrap().contains("outside"), "{e}");
+    let (st, ok) = call(app, "PUT", uri, op, Some(r#"{"h_air_mm": 50}"#)).await;
+    assert_eq!(st, StatusCode::OK, "{ok}");
+    assert_eq!(ok["state"], "Armed");
+    assert!(ok["target_h_air_mm"].as_f64().unwrap() > 0.0);
+
+    // Commands.
+    let (st, _) = call(app, "POST", "/api/cells/c1/dance", op, None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    let (st, r) = call(app, "POST", "/api/cells/c1/stop", None, None).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED, "{r}");
+    let (st, r) = call(app, "POST", "/api/cells/c1/abort", op, None).await;
+    assert!(
+        st == StatusCode::OK || st == StatusCode::UNPROCESSABLE_ENTITY,
+        "{st} {r}"
+    );
+
+    // History and model info through the service's queryables.
+    let (st, rows) = call(app, "GET", "/api/cells/c1/pours?limit=5", None, None).await;
+    assert_eq!(st, StatusCode::OK, "{rows}");
+    assert!(rows.is_array());
+    let (st, e) = call(app, "GET", "/api/cells/c1/pours?limit=lots", None, None).await;
+    assert_eq!(st, StatusCode::BAD_REQUEST, "{e}");
+
+    // The OpenAPI document matches the routes.
+    let (st, doc) = call(app, "GET", "/api/openapi.json", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    for path in [
+        "/api/cells",
+        "/api/cells/{cell}",
+        "/api/cells/{cell}/target",
+        "/api/events",
+    ] {
+        assert!(
+            doc["paths"][path].is_object(),
+            "{path} missing from the OpenAPI document"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn closed_reading_rate_limits_and_live_events() {
+    let s = site(tokens(false), RateLimiter::new(2, 0.01)).await;
+    let app = &s.app;
+    let (st, _) = call(app, "GET", "/api/cells", None, None).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    let (st, _) = call(app, "GET", "/api/cells", Some("v-token"), None).await;
+    assert_eq!(st, StatusCode::OK);
+
+    // Two mutating calls pass, the third within the same second is refused.
+    let op = Some("o-token");
+    let body = Some(r#"{"h_air_mm": 40}"#);
+    let mut statuses = Vec::new();
+    for _ in 0..3 {
+        statuses.push(call(app, "PUT", "/api/cells/c1/target", op, body).await.0);
+    }
+    assert_eq!(statuses[2], StatusCode::TOO_MANY_REQUESTS, "{statuses:?}");
+
+    // SSE: the overview's first event carries the cell.
+    let req = Request::builder()
+        .uri("/api/events")
+        .header(header::AUTHORIZATION, "Bearer v-token")
+        .body(Body::empty())
+        .unwrap();
+    let resp = app.clone().oneshot(req).await.unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert_eq!(resp.headers()[header::CONTENT_TYPE], "text/event-stream");
+    let mut body = resp.into_body();
+    let frame = tokio::time::timeout(Duration::from_secs(3), body.frame())
+        .await
+        .expect("an event within 3 s")
+        .unwrap()
+        .unwrap();
+    let text = String::from_utf8(frame.into_data().unwrap().to_vec()).unwrap();
+    assert!(text.starts_with("event: cells"), "{text}");
+    assert!(text.contains("lab/c1"), "{text}");
+    let (st, _) = call(app, "GET", "/api/cells/ghost/events", Some("v-token"), None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+}
