@@ -7,10 +7,11 @@ setup-debian:
 	@scripts/setup-debian.sh
 
 # ONNX Runtime's library (from the PyPI wheel) for the tests that run models,
-# and the Python clients of the interop tests.
+# the Python clients of the interop tests, and the dashboard's uPlot.
 setup: setup-debian
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
+	@scripts/setup-ui.sh
 
 test: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \

@@ -88,6 +88,8 @@ pub struct CellPipeline {
     force_now: Option<f64>,
     force_at_start: Option<f64>,
     last_scale: Option<ScaleReading>,
+    /// The scale's reading when the current pour started (gross, container included).
+    scale_at_start: Option<f64>,
     sequence: u64,
     pub last_seen_ns: i64,
     pub degraded: bool,
@@ -116,6 +118,7 @@ impl CellPipeline {
             force_now: None,
             force_at_start: None,
             last_scale: None,
+            scale_at_start: None,
             sequence: 0,
             last_seen_ns: 0,
             degraded: false,
@@ -199,6 +202,12 @@ impl CellPipeline {
 
     pub fn last_scale(&self) -> Option<&ScaleReading> {
         self.last_scale.as_ref()
+    }
+
+    /// Grams the scale gained since the pour started: the poured liquid
+    /// (the scale reads gross, the container included).
+    pub fn scale_poured_g(&self) -> Option<f64> {
+        Some(self.last_scale?.mass_g - self.scale_at_start?)
     }
 
     /// Timers: overdue F/T, controller heartbeats and stalls.
@@ -312,6 +321,7 @@ impl CellPipeline {
         if actions.contains(&Action::Robot(CommandKind::Start)) {
             self.profile.clear();
             self.force_at_start = self.force_now;
+            self.scale_at_start = self.last_scale.map(|s| s.mass_g);
         }
         let state = self.controller.state();
         if matches!(state, PourState::Pouring | PourState::Stopping)
@@ -333,6 +343,7 @@ impl CellPipeline {
             self.smoothed = None;
             self.profile.clear();
             self.force_at_start = self.force_now;
+            self.scale_at_start = self.last_scale.map(|s| s.mass_g);
         }
         Ok(())
     }

@@ -439,7 +439,8 @@ impl Engine {
                     out.push((
                         id.clone(),
                         Outbound::PourEnded(PourSummary {
-                            scale_volume_ml: slot.pipe.last_scale().map(|s| s.mass_g),
+                            // Water: 1 g per ml (the liquid's density is not known here).
+                            scale_volume_ml: slot.pipe.scale_poured_g(),
                             estimated_volume_ml,
                             status,
                             profile,

@@ -1,0 +1,157 @@
+// The operator dashboard: the overview of every cell and one cell's view,
+// fed by the gateway's server-sent events; actions through the REST API.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const fmt = (v, d = 1) => (v === null || v === undefined ? "–" : Number(v).toFixed(d));
+const tokenInput = $("token");
+tokenInput.value = localStorage.getItem("pour-token") || "";
+tokenInput.addEventListener("change", () => localStorage.setItem("pour-token", tokenInput.value));
+
+function headers(json) {
+  const h = {};
+  if (json) h["content-type"] = "application/json";
+  if (tokenInput.value) h["authorization"] = "Bearer " + tokenInput.value;
+  return h;
+}
+
+let source = null;
+function listen(url, event, onData) {
+  if (source) source.close();
+  source = new EventSource(url);
+  source.addEventListener(event, (e) => onData(JSON.parse(e.data)));
+  source.onopen = () => { $("conn").textContent = "live"; $("conn").className = "conn live"; };
+  source.onerror = () => { $("conn").textContent = "reconnecting…"; $("conn").className = "conn"; };
+}
+
+// ---- overview ---------------------------------------------------------------
+
+function card(c) {
+  const a = document.createElement("a");
+  a.className = "card";
+  a.href = "#/cell/" + encodeURIComponent(c.cell);
+  a.dataset.cell = c.cell;
+  const fill = c.fill === null ? 0 : c.fill * 100;
+  const health = c.health.stale ? "stale" : c.health.degraded ? "degraded" : "ok";
+  a.innerHTML = `
+    <h3><span>${c.cell}</span><span class="state ${c.state}">${c.state}</span></h3>
+    <div class="muted">${c.container_name || "container unknown"}</div>
+    <div class="fill"><div style="width:${fill.toFixed(0)}%"></div></div>
+    <div>H<sub>a</sub> <b class="h-air">${fmt(c.h_air_mm)}</b> mm · target ${fmt(c.target_h_air_mm)} mm</div>
+    <div class="muted health ${health === "ok" ? "" : "bad"}">${health} · ${c.health.agents.join(", ") || "no agents"}</div>`;
+  return a;
+}
+
+function showOverview() {
+  $("overview").hidden = false;
+  $("cell").hidden = true;
+  listen("/api/events", "cells", (cells) => {
+    $("empty").hidden = cells.length > 0;
+    $("cards").replaceChildren(...cells.map(card));
+  });
+}
+
+// ---- one cell ---------------------------------------------------------------
+
+const WINDOW_S = 60;
+let hChart = null, profileChart = null, series = null, current = null;
+
+function makeCharts() {
+  const width = Math.max(300, $("chart-h").clientWidth || 700);
+  hChart = new uPlot({
+    width, height: 300,
+    scales: { x: { time: true }, y: { auto: true } },
+    series: [{}, { label: "estimate", stroke: "#1f6feb", width: 2 }, { label: "raw", stroke: "#9db8e8" },
+      { label: "truth", stroke: "#2d8a4e", dash: [6, 4] }, { label: "target", stroke: "#c93c37", dash: [2, 3] }],
+  }, [[], [], [], [], []], $("chart-h"));
+  profileChart = new uPlot({
+    width: Math.max(260, $("chart-profile").clientWidth || 320), height: 300,
+    scales: { x: { time: false }, y: { auto: true } },
+    axes: [{ label: "height (mm)" }, { label: "radius (mm)" }],
+    series: [{ label: "h" }, { label: "known", stroke: "#2d8a4e", width: 2 },
+      { label: "fit", stroke: "#1f6feb", width: 2 }, { label: "points", stroke: "#9db8e8", width: 0, points: { show: true, size: 4 } }],
+  }, [[], [], [], []], $("chart-profile"));
+}
+
+function profileData(d) {
+  const known = d.container_profile || [];
+  const p = d.profile;
+  const hs = new Set(known.map((k) => k[0]));
+  if (p) p.points.forEach((q) => hs.add(q[0]));
+  const xs = [...hs].sort((a, b) => a - b);
+  const interp = (h) => {
+    for (let i = 1; i < known.length; i++) {
+      if (h <= known[i][0]) {
+        const [h0, r0] = known[i - 1], [h1, r1] = known[i];
+        return r0 + (r1 - r0) * (h - h0) / (h1 - h0 || 1);
+      }
+    }
+    return null;
+  };
+  const fit = (h) => p && h >= p.valid_from_mm && h <= p.valid_to_mm
+    ? p.coefficients.reduce((s, c, i) => s + c * h ** i, 0) : null;
+  const pts = new Map((p ? p.points : []).map((q) => [q[0], q[1]]));
+  return [xs, xs.map(interp), xs.map(fit), xs.map((h) => pts.get(h) ?? null)];
+}
+
+function onCell(d) {
+  $("cell-title").textContent = `${d.cell} — ${d.container_name || "container unknown"}`;
+  $("facts").innerHTML = [
+    ["state", d.state], ["H_a", fmt(d.h_air_mm) + " mm"], ["target", fmt(d.target_h_air_mm) + " mm"],
+    ["volume", fmt(d.volume_ml, 0) + " ml"], ["dH/dt", fmt(d.dh_air_dt_mm_s) + " mm/s"],
+    ["latency", fmt(d.latency_ms) + " ms"], ["truth", fmt(d.true_h_air_mm) + " mm"],
+  ].map(([k, v]) => `<div><span class="muted">${k}</span><b>${v}</b></div>`).join("");
+  if (d.estimate_time_ns) {
+    const t = d.estimate_time_ns / 1e9;
+    const [xs, est, raw, truth, target] = series;
+    if (!xs.length || t > xs[xs.length - 1]) {
+      xs.push(t); est.push(d.h_air_mm); raw.push(d.h_air_raw_mm);
+      truth.push(d.true_h_air_mm); target.push(d.target_h_air_mm);
+      while (xs.length && xs[0] < t - WINDOW_S) series.forEach((s) => s.shift());
+      hChart.setData(series);
+    }
+  }
+  profileChart.setData(profileData(d));
+  if (d.state !== current) { current = d.state; loadHistory(d.cell); }
+}
+
+async function loadHistory(cell) {
+  const r = await fetch(`/api/cells/${encodeURIComponent(cell)}/pours?limit=20`, { headers: headers(false) });
+  if (!r.ok) return;
+  const rows = await r.json();
+  $("history").tBodies[0].innerHTML = rows.map((p) => `<tr>
+    <td>${new Date(p.ended_ns / 1e6).toLocaleTimeString()}</td><td>${p.outcome}</td>
+    <td>${fmt(p.target_h_air_mm)}</td><td>${fmt(p.final_h_air_mm)}</td>
+    <td>${fmt(p.estimated_volume_ml, 0)}</td><td>${fmt(p.scale_volume_ml, 0)}</td><td>${fmt(p.duration_s)}</td></tr>`).join("");
+}
+
+async function act(cell, path, method, body) {
+  const r = await fetch(`/api/cells/${encodeURIComponent(cell)}/${path}`, {
+    method, headers: headers(!!body), body: body ? JSON.stringify(body) : undefined,
+  });
+  const j = await r.json().catch(() => ({}));
+  $("result").textContent = r.ok ? `accepted: ${j.state}, target ${fmt(j.target_h_air_mm)} mm` : `refused (${r.status}): ${j.error}`;
+}
+
+function showCell(cell) {
+  $("overview").hidden = true;
+  $("cell").hidden = false;
+  series = [[], [], [], [], []];
+  current = null;
+  if (!hChart) makeCharts();
+  hChart.setData(series);
+  $("target-form").onsubmit = (e) => {
+    e.preventDefault();
+    const body = { [$("target-unit").value]: Number($("target-value").value), start: $("target-start").checked };
+    act(cell, "target", "PUT", body);
+  };
+  document.querySelectorAll("[data-action]").forEach((b) => { b.onclick = () => act(cell, b.dataset.action, "POST"); });
+  listen(`/api/cells/${encodeURIComponent(cell)}/events`, "cell", onCell);
+}
+
+function route() {
+  const m = location.hash.match(/^#\/cell\/(.+)$/);
+  if (m) showCell(decodeURIComponent(m[1])); else showOverview();
+}
+window.addEventListener("hashchange", route);
+route();
