@@ -61,6 +61,8 @@ pub struct PourSummary {
     pub scale_volume_ml: Option<f64>,
     /// Final estimated volume (through the container shape), ml.
     pub estimated_volume_ml: Option<f64>,
+    /// The air column the scale's volume gives through the container shape, mm.
+    pub scale_h_air_mm: Option<f64>,
 }
 
 /// Engine settings.
@@ -436,11 +438,16 @@ impl Engine {
                     let shape = slot.pipe.controller.shape();
                     let estimated_volume_ml = shape
                         .map(|s| s.volume_at(s.liquid_height(f64::from(status.final_h_air_mm))));
+                    // Water: 1 g per ml (the liquid's density is not known here).
+                    let scale_volume_ml = slot.pipe.scale_poured_g();
+                    let scale_h_air_mm = shape
+                        .zip(scale_volume_ml)
+                        .map(|(s, v)| s.air_column_at_volume(v));
                     out.push((
                         id.clone(),
                         Outbound::PourEnded(PourSummary {
-                            // Water: 1 g per ml (the liquid's density is not known here).
-                            scale_volume_ml: slot.pipe.scale_poured_g(),
+                            scale_volume_ml,
+                            scale_h_air_mm,
                             estimated_volume_ml,
                             status,
                             profile,

@@ -26,6 +26,11 @@ pub struct PourRow {
     pub scale_volume_ml: Option<f64>,
     /// Estimated minus scale volume, ml (where a scale exists).
     pub volume_error_ml: Option<f64>,
+    /// The air column the scale's poured mass gives through the container
+    /// shape (an empty target at the start assumed), mm.
+    pub scale_h_air_mm: Option<f64>,
+    /// Final estimate minus that, mm: the pour's error against the scale.
+    pub h_air_error_mm: Option<f64>,
     pub stop_latency_ms: f64,
     pub fault_reason: String,
     pub profile_coefficients: Option<Vec<f64>>,
@@ -64,10 +69,23 @@ CREATE TABLE IF NOT EXISTS pours (
     scale_volume_ml REAL,
     stop_latency_ms REAL NOT NULL,
     fault_reason TEXT NOT NULL,
-    profile BLOB
+    profile BLOB,
+    scale_h_air_mm REAL
 );
 CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
 ";
+
+/// Columns added after the first release, for logs written before them.
+fn migrate(conn: &Connection) -> rusqlite::Result<()> {
+    let mut stmt = conn.prepare("SELECT name FROM pragma_table_info('pours')")?;
+    let cols: Vec<String> = stmt
+        .query_map([], |r| r.get(0))?
+        .collect::<rusqlite::Result<_>>()?;
+    if !cols.iter().any(|c| c == "scale_h_air_mm") {
+        conn.execute_batch("ALTER TABLE pours ADD COLUMN scale_h_air_mm REAL")?;
+    }
+    Ok(())
+}
 
 impl PourLog {
     /// Opens (creating if needed) the log at `path`.
@@ -82,6 +100,7 @@ impl PourLog {
         conn.pragma_update(None, "synchronous", "NORMAL")
             .map_err(open)?;
         conn.execute_batch(SCHEMA).map_err(open)?;
+        migrate(&conn).map_err(open)?;
         Ok(Self { conn })
     }
 
@@ -104,8 +123,8 @@ impl PourLog {
         self.conn.execute(
             "INSERT INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
                 final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml,
-                stop_latency_ms, fault_reason, profile)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+                stop_latency_ms, fault_reason, profile, scale_h_air_mm)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
             params![
                 cell,
                 st.pour_id as i64,
@@ -120,6 +139,7 @@ impl PourLog {
                 f64::from(st.stop_latency_ms),
                 st.fault_reason,
                 s.profile.as_ref().map(|p| p.encode_to_vec()),
+                s.scale_h_air_mm,
             ],
         )?;
         Ok(self.conn.last_insert_rowid())
@@ -137,7 +157,7 @@ impl PourLog {
         let mut stmt = self.conn.prepare(
             "SELECT id, cell, pour_id, container_id, outcome, target_h_air_mm, final_h_air_mm,
                     started_ns, ended_ns, estimated_volume_ml, scale_volume_ml, stop_latency_ms,
-                    fault_reason, profile
+                    fault_reason, profile, scale_h_air_mm
              FROM pours
              WHERE (?1 IS NULL OR cell = ?1) AND ended_ns >= ?2 AND ended_ns < ?3
              ORDER BY ended_ns DESC LIMIT ?4",
@@ -148,6 +168,8 @@ impl PourLog {
             let (started, ended): (i64, i64) = (r.get(7)?, r.get(8)?);
             let est: Option<f64> = r.get(9)?;
             let scale: Option<f64> = r.get(10)?;
+            let final_h: f64 = r.get(6)?;
+            let scale_h: Option<f64> = r.get(14)?;
             Ok(PourRow {
                 id: r.get(0)?,
                 cell: r.get(1)?,
@@ -155,13 +177,15 @@ impl PourLog {
                 container_id: r.get(3)?,
                 outcome: r.get(4)?,
                 target_h_air_mm: r.get(5)?,
-                final_h_air_mm: r.get(6)?,
+                final_h_air_mm: final_h,
                 started_ns: started,
                 ended_ns: ended,
                 duration_s: (ended - started) as f64 / 1e9,
                 estimated_volume_ml: est,
                 scale_volume_ml: scale,
                 volume_error_ml: est.zip(scale).map(|(e, s)| e - s),
+                scale_h_air_mm: scale_h,
+                h_air_error_mm: scale_h.map(|h| final_h - h),
                 stop_latency_ms: r.get(11)?,
                 fault_reason: r.get(12)?,
                 profile_coefficients: profile.as_ref().map(|p| p.fit_coefficients.clone()),
@@ -198,7 +222,25 @@ mod tests {
             }),
             scale_volume_ml: Some(210.0),
             estimated_volume_ml: Some(205.0),
+            scale_h_air_mm: Some(50.5),
         }
+    }
+
+    #[test]
+    fn a_log_from_before_the_scale_column_is_migrated() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.db");
+        {
+            let conn = Connection::open(&path).unwrap();
+            let old = SCHEMA.replace(",\n    scale_h_air_mm REAL", "");
+            assert!(!old.contains("scale_h_air_mm"));
+            conn.execute_batch(&old).unwrap();
+        }
+        let log = PourLog::open(&path).unwrap();
+        log.record("lab/c1", &summary(1, PourState::Done), 20_000_000_000)
+            .unwrap();
+        let rows = log.query(None, 0, i64::MAX, 10).unwrap();
+        assert_eq!(rows[0].scale_h_air_mm, Some(50.5));
     }
 
     #[test]
@@ -222,6 +264,7 @@ mod tests {
         let row = &c1[0];
         assert_eq!((row.pour_id, row.outcome.as_str()), (1, "done"));
         assert_eq!(row.volume_error_ml, Some(-5.0));
+        assert_eq!(row.h_air_error_mm, Some(1.0));
         assert_eq!(row.profile_error_mm, Some(1.5));
         assert!((row.duration_s - 19.0).abs() < 1e-9);
         let c2 = log.query(Some("lab/c2"), 0, i64::MAX, 100).unwrap();
