@@ -47,7 +47,7 @@ impl Default for BridgeConfig {
 }
 
 /// Counters of what the bridge refused or did by itself.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct BridgeStats {
     pub accepted: u64,
     pub late: u64,

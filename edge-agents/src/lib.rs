@@ -13,6 +13,7 @@
 //!   [`mic_agent`]: capture through cpal (ALSA) with a reconnect loop.
 //! - [`netft`] and [`netft_agent`]: ATI Net F/T over RDT/UDP.
 //! - [`scale`] and [`scale_agent`]: serial bench scales (configurable lines).
+//! - [`status`]: every agent's counters on `pour/v1/{site}/{cell}/agents/{agent}`.
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
 //!   Net F/T box).
 //!
@@ -35,4 +36,5 @@ pub mod scale;
 pub mod scale_agent;
 pub mod sim_agent;
 pub mod simcell;
+pub mod status;
 pub mod ur;

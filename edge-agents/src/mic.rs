@@ -14,7 +14,7 @@ pub const HOP: usize = 256;
 /// Host-clock lead over the sample clock that counts as lost samples, ns.
 const SLIP_NS: i64 = 60_000_000;
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct MicStats {
     pub frames: u64,
     /// Device samples (per channel) received.

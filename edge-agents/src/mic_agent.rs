@@ -29,7 +29,7 @@ pub struct MicConfig {
     pub device: Option<String>,
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct MicReport {
     pub stats: MicStats,
     pub reconnects: u64,
@@ -125,11 +125,13 @@ pub fn run(session: &Session, cfg: &MicConfig, stop: &AtomicBool) -> Result<MicR
     let publisher = declared_publisher(session, cfg.cell.stream(Stream::Audio))?;
     let mut report = MicReport::default();
     let mut framer: Option<MicFramer> = None;
+    let mut status = crate::status::StatusPublisher::new(&cfg.cell, AGENT)?;
     while !stop.load(Ordering::Relaxed) {
         let device = match find_device(cfg.device.as_deref()) {
             Ok(d) => d,
             Err(e) => {
                 report.reconnects += 1;
+                status.maybe_publish(session, "no device", &report);
                 if report.reconnects.is_power_of_two() {
                     tracing::error!(attempts = report.reconnects, "{e:#}; retrying");
                 }
@@ -164,6 +166,8 @@ pub fn run(session: &Session, cfg: &MicConfig, stop: &AtomicBool) -> Result<MicR
         while !stop.load(Ordering::Relaxed) && !failed.load(Ordering::Relaxed) {
             match rx.recv_timeout(SILENT) {
                 Ok((buf, at)) => {
+                    report.stats = f.stats;
+                    status.maybe_publish(session, "running", &report);
                     f.push(&buf, at, |frame| {
                         if let Err(e) = publisher.put(encode(&frame)).wait() {
                             tracing::warn!("publishing audio: {e}");

@@ -177,7 +177,7 @@ impl Calibration {
 }
 
 /// Counters of the record stream.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RdtStats {
     pub records: u64,
     pub malformed: u64,

@@ -38,7 +38,7 @@ pub struct NetFtConfig {
     pub bias: bool,
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct NetFtReport {
     pub rdt: RdtStats,
     pub batches: u64,
@@ -110,6 +110,7 @@ pub async fn run(
     let mut report = NetFtReport::default();
     let mut out = Vec::new();
     let mut buf = [0u8; 256];
+    let mut status = crate::status::StatusPublisher::new(&cfg.cell, AGENT)?;
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -127,6 +128,8 @@ pub async fn run(
                         }
                         report.batches += 1;
                     }
+                    report.rdt = batcher.stats;
+                    status.maybe_publish(&session, "running", &report);
                 }
                 // Quiet, or the box is unreachable (ICMP refused): ask again.
                 Ok(Err(_)) | Err(_) => {
@@ -135,6 +138,8 @@ pub async fn run(
                         tracing::warn!(addr = %cfg.box_addr, restarts = report.restarts, "no data from the Net F/T box; requesting the stream again");
                     }
                     let _ = start(&sock).await;
+                    report.rdt = batcher.stats;
+                    status.maybe_publish(&session, "no data", &report);
                 }
             }
         }

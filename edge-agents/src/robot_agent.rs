@@ -29,7 +29,7 @@ pub struct RobotConfig {
 }
 
 /// What the agent did, when it stops.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct RobotReport {
     pub bridge: BridgeStats,
     pub malformed: u64,
@@ -66,6 +66,7 @@ pub async fn run(
         tracing::warn!("{e} (will retry on the first command)");
     }
     let mut report = RobotReport::default();
+    let mut status = crate::status::StatusPublisher::new(&cfg.cell, AGENT)?;
     let mut tick = tokio::time::interval(TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -100,6 +101,11 @@ pub async fn run(
                 }
             }
             _ = tick.tick() => {
+                report.bridge = bridge.stats;
+                report.scripts_sent = link.sent;
+                report.send_failures = link.failures;
+                let state = if bridge.moving() { "moving" } else { "idle" };
+                status.maybe_publish(&session, state, &report);
                 if let Some((Motion::Stop, reason)) = bridge.tick(now_ns()) {
                     tracing::warn!(cell = %cfg.cell, ?reason, "no heartbeat: stopping the robot");
                     act(&mut link, cfg.motion.stopj(), "deadman stop").await;

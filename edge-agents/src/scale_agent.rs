@@ -30,7 +30,7 @@ pub struct ScaleConfig {
     pub delay_ns: i64,
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ScaleReport {
     pub readings: u64,
     pub bad_lines: u64,
@@ -47,6 +47,7 @@ pub fn run(session: &Session, cfg: &ScaleConfig, stop: &AtomicBool) -> Result<Sc
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?;
     let mut report = ScaleReport::default();
+    let mut status = crate::status::StatusPublisher::new(&cfg.cell, AGENT)?;
     let mut sequence = 0u64;
     let mut buf = [0u8; 256];
     while !stop.load(Ordering::Relaxed) {
@@ -57,6 +58,7 @@ pub fn run(session: &Session, cfg: &ScaleConfig, stop: &AtomicBool) -> Result<Sc
             Ok(p) => p,
             Err(e) => {
                 report.open_failures += 1;
+                status.maybe_publish(session, "reconnecting", &report);
                 if report.open_failures.is_power_of_two() {
                     tracing::error!(
                         device = %cfg.device,
@@ -85,6 +87,7 @@ pub fn run(session: &Session, cfg: &ScaleConfig, stop: &AtomicBool) -> Result<Sc
                     break;
                 }
             };
+            status.maybe_publish(session, "running", &report);
             let arrived = now_ns();
             lines.push(&buf[..n], |line| {
                 match line.and_then(|l| parse_line(&l, &cfg.format)) {

@@ -75,6 +75,7 @@ struct Running {
     publishers: [Publisher<'static>; 4],
     hardware: Hardware,
     bad_commands: u64,
+    status: crate::status::StatusPublisher,
 }
 
 /// What a cell went through, returned when the agent stops.
@@ -165,6 +166,7 @@ pub fn run_with_hardware(
             declared_publisher(session, id.stream(Stream::Scale))?,
             declared_publisher(session, id.stream(Stream::Truth))?,
         ];
+        let status = crate::status::StatusPublisher::new(&id, AGENT)?;
         tracing::info!(cell = %id, "simulated cell running");
         running.push(Running {
             id,
@@ -172,6 +174,7 @@ pub fn run_with_hardware(
             publishers,
             hardware,
             bad_commands: 0,
+            status,
         });
     }
     drop(tx);
@@ -224,6 +227,17 @@ pub fn run_with_hardware(
                     failed = Some(e.to_string());
                 }
             })?;
+            let counters = serde_json::json!({
+                "pours": c.sim.pours(),
+                "bad_commands": c.bad_commands,
+                "bridge": c.sim.bridge.stats,
+            });
+            let state = if c.sim.bridge.moving() {
+                "pouring"
+            } else {
+                "idle"
+            };
+            c.status.maybe_publish(session, state, &counters);
             if let Some(e) = failed {
                 tracing::warn!(cell = %c.id, "publishing: {e}");
             }

@@ -63,6 +63,17 @@ async fn the_agent_publishes_what_the_box_streams() {
     let cell = CellId::new("lab", "ft1").unwrap();
     let got: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();
     let g2 = got.clone();
+    let status: Arc<Mutex<Vec<serde_json::Value>>> = Arc::default();
+    let s2 = status.clone();
+    let _status_sub = client
+        .declare_subscriber(cell.agent_status("netft").unwrap())
+        .callback(move |s| {
+            s2.lock()
+                .unwrap()
+                .push(serde_json::from_slice(&s.payload().to_bytes()).unwrap())
+        })
+        .await
+        .unwrap();
     let _sub = client
         .declare_subscriber(cell.stream(Stream::Ft))
         .callback(move |s| g2.lock().unwrap().push(decode("ft", s.payload()).unwrap()))
@@ -87,6 +98,12 @@ async fn the_agent_publishes_what_the_box_streams() {
 
     assert_eq!(report.rdt.malformed, 1, "{report:?}");
     assert_eq!(report.rdt.lost, 3, "{report:?}");
+    // The counters are published for the rest of the system too.
+    let status = status.lock().unwrap();
+    let last = status.last().expect("an agent status");
+    assert_eq!(last["agent"], "netft");
+    assert_eq!(last["state"], "running");
+    assert_eq!(last["counters"]["rdt"]["malformed"], 1, "{last}");
     let got = got.lock().unwrap();
     assert!(got.len() > 60, "{} batches in 1.5 s", got.len());
     let sent = emulator.feed.lock().unwrap().sent.clone();

@@ -225,6 +225,12 @@ impl CellId {
         ))
     }
 
+    /// Where an agent of the cell publishes its counters and state (JSON, 1 Hz).
+    pub fn agent_status(&self, agent: &str) -> Result<String, KeyError> {
+        validate_id(IdKind::Agent, agent)?;
+        Ok(format!("{ROOT}/{}/{}/agents/{agent}", self.site, self.cell))
+    }
+
     /// Matches the liveliness tokens of every agent of the cell.
     pub fn liveliness_any(&self) -> String {
         format!("{ROOT}/{}/{}/{ALIVE}/*", self.site, self.cell)
