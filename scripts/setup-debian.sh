@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Debian packages the build needs: ALSA's headers for the microphone agent
-# (cpal) and pkg-config to find them. Installs only what is missing.
+# Debian packages the build and tests need: ALSA's headers for the
+# microphone agent (cpal), pkg-config to find them, Chromium and its
+# WebDriver for the dashboard's browser test. Installs only what is missing.
 set -euo pipefail
 need=()
 pkg-config --version > /dev/null 2>&1 || need+=(pkg-config)
 pkg-config --exists alsa 2> /dev/null || need+=(libasound2-dev)
+command -v chromium > /dev/null || need+=(chromium)
+command -v chromedriver > /dev/null || need+=(chromium-driver)
 if [ ${#need[@]} -gt 0 ]; then
   sudo=""
   [ "$(id -u)" -eq 0 ] || sudo="sudo"

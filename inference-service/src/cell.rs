@@ -43,6 +43,12 @@ pub struct CellConfig {
     /// The smoothed estimate may only fall once this much liquid has left
     /// the source (F/T): before the flow, estimates are guesses.
     pub flow_onset_g: f64,
+    /// How long the onset must hold before the estimate is held monotone.
+    pub onset_hold_ns: i64,
+    /// The model above the held estimate by this much (mm) for
+    /// `reanchor_ns` restarts the held estimate from the model.
+    pub reanchor_mm: f32,
+    pub reanchor_ns: i64,
     /// Span of the dH/dt regression.
     pub rate_span_ns: i64,
     /// Liquid density for profiles, g/ml.
@@ -58,6 +64,9 @@ impl Default for CellConfig {
             profile: ProfileConfig::default(),
             smoothing_s: 0.15,
             flow_onset_g: 15.0,
+            onset_hold_ns: 250_000_000,
+            reanchor_mm: 10.0,
+            reanchor_ns: 500_000_000,
             rate_span_ns: 500_000_000,
             density_g_ml: 1.0,
         }
@@ -83,6 +92,12 @@ pub struct CellPipeline {
     window: VecDeque<Frame>,
     hops_since_window: u32,
     smoothed: Option<f32>,
+    /// Since when the F/T has shown the flow onset without a break (ns).
+    onset_since_ns: Option<i64>,
+    /// The smoothed estimate is held monotone (the flow is established).
+    monotone: bool,
+    /// Since when the model has been well above the held estimate (ns).
+    above_since_ns: Option<i64>,
     recent: VecDeque<(i64, f32)>,
     /// Mean |F| (N) of the newest F/T batch, and at the start of the pour.
     force_now: Option<f64>,
@@ -114,6 +129,9 @@ impl CellPipeline {
             window: VecDeque::with_capacity(WINDOW_FRAMES + 1),
             hops_since_window: 0,
             smoothed: None,
+            onset_since_ns: None,
+            monotone: false,
+            above_since_ns: None,
             recent: VecDeque::new(),
             force_now: None,
             force_at_start: None,
@@ -259,17 +277,51 @@ impl CellPipeline {
         } else {
             self.smoothed.unwrap_or(0.0)
         };
-        let pouring = matches!(
+        // The flow counts as established once the F/T has shown the onset
+        // for `onset_hold_ns` without a break: the fast approach tilt alone
+        // moves |F| past the threshold for a moment (accelerations, slosh).
+        let active = matches!(
             self.controller.state(),
             PourState::Pouring | PourState::Stopping
-        ) && self.poured_g().is_some_and(|g| g >= self.cfg.flow_onset_g);
+        );
+        let onset = active && self.poured_g().is_some_and(|g| g >= self.cfg.flow_onset_g);
+        self.onset_since_ns = match (onset, self.onset_since_ns) {
+            (true, Some(t)) => Some(t),
+            (true, None) => Some(frame.t_ns),
+            (false, _) => None,
+        };
+        let established = self
+            .onset_since_ns
+            .is_some_and(|t| frame.t_ns - t >= self.cfg.onset_hold_ns);
         let alpha = 1.0 - (-0.016 / self.cfg.smoothing_s).exp();
         let ema = self.smoothed.map_or(h_raw, |s| s + alpha * (h_raw - s));
-        // The air column only shrinks while liquid flows in.
-        let smoothed = match (pouring, self.smoothed) {
-            (true, Some(prev)) => ema.min(prev),
+        // The air column only shrinks while liquid flows in. What came
+        // before the flow were guesses (no sound to hear), so the monotone
+        // estimate starts from the current model output, not from them.
+        // A held value the model disagrees with, upwards, by more than
+        // `reanchor_mm` for `reanchor_ns` was itself a guess (the air column
+        // cannot grow while pouring): start again from the model.
+        let above = self
+            .smoothed
+            .is_some_and(|prev| h_raw - prev > self.cfg.reanchor_mm);
+        self.above_since_ns = match (above && self.monotone, self.above_since_ns) {
+            (true, Some(t)) => Some(t),
+            (true, None) => Some(frame.t_ns),
+            (false, _) => None,
+        };
+        let reanchor = self
+            .above_since_ns
+            .is_some_and(|t| frame.t_ns - t >= self.cfg.reanchor_ns);
+        let smoothed = match (established, self.monotone, self.smoothed) {
+            (true, true, Some(_)) if reanchor => {
+                self.above_since_ns = None;
+                h_raw
+            }
+            (true, true, Some(prev)) => ema.min(prev),
+            (true, false, _) => h_raw,
             _ => ema,
         };
+        self.monotone = established;
         self.smoothed = Some(smoothed);
         self.recent.push_back((frame.t_ns, h_raw));
         while self

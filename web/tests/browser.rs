@@ -1,0 +1,200 @@
+//! The dashboard in a real headless Chromium (Debian's chromium and
+//! chromium-driver, driven over WebDriver with fantoccini) while a simulated
+//! cell pours: the overview shows the cell live, the cell view renders its
+//! charts, a target set through the form starts a pour, the values move, and
+//! a screenshot is saved in the test output.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use fantoccini::{ClientBuilder, Locator};
+use hyper_util::client::legacy::connect::HttpConnector;
+use pour_edge::bridge::BridgeConfig;
+use pour_edge::sim_agent;
+use pour_edge::simcell::{SimCell, SimCellConfig, container};
+use pour_inference::service::{self, ServiceConfig};
+use pour_proto::keys::CellId;
+use pour_web::api::{AppState, HttpConfig, router};
+use pour_web::auth::{Auth, RateLimiter};
+use pour_web::link::{Link, now_ns};
+use pour_zenoh::ZenohArgs;
+
+struct Driver(Child);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+async fn text_of(c: &fantoccini::Client, css: &str) -> String {
+    match c.find(Locator::Css(css)).await {
+        Ok(e) => e.text().await.unwrap_or_default(),
+        Err(_) => String::new(),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
+    // The dashboard's uPlot (npm), installed by the project's set-up.
+    let setup = Command::new(repo().join("scripts/setup-ui.sh"))
+        .status()
+        .unwrap();
+    assert!(setup.success(), "scripts/setup-ui.sh");
+
+    // A site: one simulated cell, the inference service, the gateway.
+    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
+    let hub = pour_zenoh::open(&ZenohArgs {
+        listen: vec![endpoint.clone()],
+        ..ZenohArgs::loopback()
+    })
+    .await
+    .unwrap();
+    let gw = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
+        .await
+        .unwrap();
+    let _svc = service::start(
+        hub.clone(),
+        ServiceConfig {
+            site: Some("lab".into()),
+            model: repo().join("models/mpnet.onnx"),
+            ..ServiceConfig::default()
+        },
+    )
+    .await
+    .expect("the service starts (ORT_DYLIB_PATH set by make test)");
+    let sim = SimCell::new(
+        SimCellConfig {
+            container: container("1").unwrap(),
+            liquid: pour_sim::material::Liquid::WATER,
+            noise: None,
+            seed: 21,
+            repeat_after_s: None,
+            bridge: BridgeConfig::default(),
+        },
+        now_ns(),
+    )
+    .unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let sim_thread = {
+        let (stop, s) = (stop.clone(), hub.clone());
+        let id = CellId::new("lab", "c1").unwrap();
+        std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
+    };
+    let link = Link::start(gw, "lab").await.unwrap();
+    let state = Arc::new(AppState {
+        link,
+        auth: Auth::open(),
+        limiter: RateLimiter::new(10, 5.0),
+    });
+    let http = HttpConfig {
+        cors_origins: vec![],
+        ui_dir: Some(repo().join("web/ui")),
+    };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move { axum::serve(listener, router(state, &http)).await });
+
+    // Chromium through its WebDriver.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let _driver = Driver(
+        Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver (Debian chromium-driver, installed by scripts/setup-debian.sh)"),
+    );
+    let mut caps = serde_json::Map::new();
+    caps.insert(
+        "goog:chromeOptions".into(),
+        serde_json::json!({
+            "binary": "/usr/bin/chromium",
+            "args": ["--headless", "--no-sandbox", "--disable-gpu",
+                     "--disable-background-networking", "--window-size=1280,800"]
+        }),
+    );
+    let mut client = None;
+    for _ in 0..50 {
+        match ClientBuilder::new(HttpConnector::new())
+            .capabilities(caps.clone())
+            .connect(&format!("http://127.0.0.1:{port}"))
+            .await
+        {
+            Ok(c) => {
+                client = Some(c);
+                break;
+            }
+            Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
+    let c = client.expect("a WebDriver session");
+
+    // Overview: the cell's card appears and is live.
+    c.goto(&format!("http://{addr}/")).await.unwrap();
+    let card = c
+        .wait()
+        .at_most(Duration::from_secs(15))
+        .for_element(Locator::Css(".card[data-cell=c1]"))
+        .await
+        .expect("the cell's card");
+    assert!(card.text().await.unwrap().contains("glass tumbler"));
+    assert_eq!(text_of(&c, "#conn").await, "live");
+
+    // The cell view: charts render (uPlot canvases), a target starts a pour.
+    c.goto(&format!("http://{addr}/#/cell/c1")).await.unwrap();
+    c.wait()
+        .at_most(Duration::from_secs(10))
+        .for_element(Locator::Css("#chart-h canvas"))
+        .await
+        .expect("the H_a chart");
+    assert!(c.find(Locator::Css("#chart-profile canvas")).await.is_ok());
+    c.find(Locator::Id("target-value"))
+        .await
+        .unwrap()
+        .send_keys("60")
+        .await
+        .unwrap();
+    c.find(Locator::Css("#target-form button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut result = String::new();
+    while Instant::now() < deadline && !result.contains("accepted") {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        result = text_of(&c, "#result").await;
+    }
+    assert!(result.contains("accepted: Pouring"), "{result}");
+    let before = text_of(&c, "#facts").await;
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    let after = text_of(&c, "#facts").await;
+    assert!(
+        after.contains("Pouring") || after.contains("Stopping"),
+        "{after}"
+    );
+    assert_ne!(before, after, "live values change during the pour");
+
+    let shot = c.screenshot().await.unwrap();
+    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard-cell.png");
+    std::fs::write(&out, &shot).unwrap();
+    assert!(shot.len() > 10_000, "a real screenshot");
+    println!("screenshot: {}", out.display());
+    let _ = c.close().await;
+    stop.store(true, Ordering::Relaxed);
+    let _ = sim_thread.join();
+}
