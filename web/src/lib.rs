@@ -3,6 +3,7 @@
 //!
 //! - [`view`]: every cell as heard on Zenoh, as JSON views. Sans-IO.
 //! - [`auth`]: bearer tokens (argon2 hashes), roles, rate limits.
+//! - [`signals`]: one watched cell's spectrogram and F/T. Sans-IO.
 //! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
 //!   inference service and the agents.
 //! - [`api`]: routes, handlers, layers and the OpenAPI document;
@@ -14,5 +15,6 @@ pub mod auth;
 pub mod catalogue;
 pub mod error;
 pub mod link;
+pub mod signals;
 pub mod sse;
 pub mod view;

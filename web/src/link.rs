@@ -14,6 +14,7 @@ use pour_zenoh::zenoh::Session;
 use pour_zenoh::{decode, encode};
 use prost::Message;
 
+use crate::signals::Signals;
 use crate::view::{Update, View};
 
 const QUERY_TIMEOUT: Duration = Duration::from_secs(2);
@@ -201,6 +202,49 @@ impl Link {
             .await
     }
 
+    /// Feeds `signals` with the cell's audio and F/T until the returned
+    /// subscribers are dropped.
+    pub async fn watch_signals(
+        &self,
+        cell: &CellId,
+        signals: Arc<Mutex<Signals>>,
+    ) -> Result<SignalWatch, LinkError> {
+        let audio = self
+            .feed(
+                cell.stream(Stream::Audio),
+                signals.clone(),
+                Signals::push_audio,
+            )
+            .await?;
+        let ft = self
+            .feed(cell.stream(Stream::Ft), signals, Signals::push_ft)
+            .await?;
+        Ok(SignalWatch {
+            _audio: audio,
+            _ft: ft,
+        })
+    }
+
+    /// A subscriber decoding `M` on `key` into `signals` through `push`.
+    async fn feed<M: Message + Default + 'static>(
+        &self,
+        key: String,
+        signals: Arc<Mutex<Signals>>,
+        push: fn(&mut Signals, &M),
+    ) -> Result<pour_zenoh::zenoh::pubsub::Subscriber<()>, LinkError> {
+        self.session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                if let Ok(m) = M::decode(&*sample.payload().to_bytes())
+                    && let Ok(mut s) = signals.lock()
+                {
+                    push(&mut s, &m);
+                }
+            })
+            .await
+            .map_err(|e| LinkError::Zenoh(e.to_string()))
+    }
+
     /// Pour-log rows (JSON) from the inference service.
     pub async fn pours(&self, params: &str) -> Result<serde_json::Value, LinkError> {
         let key = keys::service_pours(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
@@ -219,6 +263,13 @@ impl Link {
         }
         Err(LinkError::NoAnswer(key))
     }
+}
+
+/// The subscribers of one watched cell's raw signals; dropping it stops them.
+#[derive(Debug)]
+pub struct SignalWatch {
+    _audio: pour_zenoh::zenoh::pubsub::Subscriber<()>,
+    _ft: pour_zenoh::zenoh::pubsub::Subscriber<()>,
 }
 
 /// `pour/v1/{site}/{cell}/alive/{agent}` -> (cell, agent).

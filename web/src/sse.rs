@@ -3,6 +3,7 @@
 //! so a slow client gets the newest values and never an unbounded queue.
 
 use std::convert::Infallible;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use axum::extract::{Path, State};
@@ -14,6 +15,7 @@ use crate::api::Shared;
 use crate::auth::Role;
 use crate::error::ApiError;
 use crate::link::now_ns;
+use crate::signals::Signals;
 
 const PERIOD: Duration = Duration::from_millis(100);
 
@@ -71,7 +73,7 @@ pub async fn overview(
 }
 
 #[utoipa::path(get, path = "/api/cells/{cell}/events", params(("cell" = String, Path)),
-    responses((status = 200, description = "event `cell`: the CellDetail whenever it changes"),
+    responses((status = 200, description = "event `cell`: {detail: CellDetail, columns, ft} whenever something changed: the detail, new spectrogram columns (128 bins, 0-4 kHz, dB -60..40 as 0-255) and new F/T points [t, Fx, Fy, Fz, |F|]"),
         (status = 404, body = crate::error::ErrorBody)))]
 pub async fn cell_events(
     State(s): State<Shared>,
@@ -84,10 +86,24 @@ pub async fn cell_events(
     if !s.link.view.lock().map(|v| v.contains(&id)).unwrap_or(false) {
         return Err(ApiError::not_found(format!("no cell {cell:?}")));
     }
+    // The cell's raw signals, only while someone watches it.
+    let signals = Arc::new(Mutex::new(Signals::default()));
+    let watch = s
+        .link
+        .watch_signals(&id, signals.clone())
+        .await
+        .map_err(|e| ApiError::unavailable(e.to_string()))?;
     let view = s.link.view.clone();
     let stream = changes("cell", move || {
-        let d = view.lock().ok()?.detail(&id, now_ns())?;
-        serde_json::to_string(&d).ok()
+        let _keep = &watch;
+        let detail = view.lock().ok()?.detail(&id, now_ns())?;
+        let delta = signals.lock().ok()?.take_delta();
+        let body = serde_json::json!({
+            "detail": detail,
+            "columns": delta.columns,
+            "ft": delta.ft,
+        });
+        serde_json::to_string(&body).ok()
     });
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
 }

@@ -1,8 +1,9 @@
 //! The dashboard in a real headless Chromium (Debian's chromium and
 //! chromium-driver, driven over WebDriver with fantoccini) while a simulated
 //! cell pours: the overview shows the cell live, the cell view renders its
-//! charts, a target set through the form starts a pour, the values move, and
-//! a screenshot is saved in the test output.
+//! charts (H_a, profile, F/T) and paints the spectrogram waterfall, a target
+//! set through the form starts a pour, the values move, and a screenshot is
+//! saved in the test output.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -188,6 +189,22 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
         "{after}"
     );
     assert_ne!(before, after, "live values change during the pour");
+    // The spectrogram waterfall has been painted and the F/T chart is there.
+    let lit = c
+        .execute(
+            "const g = document.getElementById('waterfall').getContext('2d');
+             const d = g.getImageData(0, 0, 600, 128).data; let n = 0;
+             for (let i = 0; i < d.length; i += 4) if (d[i] + d[i + 1] + d[i + 2] > 0) n++;
+             return n;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert!(
+        lit.as_u64().unwrap_or(0) > 5_000,
+        "waterfall pixels painted: {lit}"
+    );
+    assert!(c.find(Locator::Css("#chart-ft canvas")).await.is_ok());
 
     let shot = c.screenshot().await.unwrap();
     let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard-cell.png");

@@ -54,7 +54,7 @@ function showOverview() {
 // ---- one cell ---------------------------------------------------------------
 
 const WINDOW_S = 60;
-let hChart = null, profileChart = null, series = null, current = null;
+let hChart = null, profileChart = null, ftChart = null, series = null, ftSeries = null, current = null;
 
 function makeCharts() {
   const width = Math.max(300, $("chart-h").clientWidth || 700);
@@ -71,6 +71,38 @@ function makeCharts() {
     series: [{ label: "h" }, { label: "known", stroke: "#2d8a4e", width: 2 },
       { label: "fit", stroke: "#1f6feb", width: 2 }, { label: "points", stroke: "#9db8e8", width: 0, points: { show: true, size: 4 } }],
   }, [[], [], [], []], $("chart-profile"));
+  ftChart = new uPlot({
+    width: Math.max(260, $("chart-ft").clientWidth || 320), height: 200,
+    scales: { x: { time: true }, y: { auto: true } },
+    series: [{}, { label: "Fx", stroke: "#d08c2c" }, { label: "Fy", stroke: "#7d4fb5" },
+      { label: "Fz", stroke: "#2d8a4e" }, { label: "|F|", stroke: "#1d232b", width: 2 }],
+  }, [[], [], [], [], []], $("chart-ft"));
+}
+
+// One spectrogram column per value array (0-255, low frequencies at the bottom).
+function drawColumns(cols) {
+  const cv = $("waterfall"), g = cv.getContext("2d");
+  if (!cols.length) return;
+  const n = Math.min(cols.length, cv.width);
+  g.drawImage(cv, -n, 0);
+  const img = g.createImageData(n, cv.height);
+  cols.slice(-n).forEach((col, x) => {
+    for (let b = 0; b < cv.height; b++) {
+      const v = col[b] / 255, i = ((cv.height - 1 - b) * n + x) * 4;
+      img.data[i] = Math.min(255, 3 * v * 255);
+      img.data[i + 1] = Math.max(0, Math.min(255, (3 * v - 1) * 255));
+      img.data[i + 2] = Math.max(0, Math.min(255, (3 * v - 2) * 255 + 60 * (1 - v)));
+      img.data[i + 3] = 255;
+    }
+  });
+  g.putImageData(img, cv.width - n, 0);
+}
+
+function onSignals(ft) {
+  for (const p of ft) ftSeries.forEach((s, i) => s.push(p[i]));
+  const last = ftSeries[0][ftSeries[0].length - 1];
+  while (ftSeries[0].length && ftSeries[0][0] < last - 10) ftSeries.forEach((s) => s.shift());
+  if (ft.length) ftChart.setData(ftSeries);
 }
 
 function profileData(d) {
@@ -94,7 +126,10 @@ function profileData(d) {
   return [xs, xs.map(interp), xs.map(fit), xs.map((h) => pts.get(h) ?? null)];
 }
 
-function onCell(d) {
+function onCell(msg) {
+  const d = msg.detail;
+  drawColumns(msg.columns);
+  onSignals(msg.ft);
   $("cell-title").textContent = `${d.cell} — ${d.container_name || "container unknown"}`;
   $("facts").innerHTML = [
     ["state", d.state], ["H_a", fmt(d.h_air_mm) + " mm"], ["target", fmt(d.target_h_air_mm) + " mm"],
@@ -137,6 +172,7 @@ function showCell(cell) {
   $("overview").hidden = true;
   $("cell").hidden = false;
   series = [[], [], [], [], []];
+  ftSeries = [[], [], [], [], []];
   current = null;
   if (!hChart) makeCharts();
   hChart.setData(series);
