@@ -12,7 +12,7 @@ use std::time::Duration;
 use pour_edge::mic_agent::{self, MicConfig};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::AudioFrame;
-use pour_zenoh::{ZenohArgs, decode};
+use pour_zenoh::decode;
 
 #[tokio::test(flavor = "multi_thread")]
 async fn captures_from_alsa_and_survives_a_missing_device() {
@@ -21,16 +21,7 @@ async fn captures_from_alsa_and_survives_a_missing_device() {
         .iter()
         .find(|d| d.starts_with("Discard all samples"))
         .unwrap_or_else(|| panic!("ALSA's null device among {devices:?}"));
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let agent_session = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let client = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "m1").unwrap();
     let got: Arc<Mutex<Vec<AudioFrame>>> = Arc::default();
     let g2 = got.clone();

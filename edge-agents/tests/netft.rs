@@ -16,7 +16,7 @@ use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::WrenchBatch;
 use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
-use pour_zenoh::{ZenohArgs, decode};
+use pour_zenoh::decode;
 
 fn calibration() -> Calibration {
     Calibration {
@@ -50,16 +50,7 @@ async fn the_agent_publishes_what_the_box_streams() {
     let cal = fetch_calibration(&http).await.unwrap();
     assert_eq!(cal, calibration());
 
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let agent_session = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let client = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "ft1").unwrap();
     let got: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();
     let g2 = got.clone();

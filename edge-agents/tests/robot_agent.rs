@@ -12,22 +12,7 @@ use pour_edge::robot_agent::{self, RobotConfig};
 use pour_edge::ur::UrMotion;
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{CommandKind, PourCommand};
-use pour_zenoh::zenoh::Session;
-use pour_zenoh::{ZenohArgs, encode};
-
-async fn sessions() -> (Session, Session) {
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let a = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let b = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
-    (a, b)
-}
+use pour_zenoh::encode;
 
 fn command(kind: CommandKind, sequence: u64) -> Vec<u8> {
     let now = now_ns();
@@ -53,7 +38,7 @@ fn config(cell: &CellId, addr: String) -> RobotConfig {
 #[tokio::test(flavor = "multi_thread")]
 async fn heartbeats_drive_speedj_and_silence_brings_stopj_within_300_ms() {
     let emulator = UrEmulator::start().await.unwrap();
-    let (agent_session, client) = sessions().await;
+    let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "ur1").unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let agent = tokio::spawn(robot_agent::run(
@@ -114,7 +99,7 @@ async fn a_robot_that_refuses_connections_is_counted_not_fatal() {
         .local_addr()
         .unwrap()
         .to_string();
-    let (agent_session, client) = sessions().await;
+    let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "ur2").unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let agent = tokio::spawn(robot_agent::run(

@@ -11,23 +11,14 @@ use pour_edge::scale::ScaleFormat;
 use pour_edge::scale_agent::{self, ScaleConfig};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::ScaleReading;
-use pour_zenoh::{ZenohArgs, decode};
+use pour_zenoh::decode;
 use serialport::{SerialPort, TTYPort};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn readings_garbage_and_unplugging() {
     let (mut master, slave) = TTYPort::pair().expect("a pseudo-terminal pair");
     let device = slave.name().expect("the pty has a name");
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let agent_session = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let client = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "s1").unwrap();
     let got: Arc<Mutex<Vec<ScaleReading>>> = Arc::default();
     let g2 = got.clone();

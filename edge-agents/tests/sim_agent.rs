@@ -13,20 +13,11 @@ use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{AudioFrame, CellInfo, CommandKind, GroundTruth, PourCommand, WrenchBatch};
-use pour_zenoh::{ZenohArgs, decode, encode};
+use pour_zenoh::{decode, encode};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let agent_session = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let client = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let id = CellId::new("lab", "sim1").unwrap();
     let cfg = SimCellConfig {
         container: container("1").unwrap(),

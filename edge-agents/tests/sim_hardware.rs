@@ -18,7 +18,7 @@ use pour_edge::sim_agent::{self, Hardware};
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{GroundTruth, ScaleReading, WrenchBatch};
-use pour_zenoh::{ZenohArgs, decode};
+use pour_zenoh::decode;
 use serialport::{SerialPort, TTYPort};
 
 /// The serial line, keeping a copy of what the simulated scale printed.
@@ -43,16 +43,7 @@ async fn real_agents_read_the_simulated_cell_through_emulators() {
         .await
         .unwrap();
     let (master, slave) = TTYPort::pair().unwrap();
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let hub = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let client = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (hub, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "hw1").unwrap();
 
     let ft: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();

@@ -17,7 +17,7 @@ use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
 use pour_sim::wire::{WireEncoder, WireMessage};
 use pour_zenoh::zenoh::Session;
-use pour_zenoh::{ZenohArgs, decode, encode};
+use pour_zenoh::{decode, encode};
 use prost::Message;
 
 fn model() -> PathBuf {
@@ -25,13 +25,7 @@ fn model() -> PathBuf {
 }
 
 async fn pair() -> (Session, Session) {
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let mut a = ZenohArgs::loopback();
-    a.listen = vec![endpoint.clone()];
-    let s1 = pour_zenoh::open(&a).await.unwrap();
-    let s2 = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (s1, s2) = pour_zenoh::loopback_pair().await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
     (s1, s2)
 }

@@ -18,7 +18,7 @@ use pour_proto::v1::{CellInfo, HeightEstimate};
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter, Role, TokenEntry, TokensFile, hash_token};
 use pour_web::link::{Link, now_ns};
-use pour_zenoh::{ZenohArgs, encode};
+use pour_zenoh::encode;
 use tower::ServiceExt;
 
 struct Site {
@@ -47,16 +47,7 @@ fn tokens(open_read: bool) -> Auth {
 }
 
 async fn site(auth: Auth, limiter: RateLimiter) -> Site {
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let gw_session = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let cell_session = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (gw_session, cell_session) = pour_zenoh::loopback_pair().await.unwrap();
     let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
     let svc = service::start(
         cell_session.clone(),

@@ -21,7 +21,6 @@ use pour_proto::keys::CellId;
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter};
 use pour_web::link::{Link, now_ns};
-use pour_zenoh::ZenohArgs;
 
 struct Driver(Child);
 
@@ -52,16 +51,7 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     assert!(setup.success(), "scripts/setup-ui.sh");
 
     // A site: one simulated cell, the inference service, the gateway.
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let hub = pour_zenoh::open(&ZenohArgs {
-        listen: vec![endpoint.clone()],
-        ..ZenohArgs::loopback()
-    })
-    .await
-    .unwrap();
-    let gw = pour_zenoh::open(&ZenohArgs::loopback_connecting(vec![endpoint]))
-        .await
-        .unwrap();
+    let (hub, gw) = pour_zenoh::loopback_pair().await.unwrap();
     let _svc = service::start(
         hub.clone(),
         ServiceConfig {

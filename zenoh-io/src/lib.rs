@@ -132,6 +132,19 @@ pub fn free_loopback_endpoint() -> std::io::Result<String> {
     Ok(format!("tcp/{}", listener.local_addr()?))
 }
 
+/// Two sessions linked on loopback only: the first listens on a free port,
+/// the second connects to it (tests and the embedded demo).
+pub async fn loopback_pair() -> Result<(Session, Session), ZenohError> {
+    let endpoint = free_loopback_endpoint().map_err(|e| ZenohError::Open(e.to_string()))?;
+    let first = open(&ZenohArgs {
+        listen: vec![endpoint.clone()],
+        ..ZenohArgs::loopback()
+    })
+    .await?;
+    let second = open(&ZenohArgs::loopback_connecting(vec![endpoint])).await?;
+    Ok((first, second))
+}
+
 /// A payload that is not the expected message.
 #[derive(Debug, Clone, thiserror::Error)]
 #[error("malformed {type_name} on {key}: {reason}")]
