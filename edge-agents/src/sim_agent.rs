@@ -3,6 +3,8 @@
 //! queryable, holds a liveliness token, and obeys the pour commands on its
 //! `cmd` key through the robot bridge (deadman included). One thread runs
 //! every cell; commands reach it through a channel from Zenoh's callbacks.
+//! A cell follows the container the service's status names (an operator's
+//! choice), placing it empty once the robot is at rest.
 //! With [`Hardware`], F/T and scale go to emulated devices instead, for the
 //! real Net F/T and scale agents to read.
 
@@ -13,7 +15,7 @@ use std::time::Duration;
 
 use anyhow::Result;
 use pour_proto::keys::{CellId, Queryable, Stream};
-use pour_proto::v1::PourCommand;
+use pour_proto::v1::{PourCommand, PourStatus};
 use pour_sim::wire::WireMessage;
 use pour_zenoh::zenoh::pubsub::Publisher;
 use pour_zenoh::zenoh::{Session, Wait};
@@ -76,6 +78,52 @@ struct Running {
     hardware: Hardware,
     bad_commands: u64,
     status: crate::status::StatusPublisher,
+    /// The cell's `info` answer, renewed when the container changes.
+    info: Arc<Mutex<Vec<u8>>>,
+    /// A container the service named that is not yet in place.
+    wanted: Option<pour_sim::container::Container>,
+    /// The last name that is no built-in container.
+    unplaceable: String,
+}
+
+/// What Zenoh's callbacks hand the simulation thread.
+enum Event {
+    Command(Result<PourCommand, String>, i64),
+    /// The service's status named this container.
+    Container(String),
+}
+
+impl Running {
+    fn want_container(&mut self, name: &str) {
+        let current = &self.sim.container().id;
+        if name == current
+            || name == self.unplaceable
+            || self.wanted.as_ref().is_some_and(|w| w.id == name)
+        {
+            return;
+        }
+        match pour_sim::container::Container::builtin_by_name(name) {
+            Ok(c) => self.wanted = Some(c),
+            // Only built-ins can be placed; said once per name.
+            Err(e) => {
+                tracing::warn!(cell = %self.id, "cannot place container {name:?}: {e}");
+                name.clone_into(&mut self.unplaceable);
+            }
+        }
+    }
+
+    fn place_wanted(&mut self) -> Result<()> {
+        let Some(c) = self.wanted.clone() else {
+            return Ok(());
+        };
+        if self.sim.place_container(c)? {
+            self.wanted = None;
+            if let Ok(mut info) = self.info.lock() {
+                *info = encode(&self.sim.info(&self.id, &[AGENT.to_owned()]));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// What a cell went through, returned when the agent stops.
@@ -131,26 +179,39 @@ pub fn run_with_hardware(
     pace: Pace,
     stop: &AtomicBool,
 ) -> Result<Vec<Finished>> {
-    let (tx, rx) = mpsc::channel::<(usize, Result<PourCommand, String>, i64)>();
+    let (tx, rx) = mpsc::channel::<(usize, Event)>();
     let mut running = Vec::new();
     let mut keep = Vec::new();
     for (i, (id, sim, hardware)) in cells.into_iter().enumerate() {
-        let tx = tx.clone();
-        let cmd_key = id.stream(Stream::Cmd);
+        let commands = tx.clone();
         let sub = session
-            .declare_subscriber(&cmd_key)
+            .declare_subscriber(id.stream(Stream::Cmd))
             .callback(move |sample| {
                 let cmd = decode::<PourCommand>(sample.key_expr().as_str(), sample.payload())
                     .map_err(|e| e.to_string());
-                let _ = tx.send((i, cmd, now_ns()));
+                let _ = commands.send((i, Event::Command(cmd, now_ns())));
             })
             .wait()
             .map_err(zerr("subscribing to commands"))?;
-        let info = encode(&sim.info(&id, &[AGENT.to_owned()]));
+        let statuses = tx.clone();
+        let status_sub = session
+            .declare_subscriber(id.stream(Stream::Status))
+            .callback(move |sample| {
+                if let Ok(s) = decode::<PourStatus>(sample.key_expr().as_str(), sample.payload())
+                    && !s.container_id.is_empty()
+                {
+                    let _ = statuses.send((i, Event::Container(s.container_id)));
+                }
+            })
+            .wait()
+            .map_err(zerr("subscribing to the pour status"))?;
+        let info = Arc::new(Mutex::new(encode(&sim.info(&id, &[AGENT.to_owned()]))));
+        let answer = info.clone();
         let q = session
             .declare_queryable(id.queryable(Queryable::Info))
             .callback(move |query| {
-                let _ = query.reply(query.key_expr().clone(), info.clone()).wait();
+                let bytes = answer.lock().map(|b| b.clone()).unwrap_or_default();
+                let _ = query.reply(query.key_expr().clone(), bytes).wait();
             })
             .wait()
             .map_err(zerr("declaring the info queryable"))?;
@@ -159,7 +220,7 @@ pub fn run_with_hardware(
             .declare_token(id.liveliness(AGENT)?)
             .wait()
             .map_err(zerr("declaring a liveliness token"))?;
-        keep.push((sub, q, token));
+        keep.push((sub, status_sub, q, token));
         let publishers = [
             declared_publisher(session, id.stream(Stream::Audio))?,
             declared_publisher(session, id.stream(Stream::Ft))?,
@@ -175,26 +236,31 @@ pub fn run_with_hardware(
             hardware,
             bad_commands: 0,
             status,
+            info,
+            wanted: None,
+            unplaceable: String::new(),
         });
     }
     drop(tx);
     while !stop.load(Ordering::Relaxed) {
-        while let Ok((i, cmd, at)) = rx.try_recv() {
+        while let Ok((i, event)) = rx.try_recv() {
             let Some(c) = running.get_mut(i) else {
                 continue;
             };
-            match cmd {
-                Ok(cmd) => c.sim.command(&cmd, at),
-                Err(e) => {
+            match event {
+                Event::Command(Ok(cmd), at) => c.sim.command(&cmd, at),
+                Event::Command(Err(e), _) => {
                     c.bad_commands += 1;
                     if c.bad_commands.is_power_of_two() {
                         tracing::warn!(cell = %c.id, count = c.bad_commands, "{e}");
                     }
                 }
+                Event::Container(name) => c.want_container(&name),
             }
         }
         let now = pace.sim_now(now_ns());
         for c in &mut running {
+            c.place_wanted()?;
             let publishers = &c.publishers;
             let hw = &mut c.hardware;
             let mut failed = None;

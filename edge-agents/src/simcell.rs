@@ -220,9 +220,30 @@ impl SimCell {
         }
     }
 
+    /// The container in the cell.
+    pub fn container(&self) -> &Container {
+        &self.cfg.container
+    }
+
+    /// Places another (empty) container, as an operator would between
+    /// pours. Returns false, changing nothing, while the robot is pouring
+    /// or liquid is still in the air.
+    pub fn place_container(&mut self, container: Container) -> Result<bool, SimCellError> {
+        if self.bridge.moving()
+            || self.cell.robot_phase() != RobotPhase::Upright
+            || self.out.truth.in_flight_ml > 0.0
+        {
+            return Ok(false);
+        }
+        tracing::info!(container = %container.id, "container placed");
+        self.cfg.container = container;
+        self.next_pour()?;
+        Ok(true)
+    }
+
     /// Empties the target, refills the bottle, draws a new seed.
     fn next_pour(&mut self) -> Result<(), SimCellError> {
-        self.pours += 1;
+        self.pours += u64::from(self.started);
         let elapsed = self.cell.time_s();
         self.cell = Cell::new(scenario(&self.cfg, self.pours))?;
         self.encoder.next_cell(elapsed);

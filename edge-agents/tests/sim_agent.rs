@@ -1,5 +1,6 @@
 //! The simulated cell agent over Zenoh on loopback: it describes itself,
 //! publishes its streams at their real rates with continuous sequences,
+//! places the container the service names,
 //! pours on START, survives garbage on its command key, and its robot stops
 //! by itself within 300 ms of the last heartbeat.
 
@@ -12,7 +13,9 @@ use pour_edge::load::now_ns;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Queryable, Stream};
-use pour_proto::v1::{AudioFrame, CellInfo, CommandKind, GroundTruth, PourCommand, WrenchBatch};
+use pour_proto::v1::{
+    AudioFrame, CellInfo, CommandKind, GroundTruth, PourCommand, PourState, PourStatus, WrenchBatch,
+};
 use pour_zenoh::{decode, encode};
 
 #[tokio::test(flavor = "multi_thread")]
@@ -77,6 +80,29 @@ async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
     assert!(info.simulated && info.has_scale);
     assert_eq!(info.container.unwrap().id, "c1");
     assert_eq!(info.agents, vec!["sim".to_owned()]);
+
+    // Between pours it places the container the service's status names
+    // (an operator's choice); names that are no built-in change nothing.
+    for (named, want) in [("c6", "c6"), ("mug", "c6")] {
+        let status = PourStatus {
+            state: PourState::Idle as i32,
+            container_id: named.into(),
+            ..PourStatus::default()
+        };
+        client
+            .put(id.stream(Stream::Status), encode(&status))
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let replies = client
+            .get(id.queryable(Queryable::Info))
+            .timeout(Duration::from_secs(3))
+            .await
+            .unwrap();
+        let reply = replies.recv_async().await.expect("an info reply");
+        let info: CellInfo = decode("info", reply.result().unwrap().payload()).unwrap();
+        assert_eq!(info.container.unwrap().id, want, "after {named}");
+    }
 
     // Garbage on the command key is survived.
     client

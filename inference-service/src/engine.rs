@@ -9,8 +9,8 @@ use std::collections::HashMap;
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, ContainerProfile, HeightEstimate, PourCommand, PourState,
-    PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
+    AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
+    PourCommand, PourState, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
 };
 use prost::Message;
 
@@ -34,6 +34,9 @@ pub enum Inbound {
     Info(CellInfo),
     /// A target request; the reply goes back through `reply`.
     Target(TargetRequest, tokio::sync::oneshot::Sender<TargetReply>),
+    /// An operator's choice of the container in the cell; it outranks the
+    /// cell's `info` from then on.
+    Container(ContainerSpec, tokio::sync::oneshot::Sender<TargetReply>),
     /// An operator's start, stop or abort.
     Command(
         CommandKind,
@@ -95,6 +98,15 @@ struct CellSlot {
     last_status_ns: i64,
 }
 
+/// What the engine knows of a cell's container; it outlives the cell's slot
+/// (a cell silent for a while comes back with it).
+#[derive(Debug, Clone)]
+struct Described {
+    shape: ContainerShape,
+    /// Chosen by an operator: the cell's info no longer counts.
+    chosen: bool,
+}
+
 /// One worker's cells and model.
 pub struct Engine {
     cfg: EngineConfig,
@@ -105,6 +117,7 @@ pub struct Engine {
     /// tells a robot bridge that a restarted counter is a new sender.
     issuer: String,
     slots_made: u64,
+    containers: HashMap<CellId, Described>,
 }
 
 impl std::fmt::Debug for Engine {
@@ -125,6 +138,7 @@ impl Engine {
             stats: EngineStats::default(),
             issuer: "pour-inference".into(),
             slots_made: 0,
+            containers: HashMap::new(),
         }
     }
 
@@ -149,6 +163,7 @@ impl Engine {
     fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
         let (cfg, model) = (self.cfg.cell, &self.model);
         let (issuer, made) = (&self.issuer, &mut self.slots_made);
+        let shape = self.containers.get(cell).map(|d| d.shape.clone());
         self.cells.entry(cell.clone()).or_insert_with(|| {
             tracing::info!(%cell, "new cell");
             *made += 1;
@@ -156,7 +171,7 @@ impl Engine {
                 pipe: CellPipeline::new(
                     cfg,
                     model.info.norm,
-                    None,
+                    shape,
                     model.zero_state(),
                     model.id.clone(),
                 ),
@@ -178,8 +193,14 @@ impl Engine {
         now_ns: i64,
         out: &mut Vec<(CellId, Outbound)>,
     ) {
+        let chosen = self.containers.get(cell).is_some_and(|d| d.chosen);
+        let mut described = None;
         let slot = self.slot(cell);
         slot.stats.messages += 1;
+        if !matches!(msg, Inbound::Audio(_) | Inbound::Ft(_) | Inbound::Scale(_)) {
+            // Word about a cell keeps it, as data does (which stamps it itself).
+            slot.pipe.last_seen_ns = slot.pipe.last_seen_ns.max(now_ns);
+        }
         let mut actions = Vec::new();
         match msg {
             Inbound::Audio(bytes) => match AudioFrame::decode(bytes.as_slice()) {
@@ -210,10 +231,17 @@ impl Engine {
                     .stats
                     .drop(Drop::Malformed, cell, &format!("scale: {e}"), now_ns),
             },
+            Inbound::Info(_) if chosen => {}
             Inbound::Info(info) => {
                 let shape = info.container.as_ref().map(ContainerShape::from_spec);
                 match shape {
-                    Some(Ok(s)) => slot.pipe.set_shape(Some(s)),
+                    Some(Ok(s)) => {
+                        slot.pipe.set_shape(Some(s.clone()));
+                        described = Some(Described {
+                            shape: s,
+                            chosen: false,
+                        });
+                    }
                     Some(Err(e)) => {
                         slot.stats
                             .drop(Drop::Rejected, cell, &format!("container: {e}"), now_ns)
@@ -255,11 +283,52 @@ impl Engine {
                     },
                 });
             }
+            Inbound::Container(spec, reply) => {
+                let state = slot.pipe.controller.state();
+                let busy = matches!(
+                    state,
+                    PourState::Armed
+                        | PourState::Pouring
+                        | PourState::Stopping
+                        | PourState::Settling
+                );
+                let result = if busy {
+                    Err(format!(
+                        "the cell is {}: the container can change only between pours",
+                        format!("{state:?}").to_lowercase()
+                    ))
+                } else {
+                    ContainerShape::from_spec(&spec).map_err(|e| format!("container: {e}"))
+                };
+                let accepted = result.is_ok();
+                let error = match result {
+                    Ok(shape) => {
+                        tracing::info!(%cell, container = %shape.id, "container chosen");
+                        slot.pipe.set_shape(Some(shape.clone()));
+                        described = Some(Described {
+                            shape,
+                            chosen: true,
+                        });
+                        actions.push(Action::Status);
+                        String::new()
+                    }
+                    Err(e) => e,
+                };
+                let _ = reply.send(TargetReply {
+                    accepted,
+                    target_h_air_mm: 0.0,
+                    error,
+                    state: state as i32,
+                });
+            }
             Inbound::Command(kind, reply) => {
                 let r = slot.pipe.command(kind, now_ns, &mut actions);
                 let status = slot.pipe.controller.status().clone();
                 let _ = reply.send(r.map(|()| status).map_err(|e| e.to_string()));
             }
+        }
+        if let Some(d) = described {
+            self.containers.insert(cell.clone(), d);
         }
         self.apply(cell, actions, now_ns, out);
     }
@@ -381,9 +450,10 @@ impl Engine {
         }
         let timeout = self.cfg.idle_timeout_ns;
         self.cells.retain(|id, slot| {
+            // An armed target waits for its cell however long it is silent.
             let active = matches!(
                 slot.pipe.controller.state(),
-                PourState::Pouring | PourState::Stopping | PourState::Settling
+                PourState::Armed | PourState::Pouring | PourState::Stopping | PourState::Settling
             );
             let keep = active || now_ns - slot.pipe.last_seen_ns < timeout;
             if !keep {

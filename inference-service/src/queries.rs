@@ -5,7 +5,7 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use pour_proto::keys::{self, CellId, Key};
-use pour_proto::v1::{CommandKind, PourCommand, TargetReply, TargetRequest};
+use pour_proto::v1::{CommandKind, PourCommand, TargetReply};
 use pour_zenoh::decode;
 
 use crate::engine::Inbound;
@@ -78,56 +78,66 @@ fn refused(error: String) -> TargetReply {
     }
 }
 
+/// Decodes a query's `M` and hands it to the cell's worker with a reply
+/// channel; waits up to a second for the worker's answer.
+async fn ask_worker<M, R>(
+    router: &Router,
+    query: &pour_zenoh::zenoh::query::Query,
+    inbound: impl FnOnce(M, tokio::sync::oneshot::Sender<R>) -> Inbound,
+) -> Result<R, TargetReply>
+where
+    M: prost::Message + prost::Name + Default,
+{
+    let cell = query_cell(query).map_err(refused)?;
+    let Some(payload) = query.payload() else {
+        return Err(refused(format!("the query carries no {}", M::NAME)));
+    };
+    let msg: M = decode(query.key_expr().as_str(), payload).map_err(|e| refused(e.to_string()))?;
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    router.send(cell, inbound(msg, tx));
+    match tokio::time::timeout(Duration::from_secs(1), rx).await {
+        Ok(Ok(answer)) => Ok(answer),
+        _ => Err(refused("the service is overloaded; try again".into())),
+    }
+}
+
 pub(crate) async fn answer_target(
     router: &Router,
     query: &pour_zenoh::zenoh::query::Query,
 ) -> TargetReply {
-    let cell = match query_cell(query) {
-        Ok(c) => c,
-        Err(e) => return refused(e),
-    };
-    let Some(payload) = query.payload() else {
-        return refused("the query carries no TargetRequest".into());
-    };
-    let req: TargetRequest = match decode(query.key_expr().as_str(), payload) {
-        Ok(r) => r,
-        Err(e) => return refused(e.to_string()),
-    };
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    router.send(cell, Inbound::Target(req, tx));
-    match tokio::time::timeout(Duration::from_secs(1), rx).await {
-        Ok(Ok(reply)) => reply,
-        _ => refused("the service is overloaded; try again".into()),
-    }
+    ask_worker(router, query, Inbound::Target)
+        .await
+        .unwrap_or_else(|r| r)
+}
+
+/// An operator's choice of container (`ContainerSpec`).
+pub(crate) async fn answer_container(
+    router: &Router,
+    query: &pour_zenoh::zenoh::query::Query,
+) -> TargetReply {
+    ask_worker(router, query, Inbound::Container)
+        .await
+        .unwrap_or_else(|r| r)
 }
 
 pub(crate) async fn answer_control(
     router: &Router,
     query: &pour_zenoh::zenoh::query::Query,
 ) -> TargetReply {
-    let cell = match query_cell(query) {
-        Ok(c) => c,
-        Err(e) => return refused(e),
-    };
-    let Some(payload) = query.payload() else {
-        return refused("the query carries no PourCommand".into());
-    };
-    let cmd: PourCommand = match decode(query.key_expr().as_str(), payload) {
-        Ok(r) => r,
-        Err(e) => return refused(e.to_string()),
-    };
-    let kind = CommandKind::try_from(cmd.kind).unwrap_or(CommandKind::Unspecified);
-    let (tx, rx) = tokio::sync::oneshot::channel();
-    router.send(cell, Inbound::Command(kind, tx));
-    match tokio::time::timeout(Duration::from_secs(1), rx).await {
-        Ok(Ok(Ok(status))) => TargetReply {
+    let answer = ask_worker(router, query, |cmd: PourCommand, tx| {
+        let kind = CommandKind::try_from(cmd.kind).unwrap_or(CommandKind::Unspecified);
+        Inbound::Command(kind, tx)
+    })
+    .await;
+    match answer {
+        Ok(Ok(status)) => TargetReply {
             accepted: true,
             target_h_air_mm: status.target_h_air_mm,
             error: String::new(),
             state: status.state,
         },
-        Ok(Ok(Err(e))) => refused(e),
-        _ => refused("the service is overloaded; try again".into()),
+        Ok(Err(e)) => refused(e),
+        Err(r) => r,
     }
 }
 

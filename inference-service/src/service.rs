@@ -24,7 +24,7 @@ use tokio::sync::mpsc::UnboundedSender;
 
 use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
 use crate::pourlog::PourLog;
-use crate::queries::{answer_control, answer_pours, answer_target};
+use crate::queries::{answer_container, answer_control, answer_pours, answer_target};
 use crate::runner::{ModelError, OnnxModel};
 use crate::stats::{CellSnapshot, ServiceSnapshot};
 
@@ -230,40 +230,32 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         subscribers.push(sub);
     }
 
-    // Targets and operator commands.
-    let target_q = session
-        .declare_queryable(keys::queryable_of_all_cells(site, Queryable::Target)?)
-        .await
-        .map_err(zerr)?;
-    let control_q = session
-        .declare_queryable(keys::queryable_of_all_cells(site, Queryable::Control)?)
-        .await
-        .map_err(zerr)?;
-    {
+    // Targets, operator commands and container choices.
+    for kind in [Queryable::Target, Queryable::Control, Queryable::Container] {
+        let queryable = session
+            .declare_queryable(keys::queryable_of_all_cells(site, kind)?)
+            .await
+            .map_err(zerr)?;
         let router = router.clone();
         tasks.push(tokio::spawn(async move {
-            let _keep = subscribers;
-            while let Ok(query) = target_q.recv_async().await {
+            while let Ok(query) = queryable.recv_async().await {
                 let router = router.clone();
                 tokio::spawn(async move {
-                    let reply = answer_target(&router, &query).await;
+                    let reply = match kind {
+                        Queryable::Control => answer_control(&router, &query).await,
+                        Queryable::Container => answer_container(&router, &query).await,
+                        _ => answer_target(&router, &query).await,
+                    };
                     let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
                 });
             }
         }));
     }
-    {
-        let router = router.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = control_q.recv_async().await {
-                let router = router.clone();
-                tokio::spawn(async move {
-                    let reply = answer_control(&router, &query).await;
-                    let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
-                });
-            }
-        }));
-    }
+    tasks.push(tokio::spawn(async move {
+        // The sensor subscribers live as long as the service's tasks.
+        let _keep = subscribers;
+        std::future::pending::<()>().await
+    }));
 
     // Pour history, for the gateway (which reaches the log only through Zenoh).
     if let Some(site) = site {

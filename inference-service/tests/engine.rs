@@ -1,6 +1,6 @@
 //! The engine without Zenoh: cells appear on first data, bad bytes are
-//! counted per cell, idle cells are dropped, and several cells' frames go
-//! through the model in one batch.
+//! counted per cell, idle cells are dropped, several cells' frames go
+//! through the model in one batch, and an operator's container choice holds.
 
 use std::path::PathBuf;
 
@@ -89,4 +89,81 @@ fn cells_come_batch_and_go() {
     assert_eq!(e.cell_count(), 3);
     e.tick(last + 31_000_000_000, &mut out);
     assert_eq!(e.cell_count(), 0);
+}
+
+/// The reply to a choice of container `n`, and what the engine published.
+fn choose(
+    e: &mut Engine,
+    cell: &CellId,
+    n: usize,
+    now: i64,
+) -> (pour_proto::v1::TargetReply, Vec<(CellId, Outbound)>) {
+    let (tx, mut rx) = tokio::sync::oneshot::channel();
+    let spec = Container::builtin(n).unwrap().to_spec();
+    let mut out = Vec::new();
+    e.handle(cell, Inbound::Container(spec, tx), now, &mut out);
+    (rx.try_recv().unwrap(), out)
+}
+
+fn status_container(out: &[(CellId, Outbound)]) -> Option<String> {
+    out.iter().rev().find_map(|(_, o)| match o {
+        Outbound::Status(s) => Some(s.container_id.clone()),
+        _ => None,
+    })
+}
+
+#[test]
+fn an_operators_container_outranks_the_info_and_outlives_silence() {
+    use pour_proto::v1::{CellInfo, Target, TargetRequest, target};
+    let mut e = engine();
+    let cell = CellId::new("lab", "c1").unwrap();
+    let mut out = Vec::new();
+    let info = CellInfo {
+        container: Some(Container::builtin(1).unwrap().to_spec()),
+        ..CellInfo::default()
+    };
+    e.handle(&cell, Inbound::Info(info.clone()), T0, &mut out);
+    assert_eq!(e.status(&cell).unwrap().container_id, "c1");
+
+    let (reply, published) = choose(&mut e, &cell, 4, T0);
+    assert!(reply.accepted, "{reply:?}");
+    assert_eq!(status_container(&published).as_deref(), Some("c4"));
+    e.handle(&cell, Inbound::Info(info), T0, &mut out);
+    e.tick(T0 + 1, &mut out);
+    assert_eq!(e.status(&cell).unwrap().container_id, "c4");
+
+    // Armed: the container stays until the pour is over.
+    let (tx, mut rx) = tokio::sync::oneshot::channel();
+    let req = TargetRequest {
+        target: Some(Target {
+            value: Some(target::Value::HAirMm(40.0)),
+        }),
+        start: false,
+    };
+    e.handle(&cell, Inbound::Target(req, tx), T0, &mut out);
+    assert!(rx.try_recv().unwrap().accepted);
+    let (reply, _) = choose(&mut e, &cell, 2, T0);
+    assert!(!reply.accepted);
+    assert!(reply.error.contains("armed"), "{}", reply.error);
+
+    // Silence drops an idle cell, not what it was told about its container.
+    let (tx, _rx) = tokio::sync::oneshot::channel();
+    e.handle(
+        &cell,
+        Inbound::Command(pour_proto::v1::CommandKind::Abort, tx),
+        T0,
+        &mut out,
+    );
+    e.tick(T0 + 31_000_000_000, &mut out);
+    assert_eq!(e.cell_count(), 0);
+    out.clear();
+    for (is_audio, bytes, t) in second_of_cell().into_iter().take(20) {
+        let m = if is_audio {
+            Inbound::Audio(bytes)
+        } else {
+            Inbound::Ft(bytes)
+        };
+        e.handle(&cell, m, t + 40_000_000_000, &mut out);
+    }
+    assert_eq!(e.status(&cell).unwrap().container_id, "c4");
 }

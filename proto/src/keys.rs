@@ -165,16 +165,26 @@ pub enum Queryable {
     /// `PourCommand` (start, stop, abort) -> `TargetReply`, served by the
     /// inference service: operators' commands to the pour controller.
     Control,
+    /// `ContainerSpec` -> `TargetReply`, served by the inference service: the
+    /// operator names the container in the cell (between pours). The choice
+    /// shows in `PourStatus.container_id`; a simulated cell places it.
+    Container,
 }
 
 impl Queryable {
-    pub const ALL: [Queryable; 3] = [Queryable::Target, Queryable::Info, Queryable::Control];
+    pub const ALL: [Queryable; 4] = [
+        Queryable::Target,
+        Queryable::Info,
+        Queryable::Control,
+        Queryable::Container,
+    ];
 
     pub const fn suffix(self) -> &'static str {
         match self {
             Queryable::Target => "target",
             Queryable::Info => "info",
             Queryable::Control => "control",
+            Queryable::Container => "container",
         }
     }
 }

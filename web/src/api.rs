@@ -223,6 +223,41 @@ async fn set_target(
     reply(s.link.set_target(&id, &req).await.map_err(link_error)?)
 }
 
+/// The container now in the cell, by catalogue id.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ContainerBody {
+    /// A catalogue id, e.g. "c3" (see /api/containers).
+    pub container: String,
+}
+
+#[utoipa::path(put, path = "/api/cells/{cell}/container", params(("cell" = String, Path)), request_body = ContainerBody,
+    responses((status = 200, body = Accepted), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody),
+        (status = 429, body = ErrorBody), (status = 503, body = ErrorBody)))]
+async fn choose_container(
+    State(s): State<Shared>,
+    headers: HeaderMap,
+    Path(cell): Path<String>,
+    JsonBody(body): JsonBody<ContainerBody>,
+) -> Result<Json<Accepted>, ApiError> {
+    let who = authorize(&s, &headers, Role::Operator)?;
+    let id = known_cell(&s, &cell)?;
+    let spec = crate::catalogue::spec(&body.container).ok_or_else(|| {
+        ApiError::unprocessable(format!(
+            "no container {:?} in the catalogue; see /api/containers",
+            body.container
+        ))
+    })?;
+    tracing::info!(cell = %id, %who, container = %spec.id, "choose container");
+    reply(
+        s.link
+            .choose_container(&id, &spec)
+            .await
+            .map_err(link_error)?,
+    )
+}
+
 #[utoipa::path(post, path = "/api/cells/{cell}/{action}",
     params(("cell" = String, Path), ("action" = String, Path, description = "start, stop or abort")),
     responses((status = 200, body = Accepted), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
@@ -329,6 +364,7 @@ async fn model(
         list_cells,
         cell_detail,
         set_target,
+        choose_container,
         command,
         containers,
         pours,
@@ -340,6 +376,7 @@ async fn model(
         CellSummary,
         CellDetail,
         TargetBody,
+        ContainerBody,
         Accepted,
         ErrorBody,
         ContainerView
@@ -362,6 +399,7 @@ pub fn router(state: Shared, http: &HttpConfig) -> Router {
         .route("/api/cells", get(list_cells))
         .route("/api/cells/{cell}", get(cell_detail))
         .route("/api/cells/{cell}/target", put(set_target))
+        .route("/api/cells/{cell}/container", put(choose_container))
         .route("/api/cells/{cell}/pours", get(pours))
         .route("/api/cells/{cell}/events", get(sse::cell_events))
         .route("/api/cells/{cell}/{action}", post(command))

@@ -15,6 +15,15 @@ pub struct ContainerView {
     pub profile: Vec<[f32; 2]>,
 }
 
+/// A catalogue container's full spec by id ("c3"), for a choice to be sent
+/// to the service; `None` for ids outside the catalogue.
+pub fn spec(id: &str) -> Option<pour_proto::v1::ContainerSpec> {
+    id.strip_prefix('c')?;
+    pour_sim::container::Container::builtin_by_name(id)
+        .ok()
+        .map(|c| c.to_spec())
+}
+
 pub fn catalogue() -> Vec<ContainerView> {
     (1..=9)
         .filter_map(|n| pour_sim::container::Container::builtin(n).ok())

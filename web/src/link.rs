@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
 use pour_proto::v1::{
-    CellInfo, ContainerProfile, GroundTruth, HeightEstimate, PourCommand, PourStatus, TargetReply,
-    TargetRequest,
+    CellInfo, ContainerProfile, ContainerSpec, GroundTruth, HeightEstimate, PourCommand,
+    PourStatus, TargetReply, TargetRequest,
 };
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::{decode, encode};
@@ -199,6 +199,16 @@ impl Link {
         cmd: &PourCommand,
     ) -> Result<TargetReply, LinkError> {
         self.query(&cell.queryable(Queryable::Control), Some(cmd))
+            .await
+    }
+
+    /// Tells the service which container is in the cell.
+    pub async fn choose_container(
+        &self,
+        cell: &CellId,
+        spec: &ContainerSpec,
+    ) -> Result<TargetReply, LinkError> {
+        self.query(&cell.queryable(Queryable::Container), Some(spec))
             .await
     }
 

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    CellInfo, ContainerProfile, GroundTruth, HeightEstimate, PourState, PourStatus,
+    CellInfo, ContainerProfile, ContainerSpec, GroundTruth, HeightEstimate, PourState, PourStatus,
 };
 use serde::Serialize;
 use utoipa::ToSchema;
@@ -38,6 +38,28 @@ struct CellState {
     truth: Option<GroundTruth>,
     agents: BTreeSet<String>,
     last_seen_ns: i64,
+    /// The container an operator chose (named in the service's status), when
+    /// it differs from the one the cell's info describes.
+    chosen: Option<ContainerSpec>,
+}
+
+impl CellState {
+    fn container(&self) -> Option<&ContainerSpec> {
+        self.chosen
+            .as_ref()
+            .or_else(|| self.info.as_ref().and_then(|i| i.container.as_ref()))
+    }
+
+    /// Follows the service's `container_id`: the catalogue's spec when it
+    /// names another container than the info (unknown ids keep the info's).
+    fn follow_container(&mut self, id: &str) {
+        let described = self.info.as_ref().and_then(|i| i.container.as_ref());
+        if id.is_empty() || described.is_some_and(|k| k.id == id) {
+            self.chosen = None;
+        } else if self.chosen.as_ref().is_none_or(|k| k.id != id) {
+            self.chosen = crate::catalogue::spec(id);
+        }
+    }
 }
 
 /// Health of a cell as the operator sees it.
@@ -134,10 +156,18 @@ impl View {
         let c = self.cells.entry(cell.clone()).or_default();
         match update {
             Update::Estimate(e) => c.estimate = Some(e),
-            Update::Status(s) => c.status = Some(s),
+            Update::Status(s) => {
+                c.follow_container(&s.container_id);
+                c.status = Some(s);
+            }
             Update::Profile(p) => c.profile = Some(p),
             Update::Truth(t) => c.truth = Some(t),
-            Update::Info(i) => c.info = Some(i),
+            Update::Info(i) => {
+                c.info = Some(i);
+                if let Some(id) = c.status.as_ref().map(|s| s.container_id.clone()) {
+                    c.follow_container(&id);
+                }
+            }
             Update::Agent { agent, present } => {
                 if present {
                     c.agents.insert(agent);
@@ -164,7 +194,7 @@ impl View {
 
     pub fn summary(&self, cell: &CellId, now_ns: i64) -> Option<CellSummary> {
         let c = self.cells.get(cell)?;
-        let container = c.info.as_ref().and_then(|i| i.container.as_ref());
+        let container = c.container();
         let e = c.estimate.as_ref();
         let height = container.map(|k| k.height_mm).filter(|h| *h > 0.0);
         let liquid = e.map(|e| e.liquid_height_mm).filter(|_| height.is_some());
@@ -215,7 +245,7 @@ impl View {
         let summary = self.summary(cell, now_ns)?;
         let c = self.cells.get(cell)?;
         let info = c.info.as_ref();
-        let container = info.and_then(|i| i.container.as_ref());
+        let container = c.container();
         Some(CellDetail {
             summary,
             liquid: info.map(|i| i.liquid.clone()),
@@ -259,7 +289,7 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pour_proto::v1::{ContainerSpec, Target, target};
+    use pour_proto::v1::{Target, target};
 
     fn cell() -> CellId {
         CellId::new("lab", "c1").unwrap()
@@ -337,6 +367,39 @@ mod tests {
         assert_eq!(
             v.detail(&id, 4).unwrap().summary.container_id.as_deref(),
             Some("c3")
+        );
+    }
+
+    #[test]
+    fn the_container_follows_the_services_choice() {
+        let mut v = View::default();
+        let id = cell();
+        let info = CellInfo {
+            container: crate::catalogue::spec("c1"),
+            ..CellInfo::default()
+        };
+        v.apply(&id, Update::Info(info), 0);
+        let status = |container: &str| {
+            Update::Status(PourStatus {
+                state: PourState::Idle as i32,
+                container_id: container.into(),
+                ..PourStatus::default()
+            })
+        };
+        v.apply(&id, status("c5"), 1);
+        let d = v.detail(&id, 1).unwrap();
+        assert_eq!(d.summary.container_id.as_deref(), Some("c5"));
+        let c5 = crate::catalogue::spec("c5").unwrap();
+        assert_eq!(d.summary.container_height_mm, Some(c5.height_mm));
+        assert_eq!(d.container_profile.len(), c5.profile.len());
+        // An id outside the catalogue cannot be drawn: the info's stays.
+        v.apply(&id, status("mug"), 2);
+        let s = v.summary(&id, 2).unwrap();
+        assert_eq!(s.container_id.as_deref(), Some("c1"));
+        v.apply(&id, status("c1"), 3);
+        assert_eq!(
+            v.summary(&id, 3).unwrap().container_id.as_deref(),
+            Some("c1")
         );
     }
 }

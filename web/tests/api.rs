@@ -219,11 +219,71 @@ async fn reading_auth_targets_commands_and_every_refusal() {
     assert_eq!(st, StatusCode::NOT_FOUND);
     let (st, r) = call(app, "POST", "/api/cells/c1/stop", None, None).await;
     assert_eq!(st, StatusCode::UNAUTHORIZED, "{r}");
-    let (st, r) = call(app, "POST", "/api/cells/c1/abort", op, None).await;
+    // The container can change only between pours: not while armed.
+    let curi = "/api/cells/c1/container";
+    let (st, e) = call(app, "PUT", curi, op, Some(r#"{"container": "c5"}"#)).await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{e}");
     assert!(
-        st == StatusCode::OK || st == StatusCode::UNPROCESSABLE_ENTITY,
-        "{st} {r}"
+        e["error"].as_str().unwrap().contains("between pours"),
+        "{e}"
     );
+    let (st, r) = call(app, "POST", "/api/cells/c1/abort", op, None).await;
+    assert_eq!(
+        (st, r["state"].as_str()),
+        (StatusCode::OK, Some("Aborted")),
+        "{r}"
+    );
+
+    // Choosing the container: refusals, then the choice through the service.
+    for (token, body, want) in [
+        (None, r#"{"container": "c5"}"#, StatusCode::UNAUTHORIZED),
+        (
+            Some("v-token"),
+            r#"{"container": "c5"}"#,
+            StatusCode::FORBIDDEN,
+        ),
+        (
+            op,
+            r#"{"container": "c42"}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            op,
+            r#"{"container": "../x.json"}"#,
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (op, r#"{"container": 5}"#, StatusCode::BAD_REQUEST),
+        (
+            op,
+            r#"{"container": "c5", "lid": true}"#,
+            StatusCode::BAD_REQUEST,
+        ),
+    ] {
+        let (st, e) = call(app, "PUT", curi, token, Some(body)).await;
+        assert_eq!(st, want, "{body}: {e}");
+        assert!(e["error"].is_string(), "{body}: {e}");
+    }
+    let (st, ok) = call(app, "PUT", curi, op, Some(r#"{"container": "c5"}"#)).await;
+    assert_eq!(st, StatusCode::OK, "{ok}");
+    // The service's status names it; the gateway follows with the catalogue's shape.
+    let mut detail = serde_json::Value::Null;
+    for _ in 0..30 {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        detail = call(app, "GET", "/api/cells/c1", None, None).await.1;
+        if detail["container_id"] == "c5" {
+            break;
+        }
+    }
+    assert_eq!(detail["container_id"], "c5", "{detail}");
+    let c5 = pour_sim::container::Container::builtin(5).unwrap();
+    let h = detail["container_height_mm"].as_f64().unwrap();
+    assert!((h - c5.height_mm()).abs() < 0.01, "{detail}");
+    // Targets in ml now go through container 5's shape.
+    let (st, ok) = call(app, "PUT", uri, op, Some(r#"{"volume_ml": 100}"#)).await;
+    assert_eq!(st, StatusCode::OK, "{ok}");
+    let want = c5.air_column_at_volume(100.0);
+    let got = ok["target_h_air_mm"].as_f64().unwrap();
+    assert!((got - want).abs() < 1.0, "{got} vs {want}");
 
     // History and model info through the service's queryables.
     let (st, rows) = call(app, "GET", "/api/cells/c1/pours?limit=5", None, None).await;
@@ -239,6 +299,7 @@ async fn reading_auth_targets_commands_and_every_refusal() {
         "/api/cells",
         "/api/cells/{cell}",
         "/api/cells/{cell}/target",
+        "/api/cells/{cell}/container",
         "/api/events",
     ] {
         assert!(

@@ -152,6 +152,35 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
         .await
         .expect("the H_a chart");
     assert!(c.find(Locator::Css("#chart-profile canvas")).await.is_ok());
+
+    // The operator places container 2: the service takes it, the cell follows.
+    let c2 = container("2").unwrap();
+    c.wait()
+        .at_most(Duration::from_secs(5))
+        .for_element(Locator::Css("#container-choice option[value=c2]"))
+        .await
+        .expect("the catalogue in the container choice");
+    c.find(Locator::Id("container-choice"))
+        .await
+        .unwrap()
+        .select_by_value("c2")
+        .await
+        .unwrap();
+    c.find(Locator::Css("#container-form button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut title = String::new();
+    while Instant::now() < deadline && !title.contains(&c2.name) {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        title = text_of(&c, "#cell-title").await;
+    }
+    assert!(title.contains(&c2.name), "{title}");
+    assert!(text_of(&c, "#result").await.contains("container c2"));
+
     c.find(Locator::Id("target-value"))
         .await
         .unwrap()
@@ -196,11 +225,27 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     );
     assert!(c.find(Locator::Css("#chart-ft canvas")).await.is_ok());
 
-    let shot = c.screenshot().await.unwrap();
-    let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard-cell.png");
-    std::fs::write(&out, &shot).unwrap();
-    assert!(shot.len() > 10_000, "a real screenshot");
-    println!("screenshot: {}", out.display());
+    // Usable at 1280x800 and on a portrait tablet: nothing wider than the window.
+    for (w, h, name) in [
+        (1280, 800, "dashboard-cell.png"),
+        (800, 1280, "dashboard-tablet.png"),
+    ] {
+        c.set_window_size(w, h).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(700)).await;
+        let fits = c
+            .execute(
+                "return document.documentElement.scrollWidth <= window.innerWidth;",
+                vec![],
+            )
+            .await
+            .unwrap();
+        assert_eq!(fits, serde_json::Value::Bool(true), "overflow at {w}x{h}");
+        let shot = c.screenshot().await.unwrap();
+        let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+        std::fs::write(&out, &shot).unwrap();
+        assert!(shot.len() > 10_000, "a real screenshot");
+        println!("screenshot: {}", out.display());
+    }
     let _ = c.close().await;
     stop.store(true, Ordering::Relaxed);
     let _ = sim_thread.join();

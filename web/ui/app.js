@@ -55,6 +55,7 @@ function showOverview() {
 
 const WINDOW_S = 60;
 let hChart = null, profileChart = null, ftChart = null, series = null, ftSeries = null, current = null;
+let shownContainer;
 
 function makeCharts() {
   const width = Math.max(300, $("chart-h").clientWidth || 700);
@@ -77,6 +78,13 @@ function makeCharts() {
     series: [{}, { label: "Fx", stroke: "#d08c2c" }, { label: "Fy", stroke: "#7d4fb5" },
       { label: "Fz", stroke: "#2d8a4e" }, { label: "|F|", stroke: "#1d232b", width: 2 }],
   }, [[], [], [], [], []], $("chart-ft"));
+  // uPlot draws at a fixed size: follow the panels when the window changes.
+  for (const [chart, id, min] of [[hChart, "chart-h", 300], [profileChart, "chart-profile", 260], [ftChart, "chart-ft", 260]]) {
+    new ResizeObserver(() => {
+      const w = Math.max(min, $(id).clientWidth);
+      if (w !== chart.width) chart.setSize({ width: w, height: chart.height });
+    }).observe($(id));
+  }
 }
 
 // One spectrogram column per value array (0-255, low frequencies at the bottom).
@@ -148,6 +156,7 @@ function onCell(msg) {
   }
   profileChart.setData(profileData(d));
   if (d.state !== current) { current = d.state; loadHistory(d.cell); }
+  if (d.container_id !== shownContainer) { shownContainer = d.container_id; fillContainers(d.container_id); }
 }
 
 async function loadHistory(cell) {
@@ -165,7 +174,21 @@ async function act(cell, path, method, body) {
     method, headers: headers(!!body), body: body ? JSON.stringify(body) : undefined,
   });
   const j = await r.json().catch(() => ({}));
-  $("result").textContent = r.ok ? `accepted: ${j.state}, target ${fmt(j.target_h_air_mm)} mm` : `refused (${r.status}): ${j.error}`;
+  const what = path === "container" ? `container ${body.container}` : `target ${fmt(j.target_h_air_mm)} mm`;
+  $("result").textContent = r.ok ? `accepted: ${j.state}, ${what}` : `refused (${r.status}): ${j.error}`;
+}
+
+let catalogue = null;
+
+/** Fills the container choice from the catalogue (once) and shows the cell's. */
+async function fillContainers(selected) {
+  if (!catalogue) {
+    const r = await fetch("/api/containers", { headers: headers(false) });
+    catalogue = r.ok ? await r.json() : [];
+    $("container-choice").innerHTML = catalogue.map((c) =>
+      `<option value="${c.id}">${c.id}: ${c.name} (${fmt(c.volume_ml, 0)} ml)</option>`).join("");
+  }
+  if (selected) $("container-choice").value = selected;
 }
 
 function showCell(cell) {
@@ -174,6 +197,7 @@ function showCell(cell) {
   series = [[], [], [], [], []];
   ftSeries = [[], [], [], [], []];
   current = null;
+  shownContainer = undefined;
   if (!hChart) makeCharts();
   hChart.setData(series);
   $("target-form").onsubmit = (e) => {
@@ -181,6 +205,11 @@ function showCell(cell) {
     const body = { [$("target-unit").value]: Number($("target-value").value), start: $("target-start").checked };
     act(cell, "target", "PUT", body);
   };
+  $("container-form").onsubmit = (e) => {
+    e.preventDefault();
+    act(cell, "container", "PUT", { container: $("container-choice").value });
+  };
+  fillContainers(null);
   document.querySelectorAll("[data-action]").forEach((b) => { b.onclick = () => act(cell, b.dataset.action, "POST"); });
   listen(`/api/cells/${encodeURIComponent(cell)}/events`, "cell", onCell);
 }
