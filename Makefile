@@ -1,7 +1,7 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: test lint setup setup-debian bench
+.PHONY: demo test lint setup setup-debian bench
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh
@@ -12,6 +12,12 @@ setup: setup-debian
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
 	@scripts/setup-ui.sh
+
+# The embedded demo: four simulated cells, the inference service and the
+# dashboard at http://127.0.0.1:8080/ in one process (Ctrl-C stops).
+demo: setup-debian
+	@scripts/setup-ui.sh
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) run --locked -p pour-demo --bin pour-demo -- $(ARGS)
 
 test: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \

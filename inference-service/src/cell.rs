@@ -338,6 +338,8 @@ impl CellPipeline {
                 h_air_mm: h_raw,
                 h_air_smoothed_mm: smoothed,
                 dh_dt_mm_s: rate,
+                flowing: established,
+                poured_g: self.poured_g().map(|g| g as f32),
             },
             &mut out.actions,
         );
@@ -392,6 +394,10 @@ impl CellPipeline {
     ) -> Result<(), CommandError> {
         self.controller.command(kind, now_ns, actions)?;
         if kind == CommandKind::Start {
+            // A new pour starts from a zero model state, as every training
+            // pour did: what the model remembers is an earlier container.
+            self.state.h.fill(0.0);
+            self.state.c.fill(0.0);
             self.smoothed = None;
             self.profile.clear();
             self.force_at_start = self.force_now;

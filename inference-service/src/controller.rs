@@ -33,7 +33,17 @@ pub struct ControllerConfig {
     pub outlier_lag_ns: i64,
     /// Consecutive estimates that must agree before stopping.
     pub confirm: u32,
-    /// The flow counts as ended when |dH/dt| stays below this...
+    /// Before the flow is established the estimates are guesses (nothing
+    /// to hear yet; a model state from an earlier pour): they count toward
+    /// the stop only this long after the pour started.
+    pub guess_grace_ns: i64,
+    /// The rate term of the stop rule waits this long after the flow is
+    /// established: until then dH/dt spans the guesses before it.
+    pub rate_trust_ns: i64,
+    /// The flow counts as ended when the mass out of the bottle (F/T) grows
+    /// by less than this...
+    pub settled_mass_g: f32,
+    /// ...or, without F/T mass, when |dH/dt| stays below this...
     pub settled_rate_mm_s: f32,
     /// ...for this long.
     pub settled_for_ns: i64,
@@ -54,6 +64,9 @@ impl Default for ControllerConfig {
             outlier_mm: 8.0,
             outlier_lag_ns: 160 * MS,
             confirm: 3,
+            guess_grace_ns: 10_000_000_000,
+            rate_trust_ns: 1_000_000_000,
+            settled_mass_g: 3.0,
             settled_rate_mm_s: 1.5,
             settled_for_ns: 400 * MS,
             settle_ns: 1000 * MS,
@@ -98,6 +111,10 @@ pub struct Observation {
     pub h_air_mm: f32,
     pub h_air_smoothed_mm: f32,
     pub dh_dt_mm_s: f32,
+    /// The flow into the container is established (F/T onset held).
+    pub flowing: bool,
+    /// Mass out of the source bottle since the pour started (F/T), g.
+    pub poured_g: Option<f32>,
 }
 
 /// What the controller asks of the world.
@@ -123,7 +140,12 @@ pub struct Controller {
     /// Recent (t, smoothed estimate), for the outlier check.
     history: std::collections::VecDeque<(i64, f32)>,
     agreeing: u32,
+    /// Since when the observations have said the flow is established.
+    flowing_since: Option<i64>,
     quiet_since: Option<i64>,
+    /// While stopping: since when, and from what mass, the bottle has not
+    /// lost more than `settled_mass_g`.
+    mass_quiet: Option<(i64, f32)>,
     last_observation: Option<Observation>,
     /// Measured stopping latencies (stop sent to flow ended), newest last.
     latencies_ns: Vec<i64>,
@@ -147,7 +169,9 @@ impl Controller {
             last_ft_ns: None,
             history: Default::default(),
             agreeing: 0,
+            flowing_since: None,
             quiet_since: None,
+            mass_quiet: None,
             last_observation: None,
             latencies_ns: Vec::new(),
             next_pour_id: 1,
@@ -310,6 +334,7 @@ impl Controller {
         actions.push(Action::Robot(CommandKind::Stop));
         self.status.stop_sent_ns = now_ns;
         self.quiet_since = None;
+        self.mass_quiet = None;
         self.set_state(PourState::Stopping, now_ns, actions);
     }
 
@@ -346,9 +371,25 @@ impl Controller {
                 {
                     self.history.pop_front();
                 }
+                self.flowing_since = match (obs.flowing, self.flowing_since) {
+                    (true, None) => Some(now),
+                    (true, since) => since,
+                    (false, _) => None,
+                };
+                let rate_trusted = self
+                    .flowing_since
+                    .is_some_and(|t| now - t >= self.cfg.rate_trust_ns)
+                    || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
+                let rate = if rate_trusted {
+                    obs.dh_dt_mm_s.min(0.0)
+                } else {
+                    0.0
+                };
                 let lead_s = self.stop_latency_ns() as f32 / 1e9;
-                let predicted = obs.h_air_smoothed_mm + obs.dh_dt_mm_s.min(0.0) * lead_s;
-                if consistent && predicted <= self.status.target_h_air_mm {
+                let predicted = obs.h_air_smoothed_mm + rate * lead_s;
+                let trusted =
+                    obs.flowing || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
+                if consistent && trusted && predicted <= self.status.target_h_air_mm {
                     self.agreeing += 1;
                 } else {
                     self.agreeing = 0;
@@ -358,20 +399,37 @@ impl Controller {
                 }
             }
             PourState::Stopping => {
-                if obs.dh_dt_mm_s.abs() < self.cfg.settled_rate_mm_s {
-                    let since = *self.quiet_since.get_or_insert(now);
-                    if now - since >= self.cfg.settled_for_ns {
-                        // The flow ended when the air column stopped moving.
-                        self.latencies_ns.push(since - self.status.stop_sent_ns);
-                        self.status.stop_latency_ms = self.stop_latency_ns() as f32 / 1e6;
-                        self.status.settled_ns = since;
-                        // Once the flow stops, nothing excites the air column:
-                        // the estimate as the flow ended is the pour's result.
-                        self.status.final_h_air_mm = obs.h_air_smoothed_mm;
-                        self.set_state(PourState::Settling, now, actions);
+                // The flow ended when the bottle stopped losing mass; the
+                // model's estimate drifts in the silence after a pour, so
+                // its rate is only the fallback without F/T mass.
+                let quiet_from = match obs.poured_g {
+                    Some(g) => {
+                        let (since, from) = *self.mass_quiet.get_or_insert((now, g));
+                        if g - from > self.cfg.settled_mass_g {
+                            self.mass_quiet = Some((now, g));
+                            None
+                        } else {
+                            Some(since)
+                        }
                     }
-                } else {
-                    self.quiet_since = None;
+                    None if obs.dh_dt_mm_s.abs() < self.cfg.settled_rate_mm_s => {
+                        Some(*self.quiet_since.get_or_insert(now))
+                    }
+                    None => {
+                        self.quiet_since = None;
+                        None
+                    }
+                };
+                if let Some(since) = quiet_from
+                    && now - since >= self.cfg.settled_for_ns
+                {
+                    self.latencies_ns.push(since - self.status.stop_sent_ns);
+                    self.status.stop_latency_ms = self.stop_latency_ns() as f32 / 1e6;
+                    self.status.settled_ns = since;
+                    // Once the flow stops, nothing excites the air column:
+                    // the estimate as the flow ended is the pour's result.
+                    self.status.final_h_air_mm = obs.h_air_smoothed_mm;
+                    self.set_state(PourState::Settling, now, actions);
                 }
             }
             _ => {}

@@ -110,6 +110,8 @@ impl Sim {
                     h_air_mm: self.h + estimate_offset,
                     h_air_smoothed_mm: self.h + estimate_offset,
                     dh_dt_mm_s: -rate,
+                    flowing: self.flowing(),
+                    poured_g: None,
                 },
                 &mut a,
             );
