@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # Python packages the interop tests use (independent clients of our
-# protocols), installed into the project's cache. Idempotent; prints the
-# directory to put on PYTHONPATH.
+# protocols), installed into the project's cache: the PyPI `netft` client,
+# and eclipse-zenoh with protobuf (grpcio-tools compiles the project's .proto
+# files for it). Idempotent; prints the directory to put on PYTHONPATH.
 set -euo pipefail
 dir="${POUR_CACHE:-$HOME/.cache/mpnet-pour}/python"
-stamp="$dir/.installed-v1"
+stamp="$dir/.installed-v2"
 if [ ! -f "$stamp" ]; then
   mkdir -p "$dir"
   python3 -m pip install --quiet --disable-pip-version-check --no-deps --target "$dir" \
     "netft==2.0.1" >&2
+  python3 -m pip install --quiet --disable-pip-version-check --upgrade --target "$dir" \
+    "eclipse-zenoh==1.10.2" "grpcio-tools==1.85.1" "protobuf==7.37.0" >&2
   touch "$stamp"
 fi
 echo "$dir"
