@@ -156,7 +156,7 @@ impl Watch {
         self.seen
             .lock()
             .ok()
-            .and_then(|s| s.truth.last().map(|(_, t)| t.clone()))
+            .and_then(|s| s.truth.last().map(|(_, t)| *t))
     }
 
     /// The newest status.
