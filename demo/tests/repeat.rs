@@ -85,7 +85,13 @@ fn run(container_spec: &str, seed: u64, seconds: i64) -> Vec<FinishedPour> {
 
 #[test]
 fn every_pour_of_a_repeating_cell_reaches_its_target() {
-    for (container, seed) in [("1", 11), ("2", 13), ("3", 12)] {
+    // Containers 1-3 were trained on; 6 is unseen (its pours may miss more).
+    for (container, seed, bound) in [
+        ("1", 11, 5.0),
+        ("2", 13, 5.0),
+        ("3", 12, 5.0),
+        ("6", 2, 8.0),
+    ] {
         let pours = run(container, seed, 100);
         for p in &pours {
             println!("{p}");
@@ -97,7 +103,7 @@ fn every_pour_of_a_repeating_cell_reaches_its_target() {
         );
         for p in &pours {
             let e = p.error_mm().unwrap();
-            assert!(e.abs() <= 5.0, "container {container}: {p}");
+            assert!(e.abs() <= bound, "container {container}: {p}");
         }
     }
 }

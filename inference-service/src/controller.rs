@@ -40,6 +40,10 @@ pub struct ControllerConfig {
     /// The rate term of the stop rule waits this long after the flow is
     /// established: until then dH/dt spans the guesses before it.
     pub rate_trust_ns: i64,
+    /// The stop leads the estimate by at most this (mm): a faster-looking
+    /// fall is the estimate converging, not the liquid (tens of ml/s into
+    /// a cup move the surface by about 10 mm/s).
+    pub max_lead_mm: f32,
     /// The flow counts as ended when the mass out of the bottle (F/T) grows
     /// by less than this...
     pub settled_mass_g: f32,
@@ -66,6 +70,7 @@ impl Default for ControllerConfig {
             confirm: 3,
             guess_grace_ns: 10_000_000_000,
             rate_trust_ns: 1_000_000_000,
+            max_lead_mm: 10.0,
             settled_mass_g: 3.0,
             settled_rate_mm_s: 1.5,
             settled_for_ns: 400 * MS,
@@ -386,7 +391,8 @@ impl Controller {
                     0.0
                 };
                 let lead_s = self.stop_latency_ns() as f32 / 1e9;
-                let predicted = obs.h_air_smoothed_mm + rate * lead_s;
+                let lead_mm = (rate * lead_s).max(-self.cfg.max_lead_mm);
+                let predicted = obs.h_air_smoothed_mm + lead_mm;
                 let trusted =
                     obs.flowing || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
                 if consistent && trusted && predicted <= self.status.target_h_air_mm {
