@@ -1,6 +1,6 @@
 //! The site as separate processes over Zenoh on loopback: `pour-inference`
 //! and `pour-edge sim`, this test as the operator (the demo's autopilot).
-//! Pours into containers 1 and 3 at SNR 5 dB reach their targets within
+//! Pours into containers 1, 2 and 3 at SNR 5 dB reach their targets within
 //! 5 mm by ground truth; then the inference process is killed mid-pour and
 //! the robot stops by itself through the bridge's deadman.
 
@@ -25,7 +25,14 @@ async fn separate_processes_pour_to_target_and_the_deadman_stops_a_dead_service(
         &[
             &["sim", "--connect", &endpoint][..],
             &zenoh,
-            &["--site", "lab", "--cells", "c1,c3", "--containers", "1,3"],
+            &[
+                "--site",
+                "lab",
+                "--cells",
+                "c1,c2,c3",
+                "--containers",
+                "1,2,3",
+            ],
             &["--noise", "ego", "--snr", "5", "--repeat-after", "2"],
         ]
         .concat(),
@@ -49,7 +56,7 @@ async fn separate_processes_pour_to_target_and_the_deadman_stops_a_dead_service(
 
     // One pour per cell, each within 5 mm of its target.
     let mut done = std::collections::BTreeMap::new();
-    while done.len() < 2 {
+    while done.len() < 3 {
         let p = tokio::time::timeout(Duration::from_secs(120), ended.recv())
             .await
             .expect("pours end")
