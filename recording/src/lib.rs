@@ -5,16 +5,20 @@
 //! recorder and the training pipeline all go through this crate.
 //!
 //! - [`write`]: [`PourWriter`], chunked and compressed, one channel per key.
-//! - [`read`]: [`PourRecording::read`], every stream decoded, in time order.
+//! - [`read`]: [`PourRecording::read`], every stream decoded, in time order;
+//!   [`Recording::recover`] for a file whose recorder died.
+//! - [`live`]: [`live::LiveRecorder`], live samples to rotating files,
+//!   flushed every second.
 //!
 //! A pour's [`pour_proto::v1::PourMetadata`] is stored as the attachment
 //! [`METADATA_ATTACHMENT`], and its headline fields as the MCAP metadata
 //! record `pour`, readable without protobuf.
 
+pub mod live;
 pub mod read;
 pub mod write;
 
-pub use read::{PourRecording, ReadError, Recording};
+pub use read::{PourRecording, ReadError, Recording, schema_name};
 pub use write::{PourWriter, WriteError};
 
 /// Name of the attachment holding the encoded `PourMetadata`.

@@ -62,9 +62,13 @@ pub struct Recording {
     pub cells: BTreeMap<CellId, PourRecording>,
     pub metadata: Option<PourMetadata>,
     pub skipped_messages: usize,
+    /// Read with [`Recording::recover`]: the file ended early (a recorder
+    /// killed before it finished) at this reason; what came before is kept.
+    pub truncated: Option<String>,
 }
 
-fn expected_name(stream: Stream) -> String {
+/// The full protobuf name of a stream's messages (the MCAP schema name).
+pub fn schema_name(stream: Stream) -> String {
     match stream {
         Stream::Audio => AudioFrame::full_name(),
         Stream::Ft => WrenchBatch::full_name(),
@@ -88,21 +92,55 @@ impl Recording {
 
     /// Parses a file held in memory; `name` is used in errors.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self, ReadError> {
+        Self::parse(bytes, name, false)
+    }
+
+    /// Reads what a recorder wrote before it died: a file without its
+    /// summary and end, cut anywhere. Every complete chunk is kept; where
+    /// the file ends early is in [`Recording::truncated`].
+    pub fn recover(path: &Path) -> Result<Self, ReadError> {
+        let bytes = std::fs::read(path).map_err(|source| ReadError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&bytes, &path.display().to_string(), true)
+    }
+
+    fn parse(bytes: &[u8], name: &str, tolerant: bool) -> Result<Self, ReadError> {
         let mcap_err = |source| ReadError::Mcap {
             path: name.to_owned(),
             source,
         };
+        let options = if tolerant {
+            mcap::read::Options::IgnoreEndMagic.into()
+        } else {
+            Default::default()
+        };
         let mut out = Recording::default();
-        for record in mcap::read::LinearReader::new(bytes).map_err(mcap_err)? {
-            if let mcap::records::Record::Attachment { header, data, .. } =
-                record.map_err(mcap_err)?
-                && header.name == METADATA_ATTACHMENT
-            {
-                out.metadata = PourMetadata::decode(&data[..]).ok();
+        let records =
+            mcap::read::LinearReader::new_with_options(bytes, options).map_err(mcap_err)?;
+        for record in records {
+            match record {
+                Ok(mcap::records::Record::Attachment { header, data, .. })
+                    if header.name == METADATA_ATTACHMENT =>
+                {
+                    out.metadata = PourMetadata::decode(&data[..]).ok();
+                }
+                Ok(_) => {}
+                Err(_) if tolerant => break,
+                Err(e) => return Err(mcap_err(e)),
             }
         }
-        for message in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
-            let message = message.map_err(mcap_err)?;
+        let messages = mcap::MessageStream::new_with_options(bytes, options).map_err(mcap_err)?;
+        for message in messages {
+            let message = match message {
+                Ok(m) => m,
+                Err(e) if tolerant => {
+                    out.truncated = Some(e.to_string());
+                    break;
+                }
+                Err(e) => return Err(mcap_err(e)),
+            };
             let topic = &message.channel.topic;
             let Ok(Key::Stream { cell, stream }) = keys::parse(topic) else {
                 out.skipped_messages += 1;
@@ -114,7 +152,7 @@ impl Recording {
                 .as_ref()
                 .map(|s| s.name.clone())
                 .unwrap_or_default();
-            let expected = expected_name(stream);
+            let expected = schema_name(stream);
             if found != expected {
                 return Err(ReadError::Schema {
                     path: name.to_owned(),

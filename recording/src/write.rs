@@ -24,10 +24,10 @@ pub enum WriteError {
 /// Writes `pour.v1` messages into an MCAP file.
 pub struct PourWriter<W: Write + Seek> {
     mcap: mcap::Writer<W>,
-    /// Channel id per (topic, message name).
-    channels: HashMap<(String, &'static str), u16>,
-    /// Schema id per message name.
-    schemas: HashMap<&'static str, u16>,
+    /// Channel id per (topic, full message name).
+    channels: HashMap<(String, String), u16>,
+    /// Schema id per full message name.
+    schemas: HashMap<String, u16>,
     sequences: HashMap<u16, u32>,
 }
 
@@ -66,24 +66,25 @@ impl<W: Write + Seek> PourWriter<W> {
         })
     }
 
-    fn channel<M: Name>(&mut self, topic: &str) -> Result<u16, WriteError> {
-        if let Some(&id) = self.channels.get(&(topic.to_owned(), M::NAME)) {
+    fn channel(&mut self, topic: &str, schema_name: &str) -> Result<u16, WriteError> {
+        let key = (topic.to_owned(), schema_name.to_owned());
+        if let Some(&id) = self.channels.get(&key) {
             return Ok(id);
         }
-        let schema = match self.schemas.get(M::NAME) {
+        let schema = match self.schemas.get(schema_name) {
             Some(&id) => id,
             None => {
                 let id = self
                     .mcap
-                    .add_schema(&M::full_name(), "protobuf", FILE_DESCRIPTOR_SET)?;
-                self.schemas.insert(M::NAME, id);
+                    .add_schema(schema_name, "protobuf", FILE_DESCRIPTOR_SET)?;
+                self.schemas.insert(schema_name.to_owned(), id);
                 id
             }
         };
         let id = self
             .mcap
             .add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
-        self.channels.insert((topic.to_owned(), M::NAME), id);
+        self.channels.insert(key, id);
         Ok(id)
     }
 
@@ -94,17 +95,35 @@ impl<W: Write + Seek> PourWriter<W> {
         time_ns: u64,
         msg: &M,
     ) -> Result<(), WriteError> {
-        let channel_id = self.channel::<M>(topic)?;
+        self.write_encoded(
+            topic,
+            &M::full_name(),
+            time_ns,
+            time_ns,
+            &msg.encode_to_vec(),
+        )
+    }
+
+    /// Writes an already encoded message of type `schema_name` (a full
+    /// protobuf name): the live recorder keeps the bytes as they arrived.
+    pub fn write_encoded(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
+        let channel_id = self.channel(topic, schema_name)?;
         let seq = self.sequences.entry(channel_id).or_insert(0);
         *seq = seq.wrapping_add(1);
         let header = mcap::records::MessageHeader {
             channel_id,
             sequence: *seq,
-            log_time: time_ns,
-            publish_time: time_ns,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
         };
-        self.mcap
-            .write_to_known_channel(&header, &msg.encode_to_vec())?;
+        self.mcap.write_to_known_channel(&header, data)?;
         Ok(())
     }
 

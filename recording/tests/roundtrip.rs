@@ -128,3 +128,87 @@ fn files_with_several_cells_keep_them_apart() {
         Err(ReadError::CellCount { found: 2, .. })
     ));
 }
+
+mod live {
+    use pour_proto::Message;
+    use pour_proto::keys::{CellId, Stream};
+    use pour_proto::v1::{GroundTruth, WrenchBatch};
+    use pour_recording::Recording;
+    use pour_recording::live::{LiveRecorder, Rotation};
+
+    const S: i64 = 1_000_000_000;
+
+    fn truth(i: u64) -> Vec<u8> {
+        GroundTruth {
+            h_air_mm: i as f32,
+            sequence: i,
+            ..GroundTruth::default()
+        }
+        .encode_to_vec()
+    }
+
+    #[test]
+    fn live_samples_rotate_and_bad_ones_are_counted_not_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let id = CellId::new("lab", "c1").unwrap();
+        let key = id.stream(Stream::Truth);
+        let mut rec = LiveRecorder::new(
+            dir.path(),
+            "lab",
+            Rotation {
+                max_bytes: u64::MAX,
+                max_ns: 10 * S,
+            },
+        );
+        for i in 0..30 {
+            rec.push(&key, &truth(i), i as i64 * S).unwrap();
+        }
+        rec.push(&key, &[0xff, 0xff, 0x01], 30 * S).unwrap();
+        rec.push("pour/v1/lab/c1/agents/sim", b"{}", 30 * S)
+            .unwrap();
+        rec.push(
+            &id.stream(Stream::Ft),
+            &WrenchBatch::default().encode_to_vec(),
+            30 * S,
+        )
+        .unwrap();
+        assert_eq!((rec.stats.malformed, rec.stats.skipped), (1, 1));
+        let files = rec.finish().unwrap();
+        assert_eq!(files.len(), 4, "a new file every 10 s: {files:?}");
+        let mut seen = Vec::new();
+        for f in &files {
+            let r = Recording::read(f).unwrap();
+            seen.extend(r.cells[&id].truth.iter().map(|t| t.sequence));
+        }
+        assert_eq!(seen, (0..30).collect::<Vec<u64>>());
+    }
+
+    #[test]
+    fn a_file_cut_short_keeps_everything_flushed_before_the_cut() {
+        let dir = tempfile::tempdir().unwrap();
+        let id = CellId::new("lab", "c1").unwrap();
+        let key = id.stream(Stream::Truth);
+        let mut rec = LiveRecorder::new(dir.path(), "lab", Rotation::default());
+        // 5 s at 100 messages per second; chunks close every second.
+        for i in 0..500u64 {
+            rec.push(&key, &truth(i), i as i64 * S / 100).unwrap();
+        }
+        let path = rec.current().unwrap().to_owned();
+        // Killed here: no summary, no footer, the last chunk never written.
+        std::mem::forget(rec);
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(
+            Recording::from_bytes(&bytes, "cut").is_err(),
+            "not a complete file"
+        );
+        let r = Recording::recover(&path).unwrap();
+        let got = r.cells[&id].truth.len();
+        assert!(got >= 400, "lost at most the last second: {got} of 500");
+        let seqs: Vec<u64> = r.cells[&id].truth.iter().map(|t| t.sequence).collect();
+        assert_eq!(seqs, (0..got as u64).collect::<Vec<_>>());
+        // And cut in the middle of a chunk as well.
+        std::fs::write(&path, &bytes[..bytes.len() - 100]).unwrap();
+        let r = Recording::recover(&path).unwrap();
+        assert!(r.cells[&id].truth.len() >= 300);
+    }
+}
