@@ -2,16 +2,18 @@
 # Python packages the interop tests use (independent clients of our
 # protocols), installed into the project's cache: the PyPI `netft` client,
 # and eclipse-zenoh with protobuf (grpcio-tools compiles the project's .proto
-# files for it). Idempotent; prints the directory to put on PYTHONPATH.
+# files for it), and mcap with mcap-protobuf-support to read our recordings.
+# Idempotent; prints the directory to put on PYTHONPATH.
 set -euo pipefail
 dir="${POUR_CACHE:-$HOME/.cache/mpnet-pour}/python"
-stamp="$dir/.installed-v2"
+stamp="$dir/.installed-v3"
 if [ ! -f "$stamp" ]; then
   mkdir -p "$dir"
   python3 -m pip install --quiet --disable-pip-version-check --no-deps --target "$dir" \
     "netft==2.0.1" >&2
   python3 -m pip install --quiet --disable-pip-version-check --upgrade --target "$dir" \
-    "eclipse-zenoh==1.10.2" "grpcio-tools==1.85.1" "protobuf==7.37.0" >&2
+    "eclipse-zenoh==1.10.2" "grpcio-tools==1.85.1" "protobuf==7.37.0" \
+    "mcap==1.6.0" "mcap-protobuf-support==0.6.0" >&2
   touch "$stamp"
 fi
 echo "$dir"

@@ -30,6 +30,7 @@ pub mod mic;
 pub mod mic_agent;
 pub mod netft;
 pub mod netft_agent;
+pub mod record_agent;
 pub mod replay;
 pub mod robot_agent;
 pub mod scale;

@@ -167,6 +167,26 @@ enum Command {
         #[arg(long)]
         list: bool,
     },
+    /// Records a site's pour.v1 streams (or some cells') into rotating MCAP
+    /// files: protobuf schemas embedded (Foxglove opens them), chunks
+    /// flushed every second so a killed recorder loses at most the last
+    /// second (read such a file with `pour_recording::Recording::recover`).
+    Record {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// Only these cells (comma-separated; default: every cell of the site).
+        #[arg(long, value_delimiter = ',')]
+        cells: Vec<String>,
+        /// Directory of the files (`{site}-NNNN.mcap`).
+        #[arg(long, default_value = "recordings")]
+        out: PathBuf,
+        /// Start a new file after this many MiB of messages.
+        #[arg(long, default_value_t = 512)]
+        rotate_mb: u64,
+        /// Start a new file after this many seconds.
+        #[arg(long, default_value_t = 600.0)]
+        rotate_s: f64,
+    },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
     Load {
@@ -198,6 +218,7 @@ enum Command {
 
 fn init_tracing() {
     tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| "info,zenoh=warn".into()),
@@ -424,6 +445,52 @@ async fn main() -> Result<()> {
             for f in done {
                 println!("{}: {} pours", f.id, f.sim.pours());
             }
+            Ok(())
+        }
+        Command::Record {
+            site,
+            cells,
+            out,
+            rotate_mb,
+            rotate_s,
+        } => {
+            site.validate()?;
+            anyhow::ensure!(
+                rotate_s.is_finite() && rotate_s >= 1.0 && rotate_mb >= 1,
+                "--rotate-s must be at least 1 and --rotate-mb at least 1"
+            );
+            let keys = if cells.is_empty() {
+                vec![format!("pour/v1/{}/**", site.site)]
+            } else {
+                cells
+                    .iter()
+                    .map(|c| Ok(format!("pour/v1/{}/**", site.cell(c)?)))
+                    .collect::<Result<Vec<_>>>()?
+            };
+            let cfg = pour_edge::record_agent::RecordConfig {
+                keys,
+                dir: out,
+                prefix: site.site.clone(),
+                rotation: pour_recording::live::Rotation {
+                    max_bytes: rotate_mb << 20,
+                    max_ns: (rotate_s * 1e9) as i64,
+                },
+            };
+            let session = pour_zenoh::open(&site.zenoh).await?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let worker = {
+                let (stop, session) = (stop.clone(), session.clone());
+                std::thread::spawn(move || pour_edge::record_agent::run(&session, &cfg, &stop))
+            };
+            tokio::signal::ctrl_c().await?;
+            stop.store(true, Ordering::Relaxed);
+            let report = tokio::task::spawn_blocking(move || worker.join())
+                .await?
+                .map_err(|_| anyhow::anyhow!("the recording thread panicked"))??;
+            for f in &report.files {
+                println!("{}", f.display());
+            }
+            println!("{:?}, dropped {}", report.stats, report.dropped);
             Ok(())
         }
         Command::Load {

@@ -1,7 +1,7 @@
 //! Recording live traffic, sans-IO: Zenoh samples (key, payload, arrival
 //! time) in, MCAP files out. Payloads are checked against their stream's
 //! type and kept byte for byte; what is not a `pour.v1` stream is counted,
-//! not written. Chunks are closed and flushed at least once a second, so a
+//! not written. Chunks are closed and flushed twice a second, so a
 //! recorder killed at any moment loses at most the last second and leaves a
 //! file [`crate::Recording::recover`] reads. Files rotate by size or age;
 //! memory stays bounded by one chunk.
@@ -14,8 +14,9 @@ use pour_proto::v1::*;
 
 use crate::{PourWriter, WriteError, schema_name};
 
-/// A chunk is closed and flushed this often, ns.
-pub const FLUSH_NS: i64 = 1_000_000_000;
+/// A chunk is closed and flushed this often, ns (twice a second: a killed
+/// recorder loses less than one).
+pub const FLUSH_NS: i64 = 500_000_000;
 
 /// When a file is closed and the next begun.
 #[derive(Debug, Clone, Copy)]
@@ -154,7 +155,7 @@ impl LiveRecorder {
         self.tick(now_ns)
     }
 
-    /// Time passes: closes the chunk once a second.
+    /// Time passes: closes the chunk every [`FLUSH_NS`].
     pub fn tick(&mut self, now_ns: i64) -> Result<(), LiveError> {
         if let Some(o) = self.open.as_mut()
             && now_ns - o.last_flush_ns >= FLUSH_NS
