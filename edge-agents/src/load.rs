@@ -121,6 +121,8 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
 /// Publishes `cells`, cell `i` playing `timelines[i % len]`, until `stop` is
 /// set or `duration` has passed. Blocking: run it on its own thread.
 /// Each cell answers its `info` queryable and holds a liveliness token.
+/// The cells enter their pours at spread-out points, so they do not pour in
+/// lockstep.
 pub fn run(
     session: &Session,
     cells: &[CellId],
@@ -128,6 +130,34 @@ pub fn run(
     with_truth: bool,
     duration: Option<Duration>,
     stop: &AtomicBool,
+) -> Result<LoadReport> {
+    play(session, cells, timelines, with_truth, duration, stop, None)
+}
+
+/// As [`run`], every cell from the start of its recording, together (the
+/// cells of one recorded site stay in step), once or (`repeat`) lap after
+/// lap: `pour-edge replay`.
+pub fn replay(
+    session: &Session,
+    cells: &[CellId],
+    timelines: &[Arc<Timeline>],
+    with_truth: bool,
+    repeat: bool,
+    stop: &AtomicBool,
+) -> Result<LoadReport> {
+    let laps = (!repeat).then_some(1);
+    play(session, cells, timelines, with_truth, None, stop, laps)
+}
+
+fn play(
+    session: &Session,
+    cells: &[CellId],
+    timelines: &[Arc<Timeline>],
+    with_truth: bool,
+    duration: Option<Duration>,
+    stop: &AtomicBool,
+    // Replay: this many laps, every cell from its start; load: spread out, no end.
+    laps: Option<u64>,
 ) -> Result<LoadReport> {
     anyhow::ensure!(!timelines.is_empty(), "no pours to replay");
     let start = now_ns() + 200_000_000;
@@ -141,8 +171,11 @@ pub fn run(
             encode(&tl.cell_info(cell.site(), cell.cell(), "load")),
         );
         // Spread both the pour position and the hop phase over the cells.
-        let phase =
-            tl.period_ns() / cells.len().max(1) as i64 * i as i64 + (i as i64 % 16) * 1_000_000;
+        let phase = if laps.is_none() {
+            tl.period_ns() / cells.len().max(1) as i64 * i as i64 + (i as i64 % 16) * 1_000_000
+        } else {
+            0
+        };
         let player = Player::new(tl, start, phase);
         // A declared key expression travels as a number and lets receivers
         // cache its routes: without it every message's key is parsed and
@@ -226,7 +259,9 @@ pub fn run(
             }
             lateness.push_back(now_ns() - due);
         }
-        heap.push(std::cmp::Reverse((out.player.next_due_ns(), i)));
+        if laps.is_none_or(|n| out.player.lap() < n) {
+            heap.push(std::cmp::Reverse((out.player.next_due_ns(), i)));
+        }
         if Instant::now() >= next_log {
             let rate = (report.messages - logged) as f64 / 5.0;
             tracing::info!(cells = cells.len(), "published {rate:.0} messages/s");

@@ -7,6 +7,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+mod recording_commands;
+
 use pour_edge::args::{SiteArgs, numbered_cells};
 use pour_edge::bridge::BridgeConfig;
 use pour_edge::emulators::netft::NetFtEmulator;
@@ -186,6 +188,23 @@ enum Command {
         /// Start a new file after this many seconds.
         #[arg(long, default_value_t = 600.0)]
         rotate_s: f64,
+    },
+    /// Plays a recording (`pour-edge record`, or a dataset pour) back onto
+    /// Zenoh in real time, every cell it holds, timestamps rebased to now
+    /// with sample indices and sequences continuous: to the inference
+    /// service and the dashboard it is a live cell. Files cut short by a
+    /// crash are read up to where they end.
+    Replay {
+        #[command(flatten)]
+        site: SiteArgs,
+        /// The recording.
+        file: PathBuf,
+        /// Play again and again (default: once, as long as the longest cell).
+        #[arg(long = "loop")]
+        repeat: bool,
+        /// Also publish the simulator's ground truth, if recorded.
+        #[arg(long)]
+        truth: bool,
     },
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
@@ -453,46 +472,13 @@ async fn main() -> Result<()> {
             out,
             rotate_mb,
             rotate_s,
-        } => {
-            site.validate()?;
-            anyhow::ensure!(
-                rotate_s.is_finite() && rotate_s >= 1.0 && rotate_mb >= 1,
-                "--rotate-s must be at least 1 and --rotate-mb at least 1"
-            );
-            let keys = if cells.is_empty() {
-                vec![format!("pour/v1/{}/**", site.site)]
-            } else {
-                cells
-                    .iter()
-                    .map(|c| Ok(format!("pour/v1/{}/**", site.cell(c)?)))
-                    .collect::<Result<Vec<_>>>()?
-            };
-            let cfg = pour_edge::record_agent::RecordConfig {
-                keys,
-                dir: out,
-                prefix: site.site.clone(),
-                rotation: pour_recording::live::Rotation {
-                    max_bytes: rotate_mb << 20,
-                    max_ns: (rotate_s * 1e9) as i64,
-                },
-            };
-            let session = pour_zenoh::open(&site.zenoh).await?;
-            let stop = Arc::new(AtomicBool::new(false));
-            let worker = {
-                let (stop, session) = (stop.clone(), session.clone());
-                std::thread::spawn(move || pour_edge::record_agent::run(&session, &cfg, &stop))
-            };
-            tokio::signal::ctrl_c().await?;
-            stop.store(true, Ordering::Relaxed);
-            let report = tokio::task::spawn_blocking(move || worker.join())
-                .await?
-                .map_err(|_| anyhow::anyhow!("the recording thread panicked"))??;
-            for f in &report.files {
-                println!("{}", f.display());
-            }
-            println!("{:?}, dropped {}", report.stats, report.dropped);
-            Ok(())
-        }
+        } => recording_commands::record(site, cells, out, rotate_mb, rotate_s).await,
+        Command::Replay {
+            site,
+            file,
+            repeat,
+            truth,
+        } => recording_commands::replay(site, file, repeat, truth).await,
         Command::Load {
             site,
             cells,

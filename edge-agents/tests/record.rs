@@ -3,7 +3,9 @@
 //! and the file is recoverable; stopped with Ctrl-C it writes a complete
 //! file. Every message decodes against the schema embedded in the file
 //! (dynamically, through prost-reflect), and an independent reader (PyPI
-//! `mcap` + `mcap-protobuf-support`) opens it with the same counts.
+//! `mcap` + `mcap-protobuf-support`) opens it with the same counts. Replayed
+//! (`pour-edge replay`), the recording is a live cell to the inference
+//! service.
 
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -15,7 +17,7 @@ use pour_edge::load::now_ns;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Stream};
-use pour_proto::v1::{CommandKind, PourCommand};
+use pour_proto::v1::{AudioFrame, CommandKind, HeightEstimate, PourCommand};
 use pour_recording::Recording;
 use pour_zenoh::ZenohArgs;
 use pour_zenoh::encode;
@@ -186,4 +188,81 @@ async fn a_recorder_killed_loses_at_most_a_second_and_a_stopped_one_writes_a_com
     beats.abort();
     stop.store(true, Ordering::Relaxed);
     agent.join().unwrap().unwrap();
+
+    // Replayed as site "replay": rebased to now, continuous, and the
+    // inference service serves it like any live cell.
+    let _svc = pour_inference::service::start(
+        session.clone(),
+        pour_inference::service::ServiceConfig {
+            site: Some("replay".into()),
+            model: concat!(env!("CARGO_MANIFEST_DIR"), "/../models/mpnet.onnx").into(),
+            ..Default::default()
+        },
+    )
+    .await
+    .expect("the service starts (ORT_DYLIB_PATH set by make test)");
+    let replayed = CellId::new("replay", "c1").unwrap();
+    let (atx, arx) = std::sync::mpsc::channel();
+    let _audio = session
+        .declare_subscriber(replayed.stream(Stream::Audio))
+        .callback(move |x| {
+            let _ = atx.send((
+                now_ns(),
+                pour_zenoh::decode::<AudioFrame>("a", x.payload()).unwrap(),
+            ));
+        })
+        .await
+        .unwrap();
+    let (etx, erx) = std::sync::mpsc::channel();
+    let _est = session
+        .declare_subscriber(replayed.stream(Stream::EstHeight))
+        .callback(move |x| {
+            let _ = etx.send(pour_zenoh::decode::<HeightEstimate>("e", x.payload()).unwrap());
+        })
+        .await
+        .unwrap();
+    let status = Command::new(env!("CARGO_BIN_EXE_pour-edge"))
+        .args([
+            "replay",
+            "--site",
+            "replay",
+            "--no-multicast-scouting",
+            "--connect",
+        ])
+        .arg(&endpoint)
+        .arg(&file)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let audio: Vec<(i64, AudioFrame)> = arx.try_iter().collect();
+    assert_eq!(audio.len(), cell.audio.len(), "every recorded frame, once");
+    for w in audio.windows(2) {
+        assert_eq!(w[1].1.sequence, w[0].1.sequence + 1);
+        assert_eq!(w[1].1.first_sample_index, w[0].1.first_sample_index + 256);
+    }
+    for (arrived, a) in &audio {
+        let age_ms = (arrived - a.first_sample_time_ns) / 1_000_000;
+        assert!(
+            (0..200).contains(&age_ms),
+            "stamped as live: {age_ms} ms old on arrival"
+        );
+    }
+    let estimates: Vec<HeightEstimate> = erx.try_iter().collect();
+    println!(
+        "replay: {} audio frames, {} estimates",
+        audio.len(),
+        estimates.len()
+    );
+    assert!(
+        estimates.len() as f64 > 0.8 * audio.len() as f64,
+        "{} estimates",
+        estimates.len()
+    );
+    // As from a live cell: the first frames may wait for F/T (degraded).
+    let degraded = estimates.iter().filter(|e| e.degraded).count();
+    println!("replay: {degraded} degraded estimates");
+    assert!(degraded * 20 <= estimates.len(), "{degraded} degraded");
+    assert!(estimates.iter().all(|e| e.h_air_mm.is_finite()));
 }
