@@ -131,24 +131,34 @@ pub fn run(
     duration: Option<Duration>,
     stop: &AtomicBool,
 ) -> Result<LoadReport> {
-    play(session, cells, timelines, with_truth, duration, stop, None)
+    play(
+        session, cells, timelines, with_truth, duration, stop, None, 1.0,
+    )
 }
 
 /// As [`run`], every cell from the start of its recording, together (the
 /// cells of one recorded site stay in step), once or (`repeat`) lap after
-/// lap: `pour-edge replay`.
+/// lap: `pour-edge replay`. At `speed` above 1 the messages go out that
+/// much faster and their timestamps, which keep following the sample
+/// counts, run ahead of the clock (for recorders and dashboards; the
+/// inference service refuses data more than 10 s ahead).
+#[allow(clippy::too_many_arguments)]
 pub fn replay(
     session: &Session,
     cells: &[CellId],
     timelines: &[Arc<Timeline>],
     with_truth: bool,
     repeat: bool,
+    speed: f64,
     stop: &AtomicBool,
 ) -> Result<LoadReport> {
     let laps = (!repeat).then_some(1);
-    play(session, cells, timelines, with_truth, None, stop, laps)
+    play(
+        session, cells, timelines, with_truth, None, stop, laps, speed,
+    )
 }
 
+#[allow(clippy::too_many_arguments)]
 fn play(
     session: &Session,
     cells: &[CellId],
@@ -158,6 +168,8 @@ fn play(
     stop: &AtomicBool,
     // Replay: this many laps, every cell from its start; load: spread out, no end.
     laps: Option<u64>,
+    // Stream time per host time.
+    speed: f64,
 ) -> Result<LoadReport> {
     anyhow::ensure!(!timelines.is_empty(), "no pours to replay");
     let start = now_ns() + 200_000_000;
@@ -240,9 +252,11 @@ fn play(
         let Some(&std::cmp::Reverse((due, i))) = heap.peek() else {
             break;
         };
-        let now = now_ns();
+        // The stream's clock: `speed` times the host's since the start.
+        let now = start + ((now_ns() - start) as f64 * speed) as i64;
         if due > now {
-            std::thread::sleep(Duration::from_nanos((due - now).min(50_000_000) as u64));
+            let wait = ((due - now) as f64 / speed) as i64;
+            std::thread::sleep(Duration::from_nanos(wait.clamp(0, 50_000_000) as u64));
             continue;
         }
         heap.pop();
@@ -257,7 +271,7 @@ fn play(
             if lateness.len() == LATENESS_WINDOW {
                 lateness.pop_front();
             }
-            lateness.push_back(now_ns() - due);
+            lateness.push_back(now - due);
         }
         if laps.is_none_or(|n| out.player.lap() < n) {
             heap.push(std::cmp::Reverse((out.player.next_due_ns(), i)));

@@ -202,6 +202,10 @@ enum Command {
         /// Play again and again (default: once, as long as the longest cell).
         #[arg(long = "loop")]
         repeat: bool,
+        /// Stream seconds per second (timestamps then run ahead of the
+        /// clock; the inference service refuses data 10 s ahead).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
         /// Also publish the simulator's ground truth, if recorded.
         #[arg(long)]
         truth: bool,
@@ -477,8 +481,9 @@ async fn main() -> Result<()> {
             site,
             file,
             repeat,
+            speed,
             truth,
-        } => recording_commands::replay(site, file, repeat, truth).await,
+        } => recording_commands::replay(site, file, repeat, speed, truth).await,
         Command::Load {
             site,
             cells,

@@ -56,7 +56,17 @@ pub async fn record(
     Ok(())
 }
 
-pub async fn replay(site: SiteArgs, file: PathBuf, repeat: bool, truth: bool) -> Result<()> {
+pub async fn replay(
+    site: SiteArgs,
+    file: PathBuf,
+    repeat: bool,
+    speed: f64,
+    truth: bool,
+) -> Result<()> {
+    anyhow::ensure!(
+        speed.is_finite() && (0.01..=100.0).contains(&speed),
+        "--speed must be within 0.01-100"
+    );
     site.validate()?;
     let rec = pour_recording::Recording::recover(&file)?;
     if let Some(why) = &rec.truncated {
@@ -80,8 +90,9 @@ pub async fn replay(site: SiteArgs, file: PathBuf, repeat: bool, truth: bool) ->
     let session = pour_zenoh::open(&site.zenoh).await?;
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
-    let worker =
-        std::thread::spawn(move || load::replay(&session, &ids, &timelines, truth, repeat, &s));
+    let worker = std::thread::spawn(move || {
+        load::replay(&session, &ids, &timelines, truth, repeat, speed, &s)
+    });
     let waiter = tokio::task::spawn_blocking(move || worker.join());
     tokio::pin!(waiter);
     let joined = tokio::select! {

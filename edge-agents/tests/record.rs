@@ -221,21 +221,20 @@ async fn a_recorder_killed_loses_at_most_a_second_and_a_stopped_one_writes_a_com
         })
         .await
         .unwrap();
-    let status = Command::new(env!("CARGO_BIN_EXE_pour-edge"))
-        .args([
-            "replay",
-            "--site",
-            "replay",
-            "--no-multicast-scouting",
-            "--connect",
-        ])
-        .arg(&endpoint)
-        .arg(&file)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .unwrap();
-    assert!(status.success());
+    let replay = |site: &str, speed: &str| {
+        let t = Instant::now();
+        let status = Command::new(env!("CARGO_BIN_EXE_pour-edge"))
+            .args(["replay", "--site", site, "--speed", speed])
+            .args(["--no-multicast-scouting", "--connect", &endpoint])
+            .arg(&file)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success());
+        t.elapsed()
+    };
+    let at_1x = replay("replay", "1");
     let audio: Vec<(i64, AudioFrame)> = arx.try_iter().collect();
     assert_eq!(audio.len(), cell.audio.len(), "every recorded frame, once");
     for w in audio.windows(2) {
@@ -265,4 +264,12 @@ async fn a_recorder_killed_loses_at_most_a_second_and_a_stopped_one_writes_a_com
     println!("replay: {degraded} degraded estimates");
     assert!(degraded * 20 <= estimates.len(), "{degraded} degraded");
     assert!(estimates.iter().all(|e| e.h_air_mm.is_finite()));
+
+    // Four times faster: the same recording in a quarter of the time.
+    let at_4x = replay("fast", "4");
+    println!("replay took {at_1x:?} at 1x, {at_4x:?} at 4x");
+    assert!(
+        at_4x + Duration::from_millis(1000) < at_1x,
+        "{at_4x:?} vs {at_1x:?}"
+    );
 }

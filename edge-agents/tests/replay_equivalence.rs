@@ -135,6 +135,7 @@ async fn replay_through_the_service_gives_the_live_estimates() {
             &[timeline],
             false,
             false,
+            1.0,
             &AtomicBool::new(false),
         )
     })
