@@ -3,7 +3,9 @@
 //! so the controller never resets the model) while the service estimates and
 //! the recorder, started before the cell, writes everything. Replay: the
 //! file's sensor streams, rebased to now under another site, into a second
-//! service. The k-th estimates of the two runs match.
+//! service. The k-th estimates of the two runs match. And the training
+//! pipeline reads the live recording as it reads dataset pours. And the training
+//! pipeline reads the live recording as it reads dataset pours.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -105,6 +107,12 @@ async fn replay_through_the_service_gives_the_live_estimates() {
         "{} live estimates",
         live.estimates.len()
     );
+    // One format: the training pipeline reads the live recording like a
+    // simulated dataset pour (frames with air-column labels from the truth).
+    let pour = pour_model::data::load_pour(&report.files[0]).expect("training data");
+    println!("as training data: {} frames", pour.h_air_mm.len());
+    assert!(pour.h_air_mm.len() > 300);
+    assert!(pour.h_air_mm.iter().all(|h| (0.0..=130.0).contains(h)));
 
     // The replay, under site "replay", into a service of its own.
     let _replay_service = service::start(
