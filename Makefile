@@ -1,7 +1,7 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: demo test lint setup setup-debian bench
+.PHONY: demo test lint setup setup-debian bench experiments
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh
@@ -30,3 +30,7 @@ lint: setup-debian
 # The benchmark tables of docs/benchmarks.md.
 bench: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) bench --workspace --locked
+
+# The robot experiments of docs/results/experiments.md (release build).
+experiments: setup-debian
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) run --release --locked -p pour-experiments --bin pour-experiments -- $(or $(ARGS),run)

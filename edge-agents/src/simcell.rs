@@ -77,6 +77,7 @@ pub struct MotionEvent {
 #[derive(Debug)]
 pub struct SimCell {
     cfg: SimCellConfig,
+    template: Scenario,
     cell: Cell,
     encoder: WireEncoder,
     pub bridge: Bridge,
@@ -91,18 +92,37 @@ pub struct SimCell {
     pub motions: Vec<MotionEvent>,
 }
 
-fn scenario(cfg: &SimCellConfig, pour: u64) -> Scenario {
-    let mut s = Scenario::new(cfg.container.clone(), cfg.seed.wrapping_add(pour * 7919));
+/// The scenario of pour number `pour`: the template's staging (source bottle,
+/// pouring height, initial fill, microphone rate) with the config's
+/// container, liquid, noise and a seed of its own.
+fn scenario(cfg: &SimCellConfig, template: &Scenario, pour: u64) -> Scenario {
+    let mut s = template.clone();
+    s.container = cfg.container.clone();
+    s.seed = cfg.seed.wrapping_add(pour * 7919);
     s.noise = cfg.noise.clone();
     s.liquid = cfg.liquid;
     s
 }
 
 impl SimCell {
+    /// A cell staged as [`Scenario::new`] has it (S1, 310 mm, empty target).
     pub fn new(cfg: SimCellConfig, t0_ns: i64) -> Result<Self, SimCellError> {
-        let sc = scenario(&cfg, 0);
+        let template = Scenario::new(cfg.container.clone(), cfg.seed);
+        Self::staged(cfg, template, t0_ns)
+    }
+
+    /// A cell staged as `template` says (source bottle, spout, pouring
+    /// height, initial fill, microphone rate); its container, liquid, noise
+    /// and seed are ignored in favour of `cfg`'s.
+    pub fn staged(
+        cfg: SimCellConfig,
+        template: Scenario,
+        t0_ns: i64,
+    ) -> Result<Self, SimCellError> {
+        let sc = scenario(&cfg, &template, 0);
         let encoder = WireEncoder::new(sc.mic_rate_hz, t0_ns)?;
         Ok(Self {
+            template,
             cell: Cell::new(sc)?,
             encoder,
             bridge: Bridge::new(cfg.bridge),
@@ -245,7 +265,7 @@ impl SimCell {
     fn next_pour(&mut self) -> Result<(), SimCellError> {
         self.pours += u64::from(self.started);
         let elapsed = self.cell.time_s();
-        self.cell = Cell::new(scenario(&self.cfg, self.pours))?;
+        self.cell = Cell::new(scenario(&self.cfg, &self.template, self.pours))?;
         self.encoder.next_cell(elapsed);
         self.earlier_s += elapsed;
         self.started = false;

@@ -24,6 +24,10 @@ const MS: i64 = 1_000_000;
 pub struct ControllerConfig {
     /// A sensor silent this long while pouring is a stall.
     pub stall_ns: i64,
+    /// A pour still going this long is stopped as a fault: the bottle ran
+    /// dry or the estimate never reached the target (a planned pour fills
+    /// a container in 24-40 s).
+    pub max_pour_ns: i64,
     /// Heartbeat period while the robot may be pouring.
     pub heartbeat_ns: i64,
     /// Stopping latency assumed before one was measured.
@@ -69,6 +73,7 @@ impl Default for ControllerConfig {
             outlier_lag_ns: 160 * MS,
             confirm: 3,
             guess_grace_ns: 10_000_000_000,
+            max_pour_ns: 75_000_000_000,
             rate_trust_ns: 1_000_000_000,
             max_lead_mm: 10.0,
             settled_mass_g: 3.0,
@@ -465,7 +470,14 @@ impl Controller {
                 let stalled =
                     |last: Option<i64>| last.is_none_or(|t| now_ns - t > self.cfg.stall_ns);
                 let since_start = now_ns - self.status.pour_started_ns;
-                if since_start > self.cfg.stall_ns {
+                if since_start > self.cfg.max_pour_ns {
+                    let limit = self.cfg.max_pour_ns / 1_000_000_000;
+                    self.fault(
+                        format!("no stop after {limit} s of pouring: the target was not reached"),
+                        now_ns,
+                        actions,
+                    );
+                } else if since_start > self.cfg.stall_ns {
                     if stalled(self.last_audio_ns) {
                         self.fault("audio stalled while pouring".into(), now_ns, actions);
                     } else if stalled(self.last_ft_ns) {

@@ -234,6 +234,27 @@ fn a_sensor_stall_stops_the_robot_within_50_ms() {
 }
 
 #[test]
+fn a_pour_that_never_reaches_its_target_is_stopped_at_the_time_limit() {
+    let mut sim = Sim::new();
+    // An estimate stuck 100 mm above the truth never reaches the target.
+    sim.rate = 0.5;
+    sim.start(mm(40.0));
+    let started = sim.now;
+    let limit = ControllerConfig::default().max_pour_ns;
+    while sim.ctl.state() == PourState::Pouring && sim.now - started < 2 * limit {
+        sim.hop(100.0);
+    }
+    assert_eq!(sim.ctl.state(), PourState::Fault);
+    assert!(sim.ctl.status().fault_reason.contains("not reached"));
+    let stop = sim.stop_at.expect("a stop was sent");
+    assert!(
+        (stop - started - limit).abs() <= 20 * MS,
+        "{} ms",
+        (stop - started) / MS
+    );
+}
+
+#[test]
 fn targets_are_validated_against_the_container() {
     let mut ctl = Controller::new(ControllerConfig::default(), Some(cylinder()));
     let mut a = Vec::new();

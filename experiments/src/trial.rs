@@ -1,0 +1,230 @@
+//! One closed-loop pour without Zenoh or clocks: the edge agent's simulated
+//! cell (robot bridge included) feeds the inference engine the wire bytes a
+//! real cell publishes; the engine's robot commands drive the simulated
+//! robot. Time is a loop variable, so a 40 s pour takes a fraction of a
+//! second.
+
+use std::path::Path;
+
+use pour_edge::bridge::BridgeConfig;
+use pour_edge::simcell::{SimCell, SimCellConfig};
+use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
+use pour_inference::runner::OnnxModel;
+use pour_proto::keys::CellId;
+use pour_proto::v1::{ContainerProfile, PourState, PourStatus, Target, TargetRequest, target};
+use pour_sim::cell::Scenario;
+use pour_sim::container::Container;
+use pour_sim::material::Liquid;
+use pour_sim::noise::{NoiseConfig, NoiseKind};
+use pour_sim::source::SourceKind;
+use pour_sim::wire::WireMessage;
+use prost::Message;
+
+const T0: i64 = 1_700_000_000_000_000_000;
+/// Host loop step: the agents publish about this often.
+const STEP_NS: i64 = 4_000_000;
+/// Network delay from the cell to the service.
+const TRANSIT_NS: i64 = 2_000_000;
+/// The operator sets the target this long after the cell comes up.
+const START_AFTER_NS: i64 = 1_000_000_000;
+/// A pour that has not ended by then is reported as it stands.
+const LIMIT_NS: i64 = 120_000_000_000;
+
+/// What a study varies; everything else about a pour is drawn from the seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Condition {
+    /// Built-in container 1-9.
+    pub container: usize,
+    pub target_h_air_mm: f32,
+    /// `none`, `ego`, `pr2`, `babble`, `music`.
+    pub noise: String,
+    /// SNR of one loudspeaker at 1 m, dB.
+    pub snr_db: f64,
+    /// Loudspeaker distances, m (closer and more speakers: louder noise).
+    pub speakers_m: Vec<f64>,
+    pub source: SourceKind,
+    /// Bottle mouth above the scale plane, mm.
+    pub pour_height_mm: f64,
+    /// Liquid in the target before the pour, mm.
+    pub initial_fill_mm: f64,
+    pub liquid: Liquid,
+}
+
+impl Default for Condition {
+    /// The paper's default: container 1, H_a 60 mm, robot noise at 5 dB from
+    /// one loudspeaker, S1 from 310 mm into an empty container, water.
+    fn default() -> Self {
+        Self {
+            container: 1,
+            target_h_air_mm: 60.0,
+            noise: "ego".into(),
+            snr_db: 5.0,
+            speakers_m: vec![1.0],
+            source: SourceKind::S1,
+            pour_height_mm: 310.0,
+            initial_fill_mm: 0.0,
+            liquid: Liquid::WATER,
+        }
+    }
+}
+
+/// One run of a condition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trial {
+    pub condition: Condition,
+    pub seed: u64,
+}
+
+/// One sample of a trial's course, for figures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TracePoint {
+    pub t_s: f32,
+    pub estimate_mm: f32,
+    /// What the stop rule sees (smoothed, held monotone while flowing).
+    pub smoothed_mm: f32,
+    pub truth_mm: f32,
+}
+
+/// How a trial ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialResult {
+    pub outcome: PourState,
+    /// The simulator's air column at the end, mm.
+    pub true_h_air_mm: f32,
+    /// Reached minus target, mm (negative: overfilled).
+    pub h_error_mm: f32,
+    /// Volume in the target minus the target's volume, ml.
+    pub volume_error_ml: f32,
+    /// The service's own figure for the end: what it believes it reached.
+    pub estimated_h_air_mm: f32,
+    pub simulated_s: f32,
+    /// When the stop was sent, s into the trial (0: never).
+    pub stop_sent_s: f32,
+    /// The container shape reconstructed from the pour, if one was.
+    pub profile: Option<ContainerProfile>,
+    /// Estimates against truth (empty unless asked for).
+    pub trace: Vec<TracePoint>,
+}
+
+impl Trial {
+    fn cell_config(&self) -> anyhow::Result<(SimCellConfig, Scenario)> {
+        let c = &self.condition;
+        let container = Container::builtin(c.container)?;
+        let noise = if c.noise == "none" {
+            None
+        } else {
+            Some(NoiseConfig {
+                kind: NoiseKind::parse(&c.noise)?,
+                snr_db: c.snr_db,
+                speaker_distances_m: c.speakers_m.clone(),
+            })
+        };
+        let mut staging = Scenario::new(container.clone(), self.seed);
+        staging.source = c.source;
+        staging.pour_height_mm = c.pour_height_mm;
+        staging.initial_fill_mm = c.initial_fill_mm;
+        let cfg = SimCellConfig {
+            container,
+            liquid: c.liquid,
+            noise,
+            seed: self.seed,
+            repeat_after_s: None,
+            bridge: BridgeConfig::default(),
+        };
+        Ok((cfg, staging))
+    }
+}
+
+/// Runs `trial` with the model at `model_path`; `trace` keeps the course.
+pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<TrialResult> {
+    let model = OnnxModel::load(model_path)?;
+    let mut engine = Engine::new(EngineConfig::default(), model);
+    let (cfg, staging) = trial.cell_config()?;
+    let container = cfg.container.clone();
+    let mut sim = SimCell::staged(cfg, staging, T0)?;
+    let id = CellId::new("exp", "c1")?;
+    let mut out = Vec::new();
+    engine.handle(&id, Inbound::Info(sim.info(&id, &[])), T0, &mut out);
+    let target_mm = trial.condition.target_h_air_mm;
+    let mut truth = None;
+    let mut started = false;
+    let mut profile = None;
+    let mut points = Vec::new();
+    let mut last: Option<PourStatus> = None;
+    let mut t = T0;
+    while t < T0 + LIMIT_NS {
+        t += STEP_NS;
+        let mut msgs = Vec::new();
+        sim.advance_to(t, |m| msgs.push(m))?;
+        let arrival = t + TRANSIT_NS;
+        for m in msgs {
+            let inbound = match m {
+                WireMessage::Audio(a) => Inbound::Audio(a.encode_to_vec()),
+                WireMessage::Ft(f) => Inbound::Ft(f.encode_to_vec()),
+                WireMessage::Scale(s) => Inbound::Scale(s.encode_to_vec()),
+                WireMessage::Truth(g) => {
+                    truth = Some(g);
+                    continue;
+                }
+            };
+            engine.handle(&id, inbound, arrival, &mut out);
+        }
+        engine.run_due(arrival, &mut out)?;
+        engine.tick(arrival, &mut out);
+        let mut ended = false;
+        for (_, o) in out.drain(..) {
+            match o {
+                Outbound::Robot(cmd) => sim.command(&cmd, arrival),
+                Outbound::Profile(p) => profile = Some(p),
+                Outbound::Estimate(e) if trace => points.push(TracePoint {
+                    t_s: ((t - T0) as f64 / 1e9) as f32,
+                    estimate_mm: e.h_air_mm,
+                    smoothed_mm: e.h_air_smoothed_mm,
+                    truth_mm: truth.map_or(f32::NAN, |g| g.h_air_mm),
+                }),
+                Outbound::Status(s) if started => {
+                    ended |= matches!(
+                        PourState::try_from(s.state),
+                        Ok(PourState::Done | PourState::Aborted | PourState::Fault)
+                    );
+                    last = Some(s);
+                }
+                _ => {}
+            }
+        }
+        if ended {
+            break;
+        }
+        if !started && t >= T0 + START_AFTER_NS {
+            started = true;
+            let (tx, _rx) = tokio::sync::oneshot::channel();
+            let req = TargetRequest {
+                target: Some(Target {
+                    value: Some(target::Value::HAirMm(target_mm)),
+                }),
+                start: true,
+            };
+            engine.handle(&id, Inbound::Target(req, tx), arrival, &mut out);
+        }
+    }
+    // A pour still going at the limit is reported in the state it is in.
+    let status = last.unwrap_or_default();
+    let h = truth.map_or(f32::NAN, |g| g.h_air_mm);
+    let volume = |air: f32| container.volume_at(container.height_mm() - f64::from(air));
+    let seconds = |ns: i64| ((ns - T0) as f64 / 1e9) as f32;
+    Ok(TrialResult {
+        outcome: PourState::try_from(status.state).unwrap_or(PourState::Unspecified),
+        true_h_air_mm: h,
+        h_error_mm: h - target_mm,
+        volume_error_ml: (volume(h) - volume(target_mm)) as f32,
+        estimated_h_air_mm: status.final_h_air_mm,
+        simulated_s: seconds(t),
+        stop_sent_s: if status.stop_sent_ns > 0 {
+            seconds(status.stop_sent_ns)
+        } else {
+            0.0
+        },
+        profile,
+        trace: points,
+    })
+}
