@@ -213,6 +213,16 @@ async fn a_recorder_killed_loses_at_most_a_second_and_a_stopped_one_writes_a_com
         })
         .await
         .unwrap();
+    // The fast replay's frames, by arrival time: its pace, without the
+    // process start-up in it.
+    let (ftx, frx) = std::sync::mpsc::channel();
+    let _fast = session
+        .declare_subscriber(CellId::new("fast", "c1").unwrap().stream(Stream::Audio))
+        .callback(move |_| {
+            let _ = ftx.send(now_ns());
+        })
+        .await
+        .unwrap();
     let (etx, erx) = std::sync::mpsc::channel();
     let _est = session
         .declare_subscriber(replayed.stream(Stream::EstHeight))
@@ -267,9 +277,15 @@ async fn a_recorder_killed_loses_at_most_a_second_and_a_stopped_one_writes_a_com
 
     // Four times faster: the same recording in a quarter of the time.
     let at_4x = replay("fast", "4");
-    println!("replay took {at_1x:?} at 1x, {at_4x:?} at 4x");
-    assert!(
-        at_4x + Duration::from_millis(1000) < at_1x,
-        "{at_4x:?} vs {at_1x:?}"
+    let spread_ms = |arrivals: &[i64]| {
+        (arrivals.last().copied().unwrap_or(0) - arrivals.first().copied().unwrap_or(0)) / 1_000_000
+    };
+    let slow = spread_ms(&audio.iter().map(|a| a.0).collect::<Vec<_>>());
+    let fast: Vec<i64> = frx.try_iter().collect();
+    assert_eq!(fast.len(), audio.len(), "every frame at 4x too");
+    let fast = spread_ms(&fast);
+    println!(
+        "replay took {at_1x:?} at 1x, {at_4x:?} at 4x; frames spread over {slow} ms and {fast} ms"
     );
+    assert!(fast * 3 < slow, "{fast} ms at 4x vs {slow} ms at 1x");
 }

@@ -10,6 +10,8 @@
 //! - [`profile`]: container profile reconstruction from mass and height
 //!   (robust quadratic fit). Sans-IO.
 //! - [`cell`]: one cell's pipeline (aligner, smoothing, controller, profile).
+//! - [`shard`]: which worker of a site serves which cell (rendezvous
+//!   hashing over the live workers). Sans-IO.
 //! - [`stats`]: per-cell and per-worker counters, JSON and Prometheus text.
 //! - [`pourlog`]: the SQLite pour log.
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
@@ -29,4 +31,5 @@ pub mod queries;
 pub mod runner;
 pub mod service;
 pub mod shape;
+pub mod shard;
 pub mod stats;

@@ -5,6 +5,7 @@
 //!                                               profile cmd truth
 //! pour/v1/{site}/{cell}/{queryable}     queryable: target info
 //! pour/v1/{site}/{cell}/alive/{agent}   liveliness tokens
+//! pour/v1/{site}/_inference/workers/{worker}   inference worker tokens
 //! ```
 //!
 //! Ids are validated before they reach a key: a `*` in a command key would
@@ -27,6 +28,7 @@ pub enum IdKind {
     Site,
     Cell,
     Agent,
+    Worker,
 }
 
 impl fmt::Display for IdKind {
@@ -35,6 +37,7 @@ impl fmt::Display for IdKind {
             IdKind::Site => "site id",
             IdKind::Cell => "cell id",
             IdKind::Agent => "agent id",
+            IdKind::Worker => "worker id",
         })
     }
 }
@@ -281,6 +284,28 @@ pub fn service_pours(site: &str) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{site}/_inference/pours"))
 }
 
+/// The liveliness token of one inference worker: the live set of these is
+/// what the workers of a site share the cells by.
+pub fn worker_liveliness(site: &str, worker: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    validate_id(IdKind::Worker, worker)?;
+    Ok(format!("{ROOT}/{site}/_inference/workers/{worker}"))
+}
+
+/// Matches the liveliness tokens of every inference worker of a site.
+pub fn workers_of_site(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/workers/*"))
+}
+
+/// The worker id at the end of a worker token's key, if it is one.
+pub fn worker_of_key(key: &str) -> Option<&str> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let (_site, rest) = rest.split_once('/')?;
+    let worker = rest.strip_prefix("_inference/workers/")?;
+    validate_id(IdKind::Worker, worker).ok().map(|()| worker)
+}
+
 /// Matches every liveliness token of a site (`None`: of every site).
 pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))
@@ -359,6 +384,15 @@ mod tests {
         assert_eq!(c.queryable(Queryable::Target), "pour/v1/lab/cell-1/target");
         assert_eq!(c.liveliness("sim").unwrap(), "pour/v1/lab/cell-1/alive/sim");
         assert_eq!(c.liveliness_any(), "pour/v1/lab/cell-1/alive/*");
+        let w = worker_liveliness("lab", "w-2").unwrap();
+        assert_eq!(w, "pour/v1/lab/_inference/workers/w-2");
+        assert_eq!(worker_of_key(&w), Some("w-2"));
+        assert_eq!(
+            workers_of_site("lab").unwrap(),
+            "pour/v1/lab/_inference/workers/*"
+        );
+        assert!(worker_liveliness("lab", "w/*").is_err());
+        assert_eq!(worker_of_key("pour/v1/lab/cell-1/alive/sim"), None);
         assert_eq!(
             stream_of_all_cells(Some("lab"), Stream::Ft).unwrap(),
             "pour/v1/lab/*/ft"
