@@ -105,6 +105,10 @@ pub struct CellPipeline {
     last_scale: Option<ScaleReading>,
     /// The scale's reading when the current pour started (gross, container included).
     scale_at_start: Option<f64>,
+    /// The scale reading the profile has reached (time, poured g), and the
+    /// estimates since, waiting for the next reading to interpolate to.
+    profiled_reading: Option<(i64, f64)>,
+    profile_pending: Vec<(i64, f32)>,
     sequence: u64,
     pub last_seen_ns: i64,
     pub degraded: bool,
@@ -137,6 +141,8 @@ impl CellPipeline {
             force_at_start: None,
             last_scale: None,
             scale_at_start: None,
+            profiled_reading: None,
+            profile_pending: Vec::new(),
             sequence: 0,
             last_seen_ns: 0,
             degraded: false,
@@ -284,7 +290,10 @@ impl CellPipeline {
             self.controller.state(),
             PourState::Pouring | PourState::Stopping
         );
-        let onset = active && self.poured_g().is_some_and(|g| g >= self.cfg.flow_onset_g);
+        let onset = active
+            && self
+                .flow_evidence_g()
+                .is_some_and(|g| g >= self.cfg.flow_onset_g);
         self.onset_since_ns = match (onset, self.onset_since_ns) {
             (true, Some(t)) => Some(t),
             (true, None) => Some(frame.t_ns),
@@ -343,7 +352,7 @@ impl CellPipeline {
             },
             &mut out.actions,
         );
-        self.track_pour(smoothed, &out.actions);
+        self.track_pour(frame.t_ns, smoothed, &out.actions);
         let shape = self.controller.shape();
         let liquid = shape.map_or(0.0, |s| s.liquid_height(f64::from(smoothed)) as f32);
         let volume = shape.map(|s| s.volume_at(f64::from(liquid)) as f32);
@@ -364,6 +373,19 @@ impl CellPipeline {
         out
     }
 
+    /// Liquid that has arrived, as far as the cell can weigh it: the scale
+    /// under the target when the cell has one, else the F/T. The F/T's |F|
+    /// also changes as the tilting bottle turns its bias against gravity
+    /// (100 g and more with no liquid leaving), so a scale, late as it is,
+    /// is the better witness of a flow and of the mass a profile divides.
+    fn flow_evidence_g(&self) -> Option<f64> {
+        if self.scale_at_start.is_some() {
+            self.scale_poured_g()
+        } else {
+            self.poured_g()
+        }
+    }
+
     /// Liquid that has left the source since the start (F/T), g.
     fn poured_g(&self) -> Option<f64> {
         let (f0, f) = (self.force_at_start?, self.force_now?);
@@ -371,18 +393,53 @@ impl CellPipeline {
     }
 
     /// Feeds the profile while pouring and resets it when a pour starts.
-    fn track_pour(&mut self, smoothed: f32, actions: &[Action]) {
+    fn track_pour(&mut self, t_ns: i64, smoothed: f32, actions: &[Action]) {
         if actions.contains(&Action::Robot(CommandKind::Start)) {
             self.profile.clear();
+            self.profiled_reading = None;
+            self.profile_pending.clear();
             self.force_at_start = self.force_now;
             self.scale_at_start = self.last_scale.map(|s| s.mass_g);
         }
         let state = self.controller.state();
-        if matches!(state, PourState::Pouring | PourState::Stopping)
-            && let Some(poured_g) = self.poured_g()
-        {
+        if !matches!(state, PourState::Pouring | PourState::Stopping) {
+            return;
+        }
+        if self.scale_at_start.is_some() {
+            self.profile_from_scale(t_ns, smoothed);
+        } else if let Some(poured_g) = self.poured_g() {
             self.profile.push(f64::from(smoothed), poured_g);
         }
+    }
+
+    /// Profile samples from the scale: its mass interpolated linearly in
+    /// time between readings (as the paper treats its 1 Hz scale) at every
+    /// estimate in between.
+    fn profile_from_scale(&mut self, t_ns: i64, smoothed: f32) {
+        self.profile_pending.push((t_ns, smoothed));
+        let (Some(reading), Some(g)) = (self.last_scale, self.scale_poured_g()) else {
+            return;
+        };
+        let Some((t0, g0)) = self.profiled_reading else {
+            self.profiled_reading = Some((reading.time_ns, g));
+            self.profile_pending.retain(|p| p.0 > reading.time_ns);
+            return;
+        };
+        let t1 = reading.time_ns;
+        if t1 <= t0 {
+            return;
+        }
+        let mut later = Vec::new();
+        for (t, h) in self.profile_pending.drain(..) {
+            if t > t1 {
+                later.push((t, h));
+            } else if t >= t0 {
+                let m = g0 + (g - g0) * (t - t0) as f64 / (t1 - t0) as f64;
+                self.profile.push(f64::from(h), m);
+            }
+        }
+        self.profile_pending = later;
+        self.profiled_reading = Some((t1, g));
     }
 
     /// Start, stop or abort; a start also resets the smoothing and profile.
@@ -400,6 +457,8 @@ impl CellPipeline {
             self.state.c.fill(0.0);
             self.smoothed = None;
             self.profile.clear();
+            self.profiled_reading = None;
+            self.profile_pending.clear();
             self.force_at_start = self.force_now;
             self.scale_at_start = self.last_scale.map(|s| s.mass_g);
         }

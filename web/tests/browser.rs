@@ -42,6 +42,20 @@ async fn text_of(c: &fantoccini::Client, css: &str) -> String {
     }
 }
 
+/// The text of `css` once it contains `needle` (the live UI re-renders its
+/// cards, so an element found a moment ago may be gone: find it afresh).
+async fn text_containing(c: &fantoccini::Client, css: &str, needle: &str) -> String {
+    let mut text = String::new();
+    for _ in 0..50 {
+        text = text_of(c, css).await;
+        if text.contains(needle) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    text
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     // The dashboard's uPlot (npm), installed by the project's set-up.
@@ -135,13 +149,13 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
 
     // Overview: the cell's card appears and is live.
     c.goto(&format!("http://{addr}/")).await.unwrap();
-    let card = c
-        .wait()
+    c.wait()
         .at_most(Duration::from_secs(15))
         .for_element(Locator::Css(".card[data-cell=c1]"))
         .await
         .expect("the cell's card");
-    assert!(card.text().await.unwrap().contains("glass tumbler"));
+    let card = text_containing(&c, ".card[data-cell=c1]", "glass tumbler").await;
+    assert!(card.contains("glass tumbler"), "{card}");
     assert_eq!(text_of(&c, "#conn").await, "live");
 
     // The cell view: charts render (uPlot canvases), a target starts a pour.
