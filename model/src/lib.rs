@@ -1,6 +1,7 @@
 //! MP-Net and its baselines: networks, data, training, evaluation.
 //!
 //! - [`net`]: the candle networks (MP-Net, AP-Net, FT-Net) and the loss.
+//! - [`init`]: initial weights drawn from the training seed.
 //! - [`bptt`]: the LSTM's forward and backward pass by hand, for fast training.
 //! - [`data`]: pours from pour.v1 MCAP files, aligned for training.
 //! - [`augment`]: noise mixed at an SNR before the STFT; modality dropout.
@@ -15,6 +16,7 @@ pub mod data;
 pub mod eval;
 pub mod export;
 pub mod figures;
+pub mod init;
 pub mod net;
 pub mod plots;
 pub mod train;

@@ -374,8 +374,7 @@ pub fn train(
     progress: &mut dyn Progress,
 ) -> candle_core::Result<Trained> {
     let device = Device::Cpu;
-    let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &device);
+    let (varmap, vb) = crate::init::seeded_varmap(cfg.seed, DType::F32, &device);
     let net = PourNet::new(cfg.net, vb)?;
     let mut opt = AdamW::new(
         varmap.all_vars(),

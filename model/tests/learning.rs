@@ -79,8 +79,9 @@ fn a_small_network_learns_the_air_column() {
         layers: 2,
         hidden: 16,
     };
-    // Weights start from candle's unseeded init: 400 steps leave margin
-    // for a slow start (60 did not, once the data stopped at any height).
+    // Weights are drawn from the seed (1), so this run is the same every
+    // time. The seed is not picked: with seeds 1..=5 the loss fell to
+    // 0.43, 0.39, 0.23, 0.25 and 0.20 of its start.
     cfg.steps = 400;
     cfg.batch = 8;
     cfg.clip_frames = 40;
@@ -92,7 +93,7 @@ fn a_small_network_learns_the_air_column() {
     let trained = train::train(&pours, &cfg, norm, "test", &mut losses).unwrap();
     let first: f32 = losses.0[..5].iter().sum::<f32>() / 5.0;
     let last: f32 = losses.0[losses.0.len() - 5..].iter().sum::<f32>() / 5.0;
-    assert!(last < 0.85 * first, "loss {first} -> {last}");
+    assert!(last < 0.6 * first, "loss {first} -> {last}");
     // Checkpoints round-trip with the model info.
     let path = dir.path().join("m.safetensors");
     train::save(&trained, &path).unwrap();
