@@ -42,6 +42,11 @@ pub enum Inbound {
         CommandKind,
         tokio::sync::oneshot::Sender<Result<PourStatus, String>>,
     ),
+    /// This worker takes the cell over; the last status another worker
+    /// published for it, if any ([`crate::handover`]).
+    Adopt(Option<PourStatus>),
+    /// Another worker serves the cell from now on: forget it.
+    Release,
 }
 
 /// An output for one cell.
@@ -118,6 +123,8 @@ pub struct Engine {
     issuer: String,
     slots_made: u64,
     containers: HashMap<CellId, Described>,
+    /// The worker id on every status (empty when unsharded).
+    worker: String,
 }
 
 impl std::fmt::Debug for Engine {
@@ -139,7 +146,14 @@ impl Engine {
             issuer: "pour-inference".into(),
             slots_made: 0,
             containers: HashMap::new(),
+            worker: String::new(),
         }
+    }
+
+    /// Names the worker on every status this engine publishes.
+    pub fn with_worker(mut self, worker: &str) -> Self {
+        worker.clone_into(&mut self.worker);
+        self
     }
 
     /// Sets the issuer written into robot commands (unique per process and worker).
@@ -326,6 +340,19 @@ impl Engine {
                 let status = slot.pipe.controller.status().clone();
                 let _ = reply.send(r.map(|()| status).map_err(|e| e.to_string()));
             }
+            Inbound::Adopt(previous) => {
+                tracing::info!(%cell, from = previous.as_ref().map(|p| p.worker.as_str()), "cell adopted");
+                if let Some(p) = previous {
+                    slot.pipe.controller.adopt(&p, now_ns, &mut actions);
+                }
+                actions.push(Action::Status);
+            }
+            Inbound::Release => {
+                tracing::info!(%cell, "cell released to another worker");
+                self.cells.remove(cell);
+                self.containers.remove(cell);
+                return;
+            }
         }
         if let Some(d) = described {
             self.containers.insert(cell.clone(), d);
@@ -497,6 +524,7 @@ impl Engine {
                     let mut s = slot.pipe.controller.status().clone();
                     s.sequence = slot.status_seq;
                     s.time_ns = now_ns;
+                    s.worker.clone_from(&self.worker);
                     out.push((id.clone(), Outbound::Status(s)));
                 }
                 Action::PourEnded => {

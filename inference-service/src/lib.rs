@@ -12,18 +12,24 @@
 //! - [`cell`]: one cell's pipeline (aligner, smoothing, controller, profile).
 //! - [`shard`]: which worker of a site serves which cell (rendezvous
 //!   hashing over the live workers). Sans-IO.
+//! - [`handover`]: when a worker takes or lets go of a cell, and what
+//!   happens to a pour whose worker died. Sans-IO.
 //! - [`stats`]: per-cell and per-worker counters, JSON and Prometheus text.
 //! - [`pourlog`]: the SQLite pour log.
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
 //! - [`engine`]: one worker's cells and their batched model calls. No I/O.
 //! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
-//!   worker threads); [`queries`]: what its queryables answer; [`metrics`]:
+//!   worker threads); [`membership`]: its worker token, the site's live
+//!   workers and the shared pour records; [`queries`]: what its queryables answer; [`metrics`]:
 //!   the Prometheus endpoint.
 
 pub mod align;
 pub mod cell;
 pub mod controller;
+mod declared;
 pub mod engine;
+pub mod handover;
+pub mod membership;
 pub mod metrics;
 pub mod pourlog;
 pub mod profile;

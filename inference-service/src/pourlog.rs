@@ -3,11 +3,37 @@
 
 use std::path::Path;
 
-use pour_proto::v1::{ContainerProfile, PourState};
+use pour_proto::v1::{ContainerProfile, PourRecord, PourState};
 use prost::Message;
 use rusqlite::{Connection, params};
 
 use crate::engine::PourSummary;
+
+/// The record a worker publishes for the other workers' logs.
+pub fn to_record(s: &PourSummary, ended_ns: i64) -> PourRecord {
+    PourRecord {
+        status: Some(s.status.clone()),
+        profile: s.profile.clone(),
+        scale_volume_ml: s.scale_volume_ml,
+        estimated_volume_ml: s.estimated_volume_ml,
+        scale_h_air_mm: s.scale_h_air_mm,
+        ended_ns,
+    }
+}
+
+/// A received record as a summary and its end time; `None` without a status.
+pub fn from_record(r: PourRecord) -> Option<(PourSummary, i64)> {
+    Some((
+        PourSummary {
+            status: r.status?,
+            profile: r.profile,
+            scale_volume_ml: r.scale_volume_ml,
+            estimated_volume_ml: r.estimated_volume_ml,
+            scale_h_air_mm: r.scale_h_air_mm,
+        },
+        r.ended_ns,
+    ))
+}
 
 /// One logged pour.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -73,6 +99,7 @@ CREATE TABLE IF NOT EXISTS pours (
     scale_h_air_mm REAL
 );
 CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
+CREATE UNIQUE INDEX IF NOT EXISTS pours_once ON pours (cell, pour_id, started_ns);
 ";
 
 /// Columns added after the first release, for logs written before them.
@@ -111,7 +138,10 @@ impl PourLog {
         Ok(Self { conn })
     }
 
-    pub fn record(&self, cell: &str, s: &PourSummary, ended_ns: i64) -> Result<i64, LogError> {
+    /// Writes one ended pour; a pour already in the log (the same cell, pour
+    /// id and start, as when a record comes back from another worker) is kept
+    /// once: `Ok(false)`.
+    pub fn record(&self, cell: &str, s: &PourSummary, ended_ns: i64) -> Result<bool, LogError> {
         let st = &s.status;
         let outcome = PourState::try_from(st.state)
             .map(|p| {
@@ -120,8 +150,8 @@ impl PourLog {
                     .to_lowercase()
             })
             .unwrap_or_else(|_| "unknown".into());
-        self.conn.execute(
-            "INSERT INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
+        let inserted = self.conn.execute(
+            "INSERT OR IGNORE INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
                 final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml,
                 stop_latency_ms, fault_reason, profile, scale_h_air_mm)
              VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
@@ -142,7 +172,7 @@ impl PourLog {
                 s.scale_h_air_mm,
             ],
         )?;
-        Ok(self.conn.last_insert_rowid())
+        Ok(inserted == 1)
     }
 
     /// Pours of `cell` (all cells when `None`) that ended in `[from_ns, to_ns)`,
@@ -259,6 +289,11 @@ mod tests {
         let log = PourLog::open(&path).unwrap();
         let all = log.query(None, 0, i64::MAX, 100).unwrap();
         assert_eq!(all.len(), 3);
+        // The same pour again, as another worker's record of it: kept once.
+        let (again, ended) =
+            from_record(to_record(&summary(2, PourState::Done), 40_000_000_000)).unwrap();
+        assert!(!log.record("lab/c1", &again, ended).unwrap());
+        assert_eq!(log.query(None, 0, i64::MAX, 100).unwrap().len(), 3);
         let c1 = log.query(Some("lab/c1"), 0, 30_000_000_000, 100).unwrap();
         assert_eq!(c1.len(), 1);
         let row = &c1[0];

@@ -7,7 +7,7 @@
 //! every few ms; it never waits for more input than is already there, so the
 //! queueing delay of a batch is bounded by one model call.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashSet;
 use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
@@ -17,13 +17,14 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
 use pour_proto::v1::CellInfo;
 use pour_zenoh::zenoh::Session;
-use pour_zenoh::zenoh::key_expr::KeyExpr;
-use pour_zenoh::zenoh::pubsub::Publisher;
 use pour_zenoh::{decode, encode};
 use tokio::sync::mpsc::UnboundedSender;
 
+use crate::declared::{Pinned, Publishers, pin_routes};
 use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
-use crate::pourlog::PourLog;
+use crate::handover::{Ownership, Route};
+use crate::membership::Membership;
+use crate::pourlog::{PourLog, to_record};
 use crate::queries::{answer_container, answer_control, answer_pours, answer_target};
 use crate::runner::{ModelError, OnnxModel};
 use crate::stats::{CellSnapshot, ServiceSnapshot};
@@ -45,6 +46,10 @@ pub struct ServiceConfig {
     /// How long a worker gathers messages before it runs a batch: the
     /// queueing delay bought for larger batches (at most 2 ms).
     pub batch_window: Duration,
+    /// This process's id among the site's inference workers: with a site,
+    /// the workers share the cells ([`crate::handover`]); `None` serves
+    /// every cell it hears (one service per site, or every site).
+    pub worker: Option<String>,
 }
 
 impl Default for ServiceConfig {
@@ -58,6 +63,7 @@ impl Default for ServiceConfig {
             tick: Duration::from_millis(5),
             queue: 1 << 16,
             batch_window: Duration::from_millis(1),
+            worker: None,
         }
     }
 }
@@ -91,6 +97,7 @@ pub struct Service {
     pub snapshot: Arc<Mutex<ServiceSnapshot>>,
     pub log: Arc<Mutex<PourLog>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
+    _membership: Option<Membership>,
 }
 
 impl Drop for Service {
@@ -105,9 +112,38 @@ pub(crate) struct Router {
     workers: Vec<SyncSender<(CellId, Inbound, i64)>>,
     overflow: std::sync::atomic::AtomicU64,
     unroutable: std::sync::atomic::AtomicU64,
+    /// Which cells this worker serves; `None`: all of them.
+    shard: Option<Arc<Mutex<Ownership>>>,
 }
 
 impl Router {
+    /// Decides a sensor message of `cell` by ownership.
+    fn route(&self, cell: &CellId) -> Route {
+        match &self.shard {
+            None => Route::Serve,
+            Some(s) => s
+                .lock()
+                .map(|mut s| s.route(cell, now_ns()))
+                .unwrap_or(Route::Drop),
+        }
+    }
+
+    /// Whether this worker answers `cell`'s queries (another worker does
+    /// when it serves the cell; a query no worker answers times out).
+    pub(crate) fn answers(&self, cell: &CellId) -> bool {
+        self.shard
+            .as_ref()
+            .is_none_or(|s| s.lock().is_ok_and(|s| s.serving(cell)))
+    }
+
+    fn own_status(&self, cell: &CellId, status: &pour_proto::v1::PourStatus) {
+        if let Some(s) = &self.shard
+            && let Ok(mut s) = s.lock()
+        {
+            s.own_status(cell, status);
+        }
+    }
+
     fn worker_of(&self, cell: &CellId) -> usize {
         let mut h = std::collections::hash_map::DefaultHasher::new();
         cell.hash(&mut h);
@@ -134,6 +170,11 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         Some(p) => PourLog::open(p)?,
         None => PourLog::in_memory()?,
     }));
+    let sharded = site.zip(cfg.worker.as_deref());
+    if let Some((_, worker)) = sharded {
+        keys::validate_id(keys::IdKind::Worker, worker)?;
+    }
+    let shard = sharded.map(|(_, w)| Arc::new(Mutex::new(Ownership::new(w, now_ns()))));
     let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<(CellId, Outbound)>();
     let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
     let per_worker: Arc<Mutex<Vec<ServiceSnapshot>>> = Arc::new(Mutex::new(vec![
@@ -148,6 +189,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         let (model_path, engine_cfg, tick, out) =
             (cfg.model.clone(), cfg.engine, cfg.tick, out_tx.clone());
         let batch_window = cfg.batch_window;
+        let worker_name = sharded.map(|(_, w)| w.to_owned());
         let snaps = per_worker.clone();
         let (ok_tx, ok_rx) = std::sync::mpsc::channel();
         ready.push(ok_rx);
@@ -167,11 +209,13 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                 };
                 worker_loop(
                     w,
-                    Engine::new(engine_cfg, model).with_issuer(format!(
-                        "pour-inference/{}-{}/w{w}",
-                        std::process::id(),
-                        now_ns() / 1_000_000
-                    )),
+                    Engine::new(engine_cfg, model)
+                        .with_issuer(format!(
+                            "pour-inference/{}-{}/w{w}",
+                            worker_name.as_deref().unwrap_or("all"),
+                            now_ns() / 1_000_000
+                        ))
+                        .with_worker(worker_name.as_deref().unwrap_or_default()),
                     rx,
                     out,
                     tick,
@@ -188,7 +232,14 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         workers: senders,
         overflow: Default::default(),
         unroutable: Default::default(),
+        shard: shard.clone(),
     });
+    let membership = match (sharded, &shard) {
+        (Some((site, _)), Some(shard)) => {
+            Some(crate::membership::join(&session, site, shard.clone(), log.clone()).await?)
+        }
+        _ => None,
+    };
     let mut tasks = Vec::new();
     let known = Arc::new(Mutex::new(HashSet::<CellId>::new()));
     let pinned: Pinned = Arc::default();
@@ -209,6 +260,24 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     return;
                 };
+                match router.route(&cell) {
+                    Route::Drop => return,
+                    Route::Serve => {}
+                    Route::Adopt { previous } => {
+                        // Ask its info again: the engine starts the cell afresh.
+                        if let Ok(mut k) = known.lock() {
+                            k.remove(&cell);
+                        }
+                        router.send(cell.clone(), Inbound::Adopt(previous));
+                    }
+                    Route::Release => {
+                        if let Ok(mut k) = known.lock() {
+                            k.remove(&cell);
+                        }
+                        router.send(cell, Inbound::Release);
+                        return;
+                    }
+                }
                 let bytes = sample.payload().to_bytes().to_vec();
                 let msg = match stream {
                     Stream::Audio => Inbound::Audio(bytes),
@@ -239,6 +308,13 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         let router = router.clone();
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
+                if let Ok(key) = keys::parse(query.key_expr().as_str())
+                    && !router.answers(key.cell())
+                {
+                    // Another worker's cell: dropping the query lets the
+                    // asker's get finish with that worker's reply alone.
+                    continue;
+                }
                 let router = router.clone();
                 tokio::spawn(async move {
                     let reply = match kind {
@@ -274,20 +350,32 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
 
     // Publications.
     {
-        let (session, log) = (session.clone(), log.clone());
+        let (session, log, router) = (session.clone(), log.clone(), router.clone());
+        let sharded = sharded.is_some();
         tasks.push(tokio::spawn(async move {
             let mut publishers = Publishers::default();
             while let Some((cell, out)) = out_rx.recv().await {
                 let (stream, bytes) = match out {
                     Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
-                    Outbound::Status(m) => (Stream::Status, encode(&m)),
+                    Outbound::Status(m) => {
+                        router.own_status(&cell, &m);
+                        (Stream::Status, encode(&m))
+                    }
                     Outbound::Profile(m) => (Stream::Profile, encode(&m)),
                     Outbound::Robot(m) => (Stream::Cmd, encode(&m)),
                     Outbound::PourEnded(summary) => {
+                        let ended_ns = now_ns();
                         if let Ok(log) = log.lock()
-                            && let Err(e) = log.record(&cell.to_string(), &summary, now_ns())
+                            && let Err(e) = log.record(&cell.to_string(), &summary, ended_ns)
                         {
                             tracing::error!(%cell, "pour log: {e}");
+                        }
+                        if sharded {
+                            // The other workers' logs keep it too.
+                            let record = encode(&to_record(&summary, ended_ns));
+                            if let Err(e) = session.put(keys::pour_record(&cell), record).await {
+                                tracing::warn!(%cell, "publishing the pour record: {e}");
+                            }
                         }
                         continue;
                     }
@@ -343,70 +431,8 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         snapshot,
         log,
         tasks,
+        _membership: membership,
     })
-}
-
-/// One declared publisher per cell and stream: a declared key expression
-/// travels as a number and receivers cache its routes, where a plain
-/// `session.put` with a string key is parsed and matched on every message.
-#[derive(Default)]
-struct Publishers {
-    by_key: HashMap<(CellId, Stream), Publisher<'static>>,
-}
-
-impl Publishers {
-    async fn put(&mut self, session: &Session, cell: &CellId, stream: Stream, bytes: Vec<u8>) {
-        let slot = (cell.clone(), stream);
-        if !self.by_key.contains_key(&slot) {
-            let key = cell.stream(stream);
-            let declared = match session.declare_keyexpr(key.clone()).await {
-                Ok(ke) => session.declare_publisher(ke).await,
-                Err(e) => Err(e),
-            };
-            match declared {
-                Ok(p) => {
-                    self.by_key.insert(slot.clone(), p);
-                }
-                Err(e) => {
-                    tracing::warn!(%key, "declaring a publisher failed: {e}");
-                    if let Err(e) = session.put(&key, bytes).await {
-                        tracing::warn!(%key, "publish failed: {e}");
-                    }
-                    return;
-                }
-            }
-        }
-        if let Some(p) = self.by_key.get(&slot)
-            && let Err(e) = p.put(bytes).await
-        {
-            tracing::warn!(key = %p.key_expr(), "publish failed: {e}");
-        }
-    }
-}
-
-/// Key expressions declared for the sensor streams of known cells.
-type Pinned = Arc<Mutex<Vec<KeyExpr<'static>>>>;
-
-/// Declares a new cell's sensor keys in this session. Zenoh caches the
-/// routes of declared resources; for keys it has never seen it matches each
-/// arriving message against every subscription again (measured: the largest
-/// cost of the service at 100 cells before this).
-fn pin_routes(session: Session, cell: CellId, pinned: Pinned) {
-    let Ok(handle) = tokio::runtime::Handle::try_current() else {
-        return;
-    };
-    handle.spawn(async move {
-        for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
-            match session.declare_keyexpr(cell.stream(stream)).await {
-                Ok(ke) => {
-                    if let Ok(mut p) = pinned.lock() {
-                        p.push(ke);
-                    }
-                }
-                Err(e) => tracing::debug!(%cell, "declaring a key expression: {e}"),
-            }
-        }
-    });
 }
 
 /// Asks a new cell's agents for its description (container, liquid).

@@ -322,3 +322,49 @@ fn commands_out_of_turn_are_refused_and_abort_stops_the_robot() {
         Err(CommandError::Unsupported(CommandKind::Heartbeat))
     );
 }
+
+#[test]
+fn a_pour_left_by_a_dead_worker_is_recorded_as_aborted_and_ids_go_on() {
+    use pour_proto::v1::PourStatus;
+    let mut ctl = Controller::new(ControllerConfig::default(), Some(cylinder()));
+    let mut actions = Vec::new();
+    let previous = PourStatus {
+        state: PourState::Pouring as i32,
+        target: Some(mm(40.0)),
+        target_h_air_mm: 40.0,
+        pour_id: 7,
+        pour_started_ns: 5_000 * MS,
+        worker: "w-b".into(),
+        ..PourStatus::default()
+    };
+    ctl.adopt(&previous, 9_000 * MS, &mut actions);
+    assert_eq!(ctl.state(), PourState::Aborted);
+    let st = ctl.status();
+    assert_eq!((st.pour_id, st.pour_started_ns), (7, 5_000 * MS));
+    assert!(st.fault_reason.contains("w-b") && st.fault_reason.contains("deadman"));
+    assert!(actions.contains(&Action::Robot(CommandKind::Abort)));
+    assert!(actions.contains(&Action::PourEnded));
+    // The next pour on this worker continues the cell's numbering.
+    ctl.set_target(mm(50.0), 10_000 * MS, &mut actions).unwrap();
+    ctl.command(CommandKind::Start, 10_000 * MS, &mut actions)
+        .unwrap();
+    assert_eq!(ctl.status().pour_id, 8);
+
+    // An idle or finished cell is taken without a record; an armed target stays armed.
+    for (state, after) in [
+        (PourState::Done, PourState::Idle),
+        (PourState::Armed, PourState::Armed),
+    ] {
+        let mut ctl = Controller::new(ControllerConfig::default(), Some(cylinder()));
+        let mut actions = Vec::new();
+        let previous = PourStatus {
+            state: state as i32,
+            target: Some(mm(40.0)),
+            pour_id: 3,
+            ..PourStatus::default()
+        };
+        ctl.adopt(&previous, 0, &mut actions);
+        assert_eq!(ctl.state(), after);
+        assert!(!actions.contains(&Action::PourEnded));
+    }
+}

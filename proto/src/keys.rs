@@ -306,6 +306,25 @@ pub fn worker_of_key(key: &str) -> Option<&str> {
     validate_id(IdKind::Worker, worker).ok().map(|()| worker)
 }
 
+/// Where the worker that served a pour publishes its `PourRecord`.
+pub fn pour_record(cell: &CellId) -> String {
+    format!("{ROOT}/{}/_inference/records/{}", cell.site(), cell.cell())
+}
+
+/// Matches the pour records of every cell of a site.
+pub fn pour_records_of_site(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/records/*"))
+}
+
+/// The cell a pour record's key names.
+pub fn cell_of_pour_record(key: &str) -> Option<CellId> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let (site, rest) = rest.split_once('/')?;
+    let cell = rest.strip_prefix("_inference/records/")?;
+    CellId::new(site, cell).ok()
+}
+
 /// Matches every liveliness token of a site (`None`: of every site).
 pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))
@@ -393,6 +412,17 @@ mod tests {
         );
         assert!(worker_liveliness("lab", "w/*").is_err());
         assert_eq!(worker_of_key("pour/v1/lab/cell-1/alive/sim"), None);
+        let r = pour_record(&c);
+        assert_eq!(r, "pour/v1/lab/_inference/records/cell-1");
+        assert_eq!(cell_of_pour_record(&r), Some(c.clone()));
+        assert_eq!(
+            cell_of_pour_record("pour/v1/lab/_inference/records/*"),
+            None
+        );
+        assert_eq!(
+            pour_records_of_site("lab").unwrap(),
+            "pour/v1/lab/_inference/records/*"
+        );
         assert_eq!(
             stream_of_all_cells(Some("lab"), Stream::Ft).unwrap(),
             "pour/v1/lab/*/ft"

@@ -181,6 +181,8 @@ fn control_messages() {
         container_id: "c1".into(),
         sequence: 77,
         final_h_air_mm: 60.4,
+        // Empty, so the bytes pinned before the field existed still hold.
+        worker: String::new(),
     });
     pin(PourCommand {
         kind: CommandKind::Heartbeat as i32,

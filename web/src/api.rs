@@ -329,7 +329,11 @@ async fn pours(
         q.from_ns.unwrap_or(0),
         q.to_ns.unwrap_or(i64::MAX)
     );
-    let rows = s.link.pours(&params).await.map_err(link_error)?;
+    let rows = s
+        .link
+        .pours(&params, limit as usize)
+        .await
+        .map_err(link_error)?;
     if let Some(e) = rows.get("error").and_then(|e| e.as_str()) {
         return Err(ApiError::bad_request(e.to_owned()));
     }

@@ -3,6 +3,7 @@
 //!
 //! - [`view`]: every cell as heard on Zenoh, as JSON views. Sans-IO.
 //! - [`auth`]: bearer tokens (argon2 hashes), roles, rate limits.
+//! - [`history`]: pour history merged from several workers. Sans-IO.
 //! - [`signals`]: one watched cell's spectrogram and F/T. Sans-IO.
 //! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
 //!   inference service and the agents.
@@ -14,6 +15,7 @@ pub mod api;
 pub mod auth;
 pub mod catalogue;
 pub mod error;
+pub mod history;
 pub mod link;
 pub mod signals;
 pub mod sse;

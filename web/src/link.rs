@@ -256,22 +256,29 @@ impl Link {
     }
 
     /// Pour-log rows (JSON) from the inference service.
-    pub async fn pours(&self, params: &str) -> Result<serde_json::Value, LinkError> {
+    /// Pour history from every inference worker of the site, merged
+    /// ([`crate::history`]).
+    pub async fn pours(&self, params: &str, limit: usize) -> Result<serde_json::Value, LinkError> {
+        use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
         let key = keys::service_pours(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
         let selector = format!("{key}?{params}");
         let replies = self
             .session
             .get(&selector)
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
             .timeout(QUERY_TIMEOUT)
             .await
             .map_err(|e| LinkError::Zenoh(e.to_string()))?;
+        let mut bodies = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
-                return serde_json::from_slice(&sample.payload().to_bytes())
-                    .map_err(|e| LinkError::Zenoh(format!("pour history: {e}")));
+                let body = serde_json::from_slice(&sample.payload().to_bytes())
+                    .map_err(|e| LinkError::Zenoh(format!("pour history: {e}")))?;
+                bodies.push(body);
             }
         }
-        Err(LinkError::NoAnswer(key))
+        crate::history::merge(bodies, limit).ok_or(LinkError::NoAnswer(key))
     }
 }
 

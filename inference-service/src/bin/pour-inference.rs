@@ -37,6 +37,27 @@ struct Cli {
     /// Serve Prometheus text on this address (e.g. 127.0.0.1:9464).
     #[arg(long)]
     metrics_listen: Option<SocketAddr>,
+    /// This worker's id among the site's inference workers, which share the
+    /// cells between them (docs/deploy.md). Default: `{hostname}-{pid}`.
+    #[arg(long)]
+    worker_id: Option<String>,
+    /// Serve every cell heard, without sharing them with other workers
+    /// (the behaviour without `--site`).
+    #[arg(long)]
+    unsharded: bool,
+}
+
+/// `{hostname}-{pid}`: unique on a site unless two machines share a name.
+fn default_worker_id() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().replace(['/', '*', '$', '?', '#', ' '], "-"))
+        .unwrap_or_default();
+    let host = if host.is_empty() {
+        "worker".into()
+    } else {
+        host
+    };
+    format!("{host}-{}", std::process::id())
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -54,6 +75,10 @@ async fn main() -> Result<()> {
         model: cli.model.clone(),
         workers: cli.workers,
         pour_log: cli.pour_log.clone(),
+        worker: match (&cli.site, cli.unsharded) {
+            (Some(_), false) => Some(cli.worker_id.clone().unwrap_or_else(default_worker_id)),
+            _ => None,
+        },
         ..ServiceConfig::default()
     };
     cfg.engine.cell.mode = match cli.inference.as_str() {
@@ -62,8 +87,14 @@ async fn main() -> Result<()> {
         other => anyhow::bail!("unknown --inference {other:?}; use streaming or window"),
     };
     let session = pour_zenoh::open(&cli.zenoh).await?;
+    let cfg_worker = cfg.worker.clone();
     let svc = service::start(session, cfg).await?;
-    tracing::info!(model = %cli.model.display(), workers = cli.workers, "serving");
+    tracing::info!(
+        model = %cli.model.display(),
+        threads = cli.workers,
+        worker = cfg_worker.as_deref().unwrap_or("unsharded"),
+        "serving"
+    );
     if let Some(addr) = cli.metrics_listen {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
