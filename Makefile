@@ -1,17 +1,24 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: demo test lint setup setup-debian bench experiments
+.PHONY: demo test lint setup setup-debian bench experiments cluster
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh
 
 # ONNX Runtime's library (from the PyPI wheel) for the tests that run models,
-# the Python clients of the interop tests, and the dashboard's uPlot.
+# the Python clients of the interop tests, the dashboard's uPlot, and the
+# Zenoh router (zenohd 1.10.2 from crates.io) of the deployment tests.
 setup: setup-debian
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
 	@scripts/setup-ui.sh
+	@scripts/setup-zenohd.sh > /dev/null
+
+# A local cluster as separate processes: zenohd, three inference workers,
+# six simulated cells, a gateway, the autopilot (docs/deploy.md).
+cluster: setup-debian
+	scripts/cluster.sh $(ARGS)
 
 # The embedded demo: four simulated cells, the inference service and the
 # dashboard at http://127.0.0.1:8080/ in one process (Ctrl-C stops).
@@ -21,7 +28,7 @@ demo: setup-debian
 
 test: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \
-		$(CARGO) test --workspace --locked
+		POUR_ZENOHD="$$(scripts/setup-zenohd.sh)" $(CARGO) test --workspace --locked
 
 lint: setup-debian
 	$(CARGO) fmt --all -- --check

@@ -1,17 +1,20 @@
 //! Helpers of the end-to-end tests (`tests/tests/`): the workspace's
 //! binaries as child processes that die with the test, a watcher of a cell's
-//! streams, and waiting with a deadline.
+//! streams, the arrivals of a whole site, waiting with a deadline, and
+//! network namespaces ([`netns`]).
 //!
 //! The binaries are the ones `cargo test --workspace` (`make test`) builds
 //! next to the test executables; a test run alone needs
 //! `cargo build -p pour-edge -p pour-inference` first.
+
+pub mod netns;
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use pour_proto::keys::{CellId, Stream};
+use pour_proto::keys::{self, CellId, Key, Stream};
 use pour_proto::v1::{GroundTruth, PourStatus};
 use pour_zenoh::decode;
 use pour_zenoh::zenoh::Session;
@@ -45,6 +48,12 @@ impl Child {
     /// Starts `name` from the repository's root, its output discarded
     /// unless `POUR_E2E_VERBOSE` is set.
     pub fn spawn(name: &str, args: &[&str]) -> Self {
+        Self::spawn_program(&binary(name), args, None)
+    }
+
+    /// Starts `program` (inside network namespace `netns` if given, through
+    /// `ip netns exec`) from the repository's root.
+    pub fn spawn_program(program: &std::path::Path, args: &[&str], netns: Option<&str>) -> Self {
         let verbose = std::env::var_os("POUR_E2E_VERBOSE").is_some();
         let out = || {
             if verbose {
@@ -53,13 +62,21 @@ impl Child {
                 Stdio::null()
             }
         };
-        let child = Command::new(binary(name))
+        let mut cmd = match netns {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns]).arg(program);
+                c
+            }
+            None => Command::new(program),
+        };
+        let child = cmd
             .args(args)
             .current_dir(repo())
             .stdout(out())
             .stderr(out())
             .spawn()
-            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+            .unwrap_or_else(|e| panic!("starting {}: {e}", program.display()));
         Self(child)
     }
 
@@ -165,5 +182,84 @@ impl Watch {
             .lock()
             .ok()
             .and_then(|s| s.status.last().map(|(_, t)| t.clone()))
+    }
+}
+
+/// Arrivals of every cell of a site, by cell name: estimates (instants) and
+/// statuses (instant, status).
+#[derive(Debug, Default)]
+pub struct Heard {
+    pub estimates: std::collections::HashMap<String, Vec<Instant>>,
+    pub statuses: std::collections::HashMap<String, Vec<(Instant, PourStatus)>>,
+}
+
+impl Heard {
+    /// The longest silence in `cell`'s estimates between `from` and `to`.
+    pub fn longest_gap(&self, cell: &str, from: Instant, to: Instant) -> Duration {
+        let times = self.estimates.get(cell).map(Vec::as_slice).unwrap_or(&[]);
+        let mut last = from;
+        let mut gap = Duration::ZERO;
+        for &t in times.iter().filter(|t| **t > from && **t < to) {
+            gap = gap.max(t - last);
+            last = t;
+        }
+        gap.max(to.saturating_duration_since(last))
+    }
+
+    /// The newest status of `cell`.
+    pub fn last_status(&self, cell: &str) -> Option<PourStatus> {
+        self.statuses
+            .get(cell)
+            .and_then(|v| v.last())
+            .map(|(_, s)| s.clone())
+    }
+}
+
+/// Subscriptions filling a [`Heard`]; dropping it stops them.
+#[derive(Debug)]
+pub struct SiteWatch {
+    pub heard: Arc<Mutex<Heard>>,
+    _subs: Vec<Subscriber<()>>,
+}
+
+fn cell_name(key: &str) -> Option<String> {
+    match keys::parse(key) {
+        Ok(Key::Stream { cell, .. }) => Some(cell.cell().to_owned()),
+        _ => None,
+    }
+}
+
+impl SiteWatch {
+    pub async fn start(session: &Session, site: &str) -> anyhow::Result<Self> {
+        let heard = Arc::new(Mutex::new(Heard::default()));
+        let h = heard.clone();
+        let est = session
+            .declare_subscriber(keys::stream_of_all_cells(Some(site), Stream::EstHeight)?)
+            .callback(move |s| {
+                if let (Some(c), Ok(mut h)) = (cell_name(s.key_expr().as_str()), h.lock()) {
+                    h.estimates.entry(c).or_default().push(Instant::now());
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let h = heard.clone();
+        let status = session
+            .declare_subscriber(keys::stream_of_all_cells(Some(site), Stream::Status)?)
+            .callback(move |s| {
+                let key = s.key_expr().as_str();
+                if let (Some(c), Ok(st), Ok(mut h)) = (
+                    cell_name(key),
+                    decode::<PourStatus>(key, s.payload()),
+                    h.lock(),
+                ) {
+                    h.statuses.entry(c).or_default().push((Instant::now(), st));
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(Self {
+            heard,
+            _subs: vec![est, status],
+        })
     }
 }

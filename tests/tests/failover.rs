@@ -4,45 +4,18 @@
 //! cell is ever served by two workers, the pour it left is recorded as
 //! aborted by the new owner, and every pour record survives.
 
-use std::collections::{BTreeMap, HashMap};
-use std::sync::{Arc, Mutex};
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use pour_demo::autopilot::{AutopilotConfig, FinishedPour};
-use pour_e2e::{Child, wait_for};
-use pour_proto::keys::{self, Key, Stream};
-use pour_proto::v1::{PourState, PourStatus};
+use pour_e2e::{Child, Heard, SiteWatch, wait_for};
+use pour_proto::keys;
+use pour_proto::v1::PourState;
 use pour_zenoh::ZenohArgs;
-use pour_zenoh::decode;
 use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
 
 const WORKERS: [&str; 3] = ["w-a", "w-b", "w-c"];
 const CELLS: [&str; 4] = ["c1", "c2", "c3", "c4"];
-
-/// Arrivals per cell: estimates (instants) and statuses (instant, status).
-#[derive(Default)]
-struct Heard {
-    estimates: HashMap<String, Vec<Instant>>,
-    statuses: HashMap<String, Vec<(Instant, PourStatus)>>,
-}
-
-fn cell_name(key: &str) -> Option<String> {
-    match keys::parse(key) {
-        Ok(Key::Stream { cell, .. }) => Some(cell.cell().to_owned()),
-        _ => None,
-    }
-}
-
-/// The longest silence between `from` and `to` in a list of arrivals.
-fn longest_gap(times: &[Instant], from: Instant, to: Instant) -> Duration {
-    let mut last = from;
-    let mut gap = Duration::ZERO;
-    for &t in times.iter().filter(|t| **t > from && **t < to) {
-        gap = gap.max(t - last);
-        last = t;
-    }
-    gap.max(to.saturating_duration_since(last))
-}
 
 #[tokio::test(flavor = "multi_thread")]
 async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
@@ -69,32 +42,8 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
             (*w, Child::spawn("pour-inference", &args))
         })
         .collect();
-    let heard = Arc::new(Mutex::new(Heard::default()));
-    let h = heard.clone();
-    let _est = router
-        .declare_subscriber(keys::stream_of_all_cells(Some("lab"), Stream::EstHeight).unwrap())
-        .callback(move |s| {
-            if let (Some(c), Ok(mut h)) = (cell_name(s.key_expr().as_str()), h.lock()) {
-                h.estimates.entry(c).or_default().push(Instant::now());
-            }
-        })
-        .await
-        .unwrap();
-    let h = heard.clone();
-    let _status = router
-        .declare_subscriber(keys::stream_of_all_cells(Some("lab"), Stream::Status).unwrap())
-        .callback(move |s| {
-            let key = s.key_expr().as_str();
-            if let (Some(c), Ok(st), Ok(mut h)) = (
-                cell_name(key),
-                decode::<PourStatus>(key, s.payload()),
-                h.lock(),
-            ) {
-                h.statuses.entry(c).or_default().push((Instant::now(), st));
-            }
-        })
-        .await
-        .unwrap();
+    let watch = SiteWatch::start(&router, "lab").await.unwrap();
+    let heard = watch.heard.clone();
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let _sim = Child::spawn(
         "pour-edge",
@@ -120,12 +69,7 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
     let mut finished: Vec<FinishedPour> = Vec::new();
 
     // Every cell is served; then find a worker carrying a pour well under way.
-    let serving = |h: &Heard, cell: &str| {
-        h.statuses
-            .get(cell)
-            .and_then(|v| v.last())
-            .map(|(_, s)| s.clone())
-    };
+    let serving = |h: &Heard, cell: &str| h.last_status(cell);
     let victim = wait_for(Duration::from_secs(90), || {
         while let Ok(p) = ended.try_recv() {
             finished.push(p);
@@ -190,9 +134,8 @@ fn check_service_continuity(
 ) {
     // No cell unserved for more than a second: estimates keep coming.
     for c in CELLS {
-        let times = h.estimates.get(c).map(Vec::as_slice).unwrap_or(&[]);
-        let gap = longest_gap(
-            times,
+        let gap = h.longest_gap(
+            c,
             killed - Duration::from_secs(2),
             killed + Duration::from_secs(6),
         );
@@ -259,11 +202,7 @@ async fn check_records(
         .find(|p| p.cell.cell() == victim_cell && p.pour_id == victim_pour)
         .expect("the killed worker's pour is reported ended");
     assert_eq!(aborted.outcome, PourState::Aborted, "{aborted}");
-    assert!(
-        aborted.reason.contains(victim_worker),
-        "{}",
-        aborted.reason
-    );
+    assert!(aborted.reason.contains(victim_worker), "{}", aborted.reason);
     let replies = router
         .get(format!(
             "{}?limit=1000",
