@@ -403,6 +403,10 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                         + router.overflow.load(std::sync::atomic::Ordering::Relaxed),
                     ..ServiceSnapshot::default()
                 };
+                if let Some(Ok(s)) = router.shard.as_ref().map(|s| s.lock()) {
+                    total.worker = s.me().to_owned();
+                    total.live_workers = s.live().workers().map(str::to_owned).collect();
+                }
                 if let Ok(parts) = per_worker.lock() {
                     let mut frames = 0.0;
                     for p in parts.iter() {

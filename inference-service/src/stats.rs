@@ -138,6 +138,10 @@ pub struct ServiceSnapshot {
     pub largest_batch: usize,
     /// Payloads on keys that name no valid cell, or of unknown streams.
     pub unroutable: u64,
+    /// This worker's id among the site's workers (empty when unsharded) and
+    /// the live workers it sees.
+    pub worker: String,
+    pub live_workers: Vec<String>,
 }
 
 impl ServiceSnapshot {

@@ -2,7 +2,8 @@
 //! test's session, in router mode); one is killed (SIGKILL) while a cell it
 //! serves is pouring. Its cells move to the other two within a second, no
 //! cell is ever served by two workers, the pour it left is recorded as
-//! aborted by the new owner, and every pour record survives.
+//! aborted by the new owner, and every pour record survives. Two gateways
+//! side by side show the same cells and the same history.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -40,6 +41,18 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
         .map(|w| {
             let args = [&client[..], &["--site", "lab", "--worker-id", w]].concat();
             (*w, Child::spawn("pour-inference", &args))
+        })
+        .collect();
+    let gateways: Vec<(String, Child)> = (0..2)
+        .map(|_| {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .unwrap()
+                .port();
+            let http = format!("127.0.0.1:{port}");
+            let args = [&client[..], &["--site", "lab", "--http", &http]].concat();
+            let child = Child::spawn("pour-web", &args);
+            (http, child)
         })
         .collect();
     let watch = SiteWatch::start(&router, "lab").await.unwrap();
@@ -124,6 +137,61 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
         victim_pour,
     )
     .await;
+    check_gateways_agree(&gateways);
+}
+
+fn get_json(http: &str, path: &str) -> serde_json::Value {
+    let out = std::process::Command::new("curl")
+        .args(["-sf", &format!("http://{http}{path}")])
+        .output()
+        .expect("curl runs");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{http}{path}: {e}"))
+}
+
+/// Stateless gateways: the same cells in the same states and containers, and
+/// the same pour history, from either.
+fn check_gateways_agree(gateways: &[(String, Child)]) {
+    let facts = |http: &str| {
+        let cells = get_json(http, "/api/cells");
+        let mut out: Vec<(String, String, String)> = cells
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| {
+                let text = |k: &str| c[k].as_str().unwrap_or("").to_owned();
+                (text("cell"), text("state"), text("container_id"))
+            })
+            .collect();
+        out.sort();
+        let history: Vec<_> = CELLS
+            .iter()
+            .map(|c| get_json(http, &format!("/api/cells/{c}/pours")))
+            .map(|rows| {
+                let mut r: Vec<(u64, String)> = rows
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|r| (r["pour_id"].as_u64().unwrap(), r["outcome"].to_string()))
+                    .collect();
+                r.sort();
+                r
+            })
+            .collect();
+        (out, history)
+    };
+    // A pour may change state between the two requests: ask again then.
+    let mut last = None;
+    for _ in 0..5 {
+        let (a, b) = (facts(&gateways[0].0), facts(&gateways[1].0));
+        assert_eq!(a.0.len(), CELLS.len(), "{a:?}");
+        if a == b {
+            println!("gateways agree: {:?}", a.0);
+            return;
+        }
+        last = Some((a, b));
+        std::thread::sleep(std::time::Duration::from_millis(150));
+    }
+    panic!("two gateways disagree: {last:?}");
 }
 
 fn check_service_continuity(
