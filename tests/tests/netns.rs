@@ -69,6 +69,13 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
 
     let config = repo().join("deploy/zenoh/site-router.json5");
     let _router = Child::spawn_program(&zenohd(), &["-c", config.to_str().unwrap()], hub);
+    // Clients give up if the router is not there yet: wait until it listens.
+    let router_addr: std::net::SocketAddr = format!("{}:7447", operator.hub_addr).parse().unwrap();
+    wait_for(Duration::from_secs(20), || {
+        std::net::TcpStream::connect_timeout(&router_addr, Duration::from_millis(200)).ok()
+    })
+    .await
+    .expect("zenohd listens in the site namespace");
     let client = |addr: &str| {
         [
             "--mode".to_owned(),

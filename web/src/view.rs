@@ -69,9 +69,10 @@ pub struct Health {
     pub agents: Vec<String>,
     /// Some input was missing or lost in the newest estimate.
     pub degraded: bool,
-    /// Nothing heard for 2 s.
+    /// Nothing heard from the cell (estimates of its sensors, truth, its
+    /// agents' tokens) for 2 s; service statuses alone do not count.
     pub stale: bool,
-    /// Milliseconds since anything was heard from or about the cell.
+    /// Milliseconds since the cell was last heard from.
     pub last_seen_ms: Option<i64>,
 }
 
@@ -154,6 +155,13 @@ pub struct View {
 impl View {
     pub fn apply(&mut self, cell: &CellId, update: Update, now_ns: i64) {
         let c = self.cells.entry(cell.clone()).or_default();
+        let from_cell = matches!(
+            update,
+            Update::Estimate(_)
+                | Update::Truth(_)
+                | Update::Info(_)
+                | Update::Agent { present: true, .. }
+        );
         match update {
             Update::Estimate(e) => c.estimate = Some(e),
             Update::Status(s) => {
@@ -176,7 +184,12 @@ impl View {
                 }
             }
         }
-        c.last_seen_ns = now_ns;
+        // Only what comes from the cell's own sensors and agents says it is
+        // alive: the service goes on publishing the status of a cell that
+        // has gone silent (a cut link), and that must not look live.
+        if from_cell {
+            c.last_seen_ns = now_ns;
+        }
     }
 
     pub fn contains(&self, cell: &CellId) -> bool {
@@ -354,6 +367,9 @@ mod tests {
         assert!((s.fill.unwrap() - 80.0 / 120.0).abs() < 1e-6);
         assert_eq!(s.latency_ms, Some(2.5));
         assert!(!s.health.stale);
+        assert!(v.summary(&id, 3 + STALE_NS + 1).unwrap().health.stale);
+        // The service's statuses alone do not keep a silent cell live.
+        v.apply(&id, Update::Status(PourStatus::default()), 3 + STALE_NS);
         assert!(v.summary(&id, 3 + STALE_NS + 1).unwrap().health.stale);
         v.apply(
             &id,
