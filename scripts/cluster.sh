@@ -34,8 +34,10 @@ mkdir -p "$logs"
 router=tcp/127.0.0.1:$port
 client=(--mode client --no-multicast-scouting --connect "$router")
 pids=()
+stopping=0
 stop() {
   trap - EXIT INT TERM
+  stopping=1
   echo "stopping ${#pids[@]} processes"
   # SIGINT first: the services shut down on Ctrl-C; then make sure.
   kill -INT "${pids[@]}" 2> /dev/null || true
@@ -70,4 +72,6 @@ if [ "$autopilot" = 1 ]; then
 fi
 echo "cluster up: $workers workers, $cells cells; open http://$http/ (Ctrl-C stops)"
 wait -n || true
-echo "a process ended; see $logs/"
+if [ "$stopping" = 0 ]; then
+  echo "a process ended; see $logs/ (stopping the others)"
+fi
