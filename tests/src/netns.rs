@@ -2,7 +2,36 @@
 //! (needs root and iproute2). Each machine of a deployment gets its own
 //! namespace and address; a link can be cut and restored.
 
+use std::path::PathBuf;
 use std::process::Command;
+use std::time::Duration;
+
+use crate::{Child, repo, wait_for};
+
+/// zenohd 1.10.2: `POUR_ZENOHD`, or where `scripts/setup-zenohd.sh` puts it.
+pub fn zenohd() -> PathBuf {
+    let path = std::env::var_os("POUR_ZENOHD")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var("HOME").unwrap_or_default())
+                .join(".cache/mpnet-pour/zenohd-1.10.2/bin/zenohd")
+        });
+    assert!(
+        path.is_file(),
+        "{} is missing: run scripts/setup-zenohd.sh (make test does)",
+        path.display()
+    );
+    path
+}
+
+/// Zenoh client flags that reach the router at `addr`.
+pub fn client_of(addr: &str) -> Vec<String> {
+    ["--mode", "client", "--no-multicast-scouting", "--connect"]
+        .map(String::from)
+        .into_iter()
+        .chain([format!("tcp/{addr}:7447")])
+        .collect()
+}
 
 /// Runs `ip ARGS`, failing with its stderr.
 pub fn ip(args: &[&str]) -> anyhow::Result<()> {
@@ -29,20 +58,27 @@ pub struct Link {
 #[derive(Debug)]
 pub struct Lab {
     prefix: String,
+    /// Second octet of every address (10.{net}.{link}.1/2), distinct per lab.
+    net: u8,
     pub hub: String,
     namespaces: Vec<String>,
     links: usize,
+    /// Link ends in this test's own namespace, deleted explicitly on drop.
+    local_ifs: Vec<String>,
 }
 
 impl Lab {
-    /// A hub namespace `{prefix}-hub`, with loopback up.
-    pub fn new(prefix: &str) -> anyhow::Result<Self> {
+    /// A hub namespace `{prefix}-hub`, with loopback up; links get
+    /// addresses in 10.{net}.0.0/16.
+    pub fn new(prefix: &str, net: u8) -> anyhow::Result<Self> {
         let hub = format!("{prefix}-hub");
         let mut lab = Self {
             prefix: prefix.to_owned(),
+            net,
             hub: hub.clone(),
             namespaces: Vec::new(),
             links: 0,
+            local_ifs: Vec::new(),
         };
         lab.add_namespace(&hub)?;
         Ok(lab)
@@ -72,7 +108,8 @@ impl Lab {
             format!("{}h{k}", self.prefix),
             format!("{}l{k}", self.prefix),
         );
-        let (hub_addr, leaf_addr) = (format!("10.213.{k}.1"), format!("10.213.{k}.2"));
+        let net = self.net;
+        let (hub_addr, leaf_addr) = (format!("10.{net}.{k}.1"), format!("10.{net}.{k}.2"));
         ip(&[
             "link", "add", &hub_if, "type", "veth", "peer", "name", &leaf_if,
         ])?;
@@ -91,8 +128,9 @@ impl Lab {
             Some(ns) => ip(&[&["-n", ns][..], args].concat()),
             None => ip(args),
         };
-        if let Some(ns) = &leaf_ns {
-            ip(&["link", "set", &leaf_if, "netns", ns])?;
+        match &leaf_ns {
+            Some(ns) => ip(&["link", "set", &leaf_if, "netns", ns])?,
+            None => self.local_ifs.push(leaf_if.clone()),
         }
         leaf(&["addr", "add", &format!("{leaf_addr}/30"), "dev", &leaf_if])?;
         leaf(&["link", "set", &leaf_if, "up"])?;
@@ -114,9 +152,34 @@ impl Lab {
     }
 }
 
+impl Lab {
+    /// Starts zenohd with deploy/zenoh/site-router.json5 in the hub and waits
+    /// until it listens, probing through `probe` (a link of this test's own
+    /// namespace): clients that find no router give up.
+    pub async fn start_router(&self, probe: &Link) -> Child {
+        let config = repo().join("deploy/zenoh/site-router.json5");
+        let config = config.to_string_lossy();
+        let router = Child::spawn_program(&zenohd(), &["-c", &config], Some(&self.hub));
+        let addr: std::net::SocketAddr = format!("{}:7447", probe.hub_addr)
+            .parse()
+            .expect("an IPv4 address");
+        wait_for(Duration::from_secs(20), || {
+            std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()
+        })
+        .await
+        .expect("zenohd listens in the hub namespace");
+        router
+    }
+}
+
 impl Drop for Lab {
     fn drop(&mut self) {
-        // Removing a namespace removes its veth ends and so their peers.
+        // Removing a namespace removes its veth ends and so their peers, but
+        // the kernel may finish that later: this namespace's own ends go
+        // now, so the next lab can take their addresses.
+        for i in &self.local_ifs {
+            let _ = ip(&["link", "del", i]);
+        }
         for ns in self.namespaces.iter().rev() {
             let _ = ip(&["netns", "del", ns]);
         }

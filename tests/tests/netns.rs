@@ -5,34 +5,20 @@
 //! veth link to the site; this test joins as an operator on a link of its
 //! own. One cell's link is cut mid-pour: its robot stops through the
 //! bridge's deadman, the other cell goes on unaffected, and the cell rejoins
-//! when the link returns. Needs root, iproute2 and zenohd
-//! (`scripts/setup-zenohd.sh`, which `make test` runs).
+//! when the link returns. And a worker's machine cut off: its cells move to
+//! the other worker soon after the lease of deploy/zenoh/worker.json5. Needs
+//! root, iproute2 and zenohd (`scripts/setup-zenohd.sh`, which `make test`
+//! runs).
 
-use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use pour_demo::autopilot::AutopilotConfig;
-use pour_e2e::netns::Lab;
-use pour_e2e::{Child, SiteWatch, Watch, binary, repo, wait_for};
+use pour_e2e::netns::{Lab, client_of};
+use pour_e2e::{Child, SiteWatch, Watch, binary, wait_for};
 use pour_proto::keys::CellId;
 use pour_proto::v1::PourState;
 use pour_zenoh::ZenohArgs;
-
-fn zenohd() -> PathBuf {
-    let path = std::env::var_os("POUR_ZENOHD")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var("HOME").unwrap_or_default())
-                .join(".cache/mpnet-pour/zenohd-1.10.2/bin/zenohd")
-        });
-    assert!(
-        path.is_file(),
-        "{} is missing: run scripts/setup-zenohd.sh (make test does)",
-        path.display()
-    );
-    path
-}
 
 /// The gateway's cell list, fetched inside its namespace.
 fn gateway_cells(ns: &str) -> Option<serde_json::Value> {
@@ -59,7 +45,7 @@ fn gateway_live(ns: &str, cell: &str) -> Option<bool> {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
-    let mut lab = Lab::new(&format!("pn{}", std::process::id() % 100_000))
+    let mut lab = Lab::new(&format!("pn{}", std::process::id() % 100_000), 213)
         .expect("making network namespaces (this test needs root and iproute2)");
     let c1 = lab.attach(Some("c1")).unwrap();
     let c2 = lab.attach(Some("c2")).unwrap();
@@ -67,24 +53,8 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
     let operator = lab.attach(None).unwrap();
     let hub = Some(lab.hub.as_str());
 
-    let config = repo().join("deploy/zenoh/site-router.json5");
-    let _router = Child::spawn_program(&zenohd(), &["-c", config.to_str().unwrap()], hub);
-    // Clients give up if the router is not there yet: wait until it listens.
-    let router_addr: std::net::SocketAddr = format!("{}:7447", operator.hub_addr).parse().unwrap();
-    wait_for(Duration::from_secs(20), || {
-        std::net::TcpStream::connect_timeout(&router_addr, Duration::from_millis(200)).ok()
-    })
-    .await
-    .expect("zenohd listens in the site namespace");
-    let client = |addr: &str| {
-        [
-            "--mode".to_owned(),
-            "client".into(),
-            "--no-multicast-scouting".into(),
-            "--connect".into(),
-            format!("tcp/{addr}:7447"),
-        ]
-    };
+    let _router = lab.start_router(&operator).await;
+    let client = |addr: &str| client_of(addr);
     let spawn = |name: &str, ns: Option<&str>, zenoh: &[String], rest: &[&str]| {
         let args: Vec<&str> = zenoh
             .iter()
@@ -246,4 +216,98 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
     })
     .await;
     assert!(live.is_some(), "the gateway shows c1 live again");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_worker_cut_off_loses_its_cells_to_the_other_soon_after_its_lease() {
+    let mut lab = Lab::new(&format!("pw{}", std::process::id() % 100_000), 214)
+        .expect("making network namespaces (this test needs root and iproute2)");
+    let w1 = lab.attach(Some("w1")).unwrap();
+    let w2 = lab.attach(Some("w2")).unwrap();
+    let cells = lab.attach(Some("cells")).unwrap();
+    let operator = lab.attach(None).unwrap();
+    let _router = lab.start_router(&operator).await;
+    let worker_config = pour_e2e::repo().join("deploy/zenoh/worker.json5");
+    let worker = |link: &pour_e2e::netns::Link, id: &str| {
+        let mut args = vec![
+            "--config".to_owned(),
+            worker_config.to_string_lossy().into_owned(),
+        ];
+        args.extend(client_of(&link.hub_addr));
+        args.extend(["--site", "lab", "--worker-id", id].map(String::from));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        Child::spawn_program(&binary("pour-inference"), &args, link.leaf_ns.as_deref())
+    };
+    let _w1 = worker(&w1, "w-1");
+    let _w2 = worker(&w2, "w-2");
+    let mut sim = vec!["sim".to_owned()];
+    sim.extend(client_of(&cells.hub_addr));
+    sim.extend(
+        [
+            "--site",
+            "lab",
+            "--cells",
+            "c1,c2,c3,c4",
+            "--containers",
+            "1,2,4,5",
+        ]
+        .map(String::from),
+    );
+    let sim: Vec<&str> = sim.iter().map(String::as_str).collect();
+    let _cells = Child::spawn_program(&binary("pour-edge"), &sim, cells.leaf_ns.as_deref());
+    let session = pour_zenoh::open(&ZenohArgs {
+        mode: Some("client".into()),
+        connect: vec![format!("tcp/{}:7447", operator.hub_addr)],
+        no_multicast_scouting: true,
+        ..ZenohArgs::default()
+    })
+    .await
+    .expect("the operator reaches the site router");
+    let site = SiteWatch::start(&session, "lab").await.unwrap();
+
+    // Both workers serve; find w-1's cells.
+    let of_w1 = wait_for(Duration::from_secs(60), || {
+        let h = site.heard.lock().ok()?;
+        let workers: Vec<String> = ["c1", "c2", "c3", "c4"]
+            .iter()
+            .map(|c| h.last_status(c).map(|s| s.worker))
+            .collect::<Option<_>>()?;
+        let mine: Vec<String> = ["c1", "c2", "c3", "c4"]
+            .iter()
+            .zip(&workers)
+            .filter(|(_, w)| *w == "w-1")
+            .map(|(c, _)| c.to_string())
+            .collect();
+        (workers.iter().any(|w| w == "w-2") && !mine.is_empty()).then_some(mine)
+    })
+    .await
+    .expect("both workers serve cells");
+    lab.set_link(&w1, false).unwrap();
+    let cut = Instant::now();
+    for c in &of_w1 {
+        let moved = wait_for(Duration::from_secs(12), || {
+            let h = site.heard.lock().ok()?;
+            h.statuses
+                .get(c.as_str())?
+                .iter()
+                .find(|(t, s)| *t > cut && s.worker == "w-2")
+                .map(|(t, _)| *t - cut)
+        })
+        .await
+        .unwrap_or_else(|| panic!("{c} did not move to w-2"));
+        let gap = site.heard.lock().unwrap().longest_gap(
+            c,
+            cut,
+            cut + moved + Duration::from_millis(500),
+        );
+        println!(
+            "{c}: served by w-2 {} ms after w-1's link was cut (estimates stopped for {} ms)",
+            moved.as_millis(),
+            gap.as_millis()
+        );
+        // The router drops w-1 after its 800 ms lease, then clears it up
+        // (measured: lease + about 2.5 s); the default 10 s lease would
+        // leave the cell unserved for over 10 s.
+        assert!(moved < Duration::from_secs(5), "{c}: {moved:?}");
+    }
 }
