@@ -263,3 +263,17 @@ impl SiteWatch {
         })
     }
 }
+
+/// The autopilot on site `lab` resting only 0.3 s between pours, so a test
+/// sees many.
+pub async fn brisk_pilot(
+    session: &Session,
+    ended: tokio::sync::mpsc::UnboundedSender<pour_demo::autopilot::FinishedPour>,
+) -> pour_demo::pilot::Pilot {
+    let cfg = pour_demo::autopilot::AutopilotConfig {
+        rest_ns: 300_000_000,
+    };
+    pour_demo::pilot::start(session.clone(), "lab", cfg, ended)
+        .await
+        .expect("the autopilot starts")
+}

@@ -152,6 +152,18 @@ impl Lab {
     }
 }
 
+/// This test's Zenoh session as a client of the hub's router over `link`.
+pub async fn operator_session(link: &Link) -> pour_zenoh::zenoh::Session {
+    pour_zenoh::open(&pour_zenoh::ZenohArgs {
+        mode: Some("client".into()),
+        connect: vec![format!("tcp/{}:7447", link.hub_addr)],
+        no_multicast_scouting: true,
+        ..pour_zenoh::ZenohArgs::default()
+    })
+    .await
+    .expect("the operator reaches the site router")
+}
+
 impl Lab {
     /// Starts zenohd with deploy/zenoh/site-router.json5 in the hub and waits
     /// until it listens, probing through `probe` (a link of this test's own

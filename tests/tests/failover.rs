@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use pour_demo::autopilot::{AutopilotConfig, FinishedPour};
+use pour_demo::autopilot::FinishedPour;
 use pour_e2e::{Child, Heard, SiteWatch, wait_for};
 use pour_proto::keys;
 use pour_proto::v1::PourState;
@@ -69,16 +69,7 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
         .concat(),
     );
     let (tx, mut ended) = tokio::sync::mpsc::unbounded_channel::<FinishedPour>();
-    let pilot = pour_demo::pilot::start(
-        router.clone(),
-        "lab",
-        AutopilotConfig {
-            rest_ns: 300_000_000,
-        },
-        tx,
-    )
-    .await
-    .unwrap();
+    let pilot = pour_e2e::brisk_pilot(&router, tx).await;
     let mut finished: Vec<FinishedPour> = Vec::new();
 
     // Every cell is served; then find a worker carrying a pour well under way.

@@ -13,12 +13,10 @@
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use pour_demo::autopilot::AutopilotConfig;
-use pour_e2e::netns::{Lab, client_of};
+use pour_e2e::netns::{Lab, client_of, operator_session};
 use pour_e2e::{Child, SiteWatch, Watch, binary, wait_for};
 use pour_proto::keys::CellId;
 use pour_proto::v1::PourState;
-use pour_zenoh::ZenohArgs;
 
 /// The gateway's cell list, fetched inside its namespace.
 fn gateway_cells(ns: &str) -> Option<serde_json::Value> {
@@ -95,29 +93,13 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
         &["--site", "lab", "--http", "127.0.0.1:8080"],
     );
 
-    let session = pour_zenoh::open(&ZenohArgs {
-        mode: Some("client".into()),
-        connect: vec![format!("tcp/{}:7447", operator.hub_addr)],
-        no_multicast_scouting: true,
-        ..ZenohArgs::default()
-    })
-    .await
-    .expect("the operator reaches the site router");
+    let session = operator_session(&operator).await;
     let site = SiteWatch::start(&session, "lab").await.unwrap();
     let watch1 = Watch::start(&session, &CellId::new("lab", "c1").unwrap())
         .await
         .unwrap();
     let (tx, _ended) = tokio::sync::mpsc::unbounded_channel();
-    let pilot = pour_demo::pilot::start(
-        session.clone(),
-        "lab",
-        AutopilotConfig {
-            rest_ns: 300_000_000,
-        },
-        tx,
-    )
-    .await
-    .unwrap();
+    let pilot = pour_e2e::brisk_pilot(&session, tx).await;
 
     // Cell 1 pours, liquid flowing; the gateway sees both cells.
     let flowing = wait_for(Duration::from_secs(90), || {
@@ -255,14 +237,7 @@ async fn a_worker_cut_off_loses_its_cells_to_the_other_soon_after_its_lease() {
     );
     let sim: Vec<&str> = sim.iter().map(String::as_str).collect();
     let _cells = Child::spawn_program(&binary("pour-edge"), &sim, cells.leaf_ns.as_deref());
-    let session = pour_zenoh::open(&ZenohArgs {
-        mode: Some("client".into()),
-        connect: vec![format!("tcp/{}:7447", operator.hub_addr)],
-        no_multicast_scouting: true,
-        ..ZenohArgs::default()
-    })
-    .await
-    .expect("the operator reaches the site router");
+    let session = operator_session(&operator).await;
     let site = SiteWatch::start(&session, "lab").await.unwrap();
 
     // Both workers serve; find w-1's cells.
