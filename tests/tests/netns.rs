@@ -52,7 +52,6 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
     let hub = Some(lab.hub.as_str());
 
     let _router = lab.start_router(&operator).await;
-    let client = |addr: &str| client_of(addr);
     let spawn = |name: &str, ns: Option<&str>, zenoh: &[String], rest: &[&str]| {
         let args: Vec<&str> = zenoh
             .iter()
@@ -61,11 +60,11 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
             .collect();
         Child::spawn_program(&binary(name), &args, ns)
     };
-    let site_client = client("127.0.0.1");
+    let site_client = client_of("127.0.0.1");
     let _worker = spawn("pour-inference", hub, &site_client, &["--site", "lab"]);
     let sim = |cell: &str, container: &str| {
         let mut args = vec!["sim".to_owned()];
-        args.extend(client(&if cell == "c1" { &c1 } else { &c2 }.hub_addr));
+        args.extend(client_of(&if cell == "c1" { &c1 } else { &c2 }.hub_addr));
         args.into_iter()
             .chain(
                 [
@@ -89,7 +88,7 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
     let _gateway = spawn(
         "pour-web",
         gw.leaf_ns.as_deref(),
-        &client(&gw.hub_addr),
+        &client_of(&gw.hub_addr),
         &["--site", "lab", "--http", "127.0.0.1:8080"],
     );
 
