@@ -1,7 +1,7 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: demo test lint setup setup-debian bench experiments cluster
+.PHONY: demo test lint setup setup-debian bench experiments cluster figures
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh
@@ -37,6 +37,11 @@ lint: setup-debian
 # The benchmark tables of docs/benchmarks.md.
 bench: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) bench --workspace --locked
+
+# The paper's Fig. 7 from the committed models (docs/results/fig7.md);
+# scripts/train-models.sh retrains the models themselves (hours).
+figures: setup-debian
+	scripts/figures.sh
 
 # The robot experiments of docs/results/experiments.md (release build).
 experiments: setup-debian

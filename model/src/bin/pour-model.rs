@@ -105,6 +105,9 @@ struct EvalArgs {
     /// Mix noise in at this SNR (dB); clean if absent.
     #[arg(long)]
     snr: Option<f64>,
+    /// Only this kind of noise (ego, pr2, babble or music); all four if absent.
+    #[arg(long)]
+    noise_kind: Option<String>,
 }
 
 fn load_all(dir: &Path) -> Result<Vec<Pour>> {
@@ -231,7 +234,12 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
 fn eval_cmd(a: EvalArgs) -> Result<()> {
     let model = train::load(&a.model)?;
     let pours = load_all(&a.data)?;
-    let bank = NoiseBank::new(30.0, 99);
+    let mut bank = NoiseBank::new(30.0, 99);
+    if let Some(kind) = &a.noise_kind {
+        bank = bank.only(kind).with_context(|| {
+            format!("unknown --noise-kind {kind:?}; use ego, pr2, babble or music")
+        })?;
+    }
     let noise = a.snr.map(|s| (&bank, s));
     let w = eval::windows(&model, &pours, 251, noise)?;
     let s = eval::stateful(&model, &pours, noise)?;
@@ -314,7 +322,22 @@ fn figures_cmd(a: FiguresArgs) -> Result<()> {
     Ok(())
 }
 
+/// Candle's own thread pool spins between its small ops and took a fifth of
+/// the CPU from the LSTM shard threads and the batch sampler on two cores
+/// (120 steps: 32-34 s with two threads, 27-29 s with one); an explicit
+/// `CANDLE_NUM_THREADS` still wins.
+fn single_threaded_candle() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: called first thing in `main`, before any other thread exists.
+        #[allow(unsafe_code)]
+        unsafe {
+            std::env::set_var("CANDLE_NUM_THREADS", "1");
+        }
+    }
+}
+
 fn main() -> Result<()> {
+    single_threaded_candle();
     match Cli::parse().command {
         Command::Train(a) => train_cmd(a),
         Command::Eval(a) => eval_cmd(a),

@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Retrains every committed model from scratch with the recipes of their model
+# cards (models/*.md), exports each to ONNX next to it, then redraws Fig. 7.
+# About 3.5 hours on two cores. Writes into OUT (default models/), so
+#   OUT=/tmp/models scripts/train-models.sh mpnet apnet
+# retrains two of them elsewhere.
+#   POUR_DATA  where datasets live (default ~/.cache/mpnet-pour/data)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+data="${POUR_DATA:-$HOME/.cache/mpnet-pour/data}"
+out="${OUT:-models}"
+cargo=${CARGO:-cargo}
+$cargo build --release --locked -p pour-sim -p pour-model
+target=$($cargo metadata --format-version 1 --no-deps |
+    python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
+bin="$target/release"
+if [ ! -f "$data/train/.complete" ]; then
+    "$bin/pour-sim" generate --recipe train --seed 1 --out "$data"
+    touch "$data/train/.complete"
+fi
+# name: kind noise steps
+declare -A recipe=(
+    [mpnet]="mpnet paper 9000"
+    [apnet]="apnet paper 9000"
+    [ftnet]="ftnet paper 9000"
+    [mpnet-star]="mpnet clean 9000"
+    [apnet-star]="apnet clean 9000"
+    [mpnet-wide]="mpnet wide 9000"
+    [apnet-wide]="apnet wide 9000"
+)
+names=("$@")
+[ ${#names[@]} -gt 0 ] || names=(mpnet apnet ftnet mpnet-star apnet-star mpnet-wide apnet-wide)
+mkdir -p "$out"
+for name in "${names[@]}"; do
+    [ -n "${recipe[$name]:-}" ] || { echo "unknown model $name (one of ${!recipe[*]})" >&2; exit 2; }
+    read -r kind noise steps <<<"${recipe[$name]}"
+    "$bin/pour-model" train --data "$data/train" --kind "$kind" --noise "$noise" \
+        --steps "$steps" --seed 1 --out "$out/$name.safetensors"
+    "$bin/pour-model" export --model "$out/$name.safetensors" --out "$out/$name.onnx"
+done
+if [ "$out" = models ]; then scripts/figures.sh; fi
