@@ -12,6 +12,15 @@ use crate::trial::{self, Trial, TrialResult};
 pub struct ModelRef {
     pub name: String,
     pub path: PathBuf,
+    /// The studies this model takes part in (empty: all), as the paper
+    /// compares AP-Net* in its noise study only.
+    pub only_in: Vec<String>,
+}
+
+impl ModelRef {
+    pub fn takes_part_in(&self, study: &str) -> bool {
+        self.only_in.is_empty() || self.only_in.iter().any(|s| s == study)
+    }
 }
 
 /// One pour to run.
@@ -44,6 +53,7 @@ pub fn jobs(study: &Study, models: &[ModelRef], trials: usize) -> Vec<Job> {
     let runs = study.trials(trials);
     models
         .iter()
+        .filter(|m| m.takes_part_in(study.id))
         .flat_map(|m| {
             runs.iter().enumerate().map(move |(i, (label, t))| Job {
                 study: study.id,

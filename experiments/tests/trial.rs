@@ -52,12 +52,22 @@ fn a_pour_to_85_percent_leaves_a_profile_over_most_of_the_height() {
 fn a_study_run_writes_its_table_figure_and_trials() {
     let mut study = studies::containers();
     study.conditions.truncate(2);
-    let models = [ModelRef {
-        name: "MP-Net".into(),
-        path: mpnet().to_owned(),
-    }];
+    let models = [
+        ModelRef {
+            name: "MP-Net".into(),
+            path: mpnet().to_owned(),
+            only_in: Vec::new(),
+        },
+        // Named for another study only: no pours here, no column in the table.
+        ModelRef {
+            name: "AP-Net*".into(),
+            path: mpnet().to_owned(),
+            only_in: vec!["noise-levels".into()],
+        },
+    ];
     let outcomes = study::run_all(study::jobs(&study, &models, 1), 2, || {});
     assert_eq!(outcomes.len(), 2);
+    assert!(outcomes.iter().all(|o| o.job.model == "MP-Net"));
     let dir = tempfile::tempdir().unwrap();
     let figures = dir.path().join("experiments");
     let info = RunInfo {
@@ -69,6 +79,7 @@ fn a_study_run_writes_its_table_figure_and_trials() {
     let doc = suite::document(&[study], &outcomes, &models, &info, &figures).unwrap();
     assert!(doc.contains("| 1 | ") && doc.contains("| 2 | "), "{doc}");
     assert!(doc.contains("container 1 (known)"), "{doc}");
+    assert!(!doc.contains("AP-Net* \\|ΔH_a"), "{doc}");
     let csv = std::fs::read_to_string(figures.join("trials.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");
     let png = std::fs::read(figures.join("containers.png")).unwrap();

@@ -29,13 +29,13 @@ struct Cli {
     /// Trials per condition (the paper: 5).
     #[arg(long, global = true, default_value_t = 5)]
     trials: usize,
-    /// Models to compare, name=path.onnx; the first is the one the targets
-    /// and the shape study are about.
+    /// Models to compare, name=path.onnx[@study+study...] (only in those
+    /// studies); the first is the one the targets and the shape study are about.
     #[arg(
         long,
         global = true,
         value_delimiter = ',',
-        default_value = "MP-Net=models/mpnet.onnx,AP-Net=models/apnet.onnx"
+        default_value = "MP-Net=models/mpnet.onnx,AP-Net=models/apnet.onnx,AP-Net*=models/apnet-star.onnx@noise-levels"
     )]
     models: Vec<String>,
     /// Worker threads (default: the machine's cores).
@@ -78,16 +78,27 @@ fn models(specs: &[String]) -> Result<Vec<ModelRef>> {
     specs
         .iter()
         .map(|m| {
-            let (name, path) = m
+            let (name, rest) = m
                 .split_once('=')
                 .with_context(|| format!("--models: {m:?} is not name=path.onnx"))?;
+            let (path, only_in) = match rest.split_once('@') {
+                Some((path, list)) => (path, list.split('+').map(str::to_owned).collect()),
+                None => (rest, Vec::new()),
+            };
             anyhow::ensure!(
                 std::path::Path::new(path).is_file(),
                 "--models: no model file at {path}"
             );
+            for study in &only_in {
+                anyhow::ensure!(
+                    studies::by_id(study).is_some(),
+                    "--models: {name} names no study {study:?}"
+                );
+            }
             Ok(ModelRef {
                 name: name.to_owned(),
                 path: path.into(),
+                only_in,
             })
         })
         .collect()
