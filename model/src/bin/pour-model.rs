@@ -89,6 +89,10 @@ struct TrainArgs {
     /// Save the weights so far to --out every this many steps (0: only at the end).
     #[arg(long, default_value_t = 500)]
     checkpoint_every: usize,
+    /// Keep every checkpoint as OUT-stepN.safetensors (for learning curves)
+    /// instead of overwriting --out.
+    #[arg(long)]
+    keep_checkpoints: bool,
     /// Weights file to write (`.safetensors`; the model info goes next to it as `.json`).
     #[arg(long)]
     out: PathBuf,
@@ -135,6 +139,14 @@ struct Bar {
     started: Instant,
     /// Where checkpoints go (the output file, overwritten as training goes).
     checkpoint: PathBuf,
+    /// Each checkpoint to its own file, named after its step.
+    keep: bool,
+}
+
+/// `dir/name.safetensors` -> `dir/name-step{step}.safetensors`.
+fn step_path(path: &Path, step: usize) -> PathBuf {
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    path.with_file_name(format!("{stem}-step{step}.safetensors"))
 }
 
 impl Progress for Bar {
@@ -154,8 +166,13 @@ impl Progress for Bar {
     }
 
     fn checkpoint(&mut self, step: usize, weights: &candle_nn::VarMap, info: &ModelInfo) {
-        let line = match train::save_weights(weights, info, &self.checkpoint) {
-            Ok(()) => format!("checkpoint at step {step}: {}", self.checkpoint.display()),
+        let path = if self.keep {
+            step_path(&self.checkpoint, step)
+        } else {
+            self.checkpoint.clone()
+        };
+        let line = match train::save_weights(weights, info, &path) {
+            Ok(()) => format!("checkpoint at step {step}: {}", path.display()),
             Err(e) => format!("checkpoint at step {step} failed: {e:#}"),
         };
         if self.bar.is_hidden() {
@@ -217,6 +234,7 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
             ema: None,
             started,
             checkpoint: a.out.clone(),
+            keep: a.keep_checkpoints,
         },
     )?;
     bar.finish_and_clear();
