@@ -331,7 +331,11 @@ fn figures_cmd(a: FiguresArgs) -> Result<()> {
     let results = pour_model::figures::evaluate(&a.models, &heldout, &containers, &mut |what| {
         eprintln!("[{:>4.0} s] {what}", started.elapsed().as_secs_f64())
     })?;
-    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    // The program by name, not by where this machine's target directory is.
+    let command = std::iter::once("pour-model".to_owned())
+        .chain(std::env::args().skip(1))
+        .collect::<Vec<_>>()
+        .join(" ");
     pour_model::figures::write(&results, &a.out, &command)?;
     for (text, ok) in pour_model::figures::checks(&results) {
         println!("{} {text}", if ok { "PASS" } else { "FAIL" });
