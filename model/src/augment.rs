@@ -93,6 +93,16 @@ impl NoiseBank {
         (!clips.is_empty()).then_some(NoiseBank { clips })
     }
 
+    /// One bank per kind of noise in this one.
+    pub fn kinds(&self) -> Vec<NoiseBank> {
+        self.clips
+            .iter()
+            .map(|c| NoiseBank {
+                clips: vec![c.clone()],
+            })
+            .collect()
+    }
+
     /// Mixes noise into `signal` at `snr_db`, from a random clip and offset.
     pub fn mix(&self, signal: &mut [f32], snr_db: f64, rng: &mut Rng) {
         let (_, noise) = &self.clips[rng.below(self.clips.len())];

@@ -66,13 +66,28 @@ fn pour_span(pour: &Pour) -> Option<(usize, usize)> {
     Some((first, last + 1))
 }
 
-/// Audio with noise mixed in at `snr_db` (None: clean), reproducibly per pour.
-fn noisy_audio(pour: &Pour, noise: Option<(&NoiseBank, f64)>, seed: u64) -> Vec<f32> {
+/// Audio with noise mixed in at `snr_db` (None: clean), reproducibly per
+/// pour: the offset into the noise is drawn from the pour's name, so a pour
+/// hears the same noise in any set it is evaluated in.
+fn noisy_audio(pour: &Pour, noise: Option<(&NoiseBank, f64)>) -> Vec<f32> {
     let mut audio = pour.audio.clone();
     if let Some((bank, snr)) = noise {
+        let seed = pour.name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+        });
         bank.mix(&mut audio, snr, &mut Rng::new(seed));
     }
     audio
+}
+
+/// Each pour is evaluated once per kind of noise in the bank (clean: once),
+/// so which kind a pour happens to draw does not sway the figure: with one
+/// draw per pour, 30 pours moved the fraction within 5 mm by 2-3 points.
+fn per_kind(noise: Option<(&NoiseBank, f64)>) -> Vec<Option<(NoiseBank, f64)>> {
+    match noise {
+        None => vec![None],
+        Some((bank, snr)) => bank.kinds().into_iter().map(|b| Some((b, snr))).collect(),
+    }
 }
 
 fn run(
@@ -96,20 +111,33 @@ pub fn stateful(
     noise: Option<(&NoiseBank, f64)>,
 ) -> anyhow::Result<Errors> {
     let mut errors = Errors::default();
-    for (i, pour) in pours.iter().enumerate() {
-        let Some((s, e)) = pour_span(pour) else {
-            continue;
-        };
-        let audio = noisy_audio(pour, noise, i as u64);
-        let mut feats = clip_features(&audio, &pour.ft, &model.info.norm);
-        let n = feats.frames.min(pour.frames());
-        feats.audio.truncate(n * AUDIO_BINS);
-        feats.ft.truncate(n * FT_VALUES);
-        let y = run(model, feats.audio, feats.ft, 1, n)?;
-        let end = e.min(n);
-        for (k, (pred, truth)) in y.iter().zip(&pour.h_air_mm).enumerate().take(end).skip(s) {
-            errors.push(*pred, *truth, k);
+    for run_noise in per_kind(noise) {
+        let noise = run_noise.as_ref().map(|(b, snr)| (b, *snr));
+        for pour in pours {
+            errors.extend(stateful_one(model, pour, noise)?);
         }
+    }
+    Ok(errors)
+}
+
+fn stateful_one(
+    model: &Trained,
+    pour: &Pour,
+    noise: Option<(&NoiseBank, f64)>,
+) -> anyhow::Result<Errors> {
+    let mut errors = Errors::default();
+    let Some((s, e)) = pour_span(pour) else {
+        return Ok(errors);
+    };
+    let audio = noisy_audio(pour, noise);
+    let mut feats = clip_features(&audio, &pour.ft, &model.info.norm);
+    let n = feats.frames.min(pour.frames());
+    feats.audio.truncate(n * AUDIO_BINS);
+    feats.ft.truncate(n * FT_VALUES);
+    let y = run(model, feats.audio, feats.ft, 1, n)?;
+    let end = e.min(n);
+    for (k, (pred, truth)) in y.iter().zip(&pour.h_air_mm).enumerate().take(end).skip(s) {
+        errors.push(*pred, *truth, k);
     }
     Ok(errors)
 }
@@ -122,35 +150,49 @@ pub fn windows(
     noise: Option<(&NoiseBank, f64)>,
 ) -> anyhow::Result<Errors> {
     let mut errors = Errors::default();
-    for (i, pour) in pours.iter().enumerate() {
-        let Some((s, e)) = pour_span(pour) else {
-            continue;
-        };
-        let audio = noisy_audio(pour, noise, i as u64);
-        let mut batch_a = Vec::new();
-        let mut batch_f = Vec::new();
-        let mut starts = Vec::new();
-        let mut start = s;
-        while start + frames <= e.min(pour.frames()) {
-            let (ra, rf) = pour.clip_ranges(start, frames);
-            let (a, f) = (&audio[ra], &pour.ft[rf]);
-            let feats = clip_features(a, f, &model.info.norm);
-            if feats.frames < frames {
-                break;
-            }
-            batch_a.extend_from_slice(&feats.audio[..frames * AUDIO_BINS]);
-            batch_f.extend_from_slice(&feats.ft[..frames * FT_VALUES]);
-            starts.push(start);
-            start += frames;
+    for run_noise in per_kind(noise) {
+        let noise = run_noise.as_ref().map(|(b, snr)| (b, *snr));
+        for pour in pours {
+            errors.extend(windows_one(model, pour, frames, noise)?);
         }
-        if starts.is_empty() {
-            continue;
+    }
+    Ok(errors)
+}
+
+fn windows_one(
+    model: &Trained,
+    pour: &Pour,
+    frames: usize,
+    noise: Option<(&NoiseBank, f64)>,
+) -> anyhow::Result<Errors> {
+    let mut errors = Errors::default();
+    let Some((s, e)) = pour_span(pour) else {
+        return Ok(errors);
+    };
+    let audio = noisy_audio(pour, noise);
+    let mut batch_a = Vec::new();
+    let mut batch_f = Vec::new();
+    let mut starts = Vec::new();
+    let mut start = s;
+    while start + frames <= e.min(pour.frames()) {
+        let (ra, rf) = pour.clip_ranges(start, frames);
+        let (a, f) = (&audio[ra], &pour.ft[rf]);
+        let feats = clip_features(a, f, &model.info.norm);
+        if feats.frames < frames {
+            break;
         }
-        let y = run(model, batch_a, batch_f, starts.len(), frames)?;
-        for (w, &st) in starts.iter().enumerate() {
-            for k in 0..frames {
-                errors.push(y[w * frames + k], pour.h_air_mm[st + k], k);
-            }
+        batch_a.extend_from_slice(&feats.audio[..frames * AUDIO_BINS]);
+        batch_f.extend_from_slice(&feats.ft[..frames * FT_VALUES]);
+        starts.push(start);
+        start += frames;
+    }
+    if starts.is_empty() {
+        return Ok(errors);
+    }
+    let y = run(model, batch_a, batch_f, starts.len(), frames)?;
+    for (w, &st) in starts.iter().enumerate() {
+        for k in 0..frames {
+            errors.push(y[w * frames + k], pour.h_air_mm[st + k], k);
         }
     }
     Ok(errors)

@@ -1,8 +1,9 @@
 //! Pours load into aligned training data, and a network learns from them.
 
 use pour_features::contract::ModelKind;
-use pour_model::augment::SnrMode;
+use pour_model::augment::{NoiseBank, SnrMode};
 use pour_model::data::{DataError, list_pours, load_pour};
+use pour_model::eval;
 use pour_model::net::NetConfig;
 use pour_model::train::{self, Progress, TrainConfig};
 use pour_recording::PourWriter;
@@ -94,6 +95,23 @@ fn a_small_network_learns_the_air_column() {
     let first: f32 = losses.0[..5].iter().sum::<f32>() / 5.0;
     let last: f32 = losses.0[losses.0.len() - 5..].iter().sum::<f32>() / 5.0;
     assert!(last < 0.6 * first, "loss {first} -> {last}");
+    // Evaluation in noise: every pour under each of the four kinds, and a
+    // pour hears the same noise in any set, so two halves give the frames of
+    // the whole.
+    let bank = NoiseBank::new(5.0, 3);
+    let noise = Some((&bank, 5.0));
+    let all = eval::windows(&trained, &pours, 40, noise).unwrap();
+    let mut halves = eval::windows(&trained, &pours[..2], 40, noise).unwrap();
+    halves.extend(eval::windows(&trained, &pours[2..], 40, noise).unwrap());
+    let sorted = |e: &eval::Errors| {
+        let mut v = e.abs_mm.clone();
+        v.sort_by(f32::total_cmp);
+        v
+    };
+    assert_eq!(sorted(&all), sorted(&halves));
+    let clean = eval::windows(&trained, &pours, 40, None).unwrap();
+    assert!(!clean.abs_mm.is_empty());
+    assert_eq!(all.abs_mm.len(), 4 * clean.abs_mm.len());
     // Checkpoints round-trip with the model info.
     let path = dir.path().join("m.safetensors");
     train::save(&trained, &path).unwrap();

@@ -289,6 +289,30 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
             100.0 * bs.within(5.0)
         );
     }
+    // The target's fill before the pour: MP-Net's F/T tells how long the
+    // bottle has poured, which gives the air column only from an empty start.
+    let (empty, filled): (Vec<Pour>, Vec<Pour>) = pours
+        .iter()
+        .cloned()
+        .partition(|p| p.metadata.as_ref().is_none_or(|m| m.initial_fill_mm <= 0.0));
+    println!(
+        "\nwithin 5 mm by the target's fill before the pour:\n| start | pours | windows | whole pours |\n|---|---|---|---|"
+    );
+    for (label, set) in [("empty", &empty), ("part-filled", &filled)] {
+        if set.is_empty() {
+            continue;
+        }
+        let (w, s) = (
+            eval::windows(&model, set, 251, noise)?,
+            eval::stateful(&model, set, noise)?,
+        );
+        println!(
+            "| {label} | {} | {:.1} % | {:.1} % |",
+            set.len(),
+            100.0 * w.within(5.0),
+            100.0 * s.within(5.0)
+        );
+    }
     println!(
         "\nwithin 5 mm by time since the zero state (4 s windows):\n| s | windows |\n|---|---|"
     );
