@@ -1,23 +1,14 @@
 #!/usr/bin/env bash
 # Retrains every committed model from scratch with the recipes of their model
 # cards (models/*.md), exports each to ONNX next to it, then redraws Fig. 7.
-# About 3.5 hours on two cores. Writes into OUT (default models/), so
+# About 3 hours on two cores. Writes into OUT (default models/), so
 #   OUT=/tmp/models scripts/train-models.sh mpnet apnet
 # retrains two of them elsewhere.
 #   POUR_DATA  where datasets live (default ~/.cache/mpnet-pour/data)
 set -euo pipefail
-cd "$(dirname "$0")/.."
-data="${POUR_DATA:-$HOME/.cache/mpnet-pour/data}"
+source "$(dirname "$0")/release-tools.sh"
 out="${OUT:-models}"
-cargo=${CARGO:-cargo}
-$cargo build --release --locked -p pour-sim -p pour-model
-target=$($cargo metadata --format-version 1 --no-deps |
-    python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
-bin="$target/release"
-if [ ! -f "$data/train/.complete" ]; then
-    "$bin/pour-sim" generate --recipe train --seed 1 --out "$data"
-    touch "$data/train/.complete"
-fi
+dataset train
 # name: kind noise steps
 declare -A recipe=(
     [mpnet]="mpnet paper 9000"

@@ -80,14 +80,26 @@ fn noisy_audio(pour: &Pour, noise: Option<(&NoiseBank, f64)>) -> Vec<f32> {
     audio
 }
 
-/// Each pour is evaluated once per kind of noise in the bank (clean: once),
+/// `one` for each pour, once per kind of noise in the bank (clean: once),
 /// so which kind a pour happens to draw does not sway the figure: with one
 /// draw per pour, 30 pours moved the fraction within 5 mm by 2-3 points.
-fn per_kind(noise: Option<(&NoiseBank, f64)>) -> Vec<Option<(NoiseBank, f64)>> {
-    match noise {
+fn per_kind(
+    pours: &[Pour],
+    noise: Option<(&NoiseBank, f64)>,
+    one: impl Fn(&Pour, Option<(&NoiseBank, f64)>) -> anyhow::Result<Errors>,
+) -> anyhow::Result<Errors> {
+    let runs: Vec<Option<(NoiseBank, f64)>> = match noise {
         None => vec![None],
         Some((bank, snr)) => bank.kinds().into_iter().map(|b| Some((b, snr))).collect(),
+    };
+    let mut errors = Errors::default();
+    for run_noise in &runs {
+        let noise = run_noise.as_ref().map(|(b, snr)| (b, *snr));
+        for pour in pours {
+            errors.extend(one(pour, noise)?);
+        }
     }
+    Ok(errors)
 }
 
 fn run(
@@ -110,14 +122,7 @@ pub fn stateful(
     pours: &[Pour],
     noise: Option<(&NoiseBank, f64)>,
 ) -> anyhow::Result<Errors> {
-    let mut errors = Errors::default();
-    for run_noise in per_kind(noise) {
-        let noise = run_noise.as_ref().map(|(b, snr)| (b, *snr));
-        for pour in pours {
-            errors.extend(stateful_one(model, pour, noise)?);
-        }
-    }
-    Ok(errors)
+    per_kind(pours, noise, |pour, noise| stateful_one(model, pour, noise))
 }
 
 fn stateful_one(
@@ -149,14 +154,9 @@ pub fn windows(
     frames: usize,
     noise: Option<(&NoiseBank, f64)>,
 ) -> anyhow::Result<Errors> {
-    let mut errors = Errors::default();
-    for run_noise in per_kind(noise) {
-        let noise = run_noise.as_ref().map(|(b, snr)| (b, *snr));
-        for pour in pours {
-            errors.extend(windows_one(model, pour, frames, noise)?);
-        }
-    }
-    Ok(errors)
+    per_kind(pours, noise, |pour, noise| {
+        windows_one(model, pour, frames, noise)
+    })
 }
 
 fn windows_one(
