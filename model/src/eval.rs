@@ -11,13 +11,15 @@ use crate::augment::NoiseBank;
 use crate::data::Pour;
 use crate::train::Trained;
 
-/// Absolute errors (mm) of every evaluated frame, with the true air column
-/// and the frame's position in its run (frames since the zero state).
+/// Absolute errors (mm) of every evaluated frame, with the true air column,
+/// the frame's position in its run (frames since the zero state) and its
+/// pour (index in the evaluated set).
 #[derive(Debug, Clone, Default)]
 pub struct Errors {
     pub abs_mm: Vec<f32>,
     pub true_mm: Vec<f32>,
     pub position: Vec<u32>,
+    pub pour: Vec<u32>,
 }
 
 impl Errors {
@@ -37,6 +39,7 @@ impl Errors {
         self.abs_mm.extend(other.abs_mm);
         self.true_mm.extend(other.true_mm);
         self.position.extend(other.position);
+        self.pour.extend(other.pour);
     }
 
     fn push(&mut self, predicted: f32, truth: f32, position: usize) {
@@ -47,13 +50,21 @@ impl Errors {
 
     /// The frames for which `keep(true_mm, position)` holds.
     pub fn filter(&self, keep: impl Fn(f32, u32) -> bool) -> Errors {
+        self.select(|i| keep(self.true_mm[i], self.position[i]))
+    }
+
+    /// The frames of the pours (indices in the evaluated set) `keep` accepts.
+    pub fn of_pours(&self, keep: impl Fn(usize) -> bool) -> Errors {
+        self.select(|i| keep(self.pour[i] as usize))
+    }
+
+    fn select(&self, keep: impl Fn(usize) -> bool) -> Errors {
         let mut out = Errors::default();
-        for i in 0..self.abs_mm.len() {
-            if keep(self.true_mm[i], self.position[i]) {
-                out.abs_mm.push(self.abs_mm[i]);
-                out.true_mm.push(self.true_mm[i]);
-                out.position.push(self.position[i]);
-            }
+        for i in (0..self.abs_mm.len()).filter(|&i| keep(i)) {
+            out.abs_mm.push(self.abs_mm[i]);
+            out.true_mm.push(self.true_mm[i]);
+            out.position.push(self.position[i]);
+            out.pour.push(self.pour[i]);
         }
         out
     }
@@ -95,8 +106,10 @@ fn per_kind(
     let mut errors = Errors::default();
     for run_noise in &runs {
         let noise = run_noise.as_ref().map(|(b, snr)| (b, *snr));
-        for pour in pours {
-            errors.extend(one(pour, noise)?);
+        for (index, pour) in pours.iter().enumerate() {
+            let mut e = one(pour, noise)?;
+            e.pour = vec![index as u32; e.abs_mm.len()];
+            errors.extend(e);
         }
     }
     Ok(errors)

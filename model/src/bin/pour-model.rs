@@ -291,26 +291,23 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
     }
     // The target's fill before the pour: MP-Net's F/T tells how long the
     // bottle has poured, which gives the air column only from an empty start.
-    let (empty, filled): (Vec<Pour>, Vec<Pour>) = pours
+    let empty: Vec<bool> = pours
         .iter()
-        .cloned()
-        .partition(|p| p.metadata.as_ref().is_none_or(|m| m.initial_fill_mm <= 0.0));
+        .map(|p| p.metadata.as_ref().is_none_or(|m| m.initial_fill_mm <= 0.0))
+        .collect();
     println!(
         "\nwithin 5 mm by the target's fill before the pour:\n| start | pours | windows | whole pours |\n|---|---|---|---|"
     );
-    for (label, set) in [("empty", &empty), ("part-filled", &filled)] {
-        if set.is_empty() {
+    for (label, want) in [("empty", true), ("part-filled", false)] {
+        let count = empty.iter().filter(|e| **e == want).count();
+        if count == 0 {
             continue;
         }
-        let (w, s) = (
-            eval::windows(&model, set, 251, noise)?,
-            eval::stateful(&model, set, noise)?,
-        );
+        let pick = |e: &eval::Errors| e.of_pours(|i| empty[i] == want).within(5.0);
         println!(
-            "| {label} | {} | {:.1} % | {:.1} % |",
-            set.len(),
-            100.0 * w.within(5.0),
-            100.0 * s.within(5.0)
+            "| {label} | {count} | {:.1} % | {:.1} % |",
+            100.0 * pick(&w),
+            100.0 * pick(&s)
         );
     }
     println!(
