@@ -33,6 +33,13 @@ pub struct TrainConfig {
     pub long_every: usize,
     pub long_factor: usize,
     pub learning_rate: f64,
+    /// The cosine decay ends at this fraction of `learning_rate`.
+    pub lr_floor: f64,
+    /// Decay of an exponential moving average of the weights, which is what
+    /// training returns (0: the last weights). Why: accuracy came mostly at
+    /// the end of the cosine decay, i.e. gradient noise, not steps, limited
+    /// it; an average of the last thousand steps takes out more of that noise.
+    pub ema_decay: f64,
     pub alpha: f64,
     /// Probability that a clip loses its audio or its F/T.
     pub modality_dropout: f64,
@@ -52,6 +59,8 @@ impl TrainConfig {
             long_every: 4,
             long_factor: 4,
             learning_rate: 2e-3,
+            lr_floor: 0.1,
+            ema_decay: 0.0,
             alpha: 0.01,
             modality_dropout: 0.0,
             seed: 1,
@@ -411,6 +420,18 @@ pub fn train(
             (cfg.clip_frames, cfg.batch)
         }
     };
+    // Checkpoints hold the last weights, so with averaging they say so.
+    let checkpoint_info = if cfg.ema_decay > 0.0 {
+        ModelInfo {
+            recipe: format!("{recipe}; checkpoint of the last weights, not their average"),
+            ..info.clone()
+        }
+    } else {
+        info.clone()
+    };
+    let mut average = (cfg.ema_decay > 0.0)
+        .then(|| WeightAverage::new(&varmap))
+        .transpose()?;
     // Batches are drawn on their own thread, ahead of the step that uses
     // them (the same sequence as drawing them in line: one rng, in order).
     let (tx, rx) = std::sync::mpsc::sync_channel::<candle_core::Result<Batch>>(2);
@@ -426,24 +447,68 @@ pub fn train(
             }
         });
         for step in 0..cfg.steps {
-            // Cosine decay to a tenth of the initial rate.
-            let progress_frac = step as f64 / cfg.steps.max(1) as f64;
-            let lr = cfg.learning_rate
-                * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos()));
-            opt.set_learning_rate(lr);
+            opt.set_learning_rate(cosine_lr(cfg, step));
             let b = rx
                 .recv()
                 .map_err(|_| candle_core::Error::Msg("the batch sampler stopped".into()))??;
             let (loss, grads) = loss_and_grads(&net, &b, cfg.alpha)?;
             opt.step(&grads)?;
+            if let Some(avg) = average.as_mut() {
+                avg.update(cfg.ema_decay)?;
+            }
             progress.step(step, loss);
             if cfg.checkpoint_every > 0 && (step + 1) % cfg.checkpoint_every == 0 {
-                progress.checkpoint(step + 1, &varmap, &info);
+                progress.checkpoint(step + 1, &varmap, &checkpoint_info);
             }
         }
         Ok(())
     })?;
+    if let Some(avg) = average {
+        avg.install()?;
+    }
     Ok(Trained { varmap, net, info })
+}
+
+/// Cosine decay from `learning_rate` to `lr_floor` of it over the run.
+fn cosine_lr(cfg: &TrainConfig, step: usize) -> f64 {
+    let progress = step as f64 / cfg.steps.max(1) as f64;
+    let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
+    cfg.learning_rate * (cfg.lr_floor + (1.0 - cfg.lr_floor) * cosine)
+}
+
+/// An exponential moving average of every variable (batch-norm running
+/// statistics included, so they follow the averaged weights).
+struct WeightAverage {
+    vars: Vec<(Var, Tensor)>,
+}
+
+impl WeightAverage {
+    fn new(varmap: &VarMap) -> candle_core::Result<Self> {
+        let vars = varmap
+            .all_vars()
+            .into_iter()
+            .map(|v| {
+                let copy = v.as_tensor().copy()?;
+                Ok((v, copy))
+            })
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self { vars })
+    }
+
+    fn update(&mut self, decay: f64) -> candle_core::Result<()> {
+        for (var, avg) in &mut self.vars {
+            *avg = ((&*avg * decay)? + (var.as_tensor() * (1.0 - decay))?)?;
+        }
+        Ok(())
+    }
+
+    /// Puts the average into the variables.
+    fn install(self) -> candle_core::Result<()> {
+        for (var, avg) in &self.vars {
+            var.set(avg)?;
+        }
+        Ok(())
+    }
 }
 
 /// Saves weights (safetensors) and the model info (JSON) side by side.
@@ -485,6 +550,35 @@ pub fn load(path: &Path) -> anyhow::Result<Trained> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn learning_rate_decays_from_the_rate_to_its_floor() {
+        let mut cfg = TrainConfig::new(ModelKind::MpNet);
+        cfg.steps = 1000;
+        cfg.lr_floor = 0.02;
+        assert!((cosine_lr(&cfg, 0) - 2e-3).abs() < 1e-12);
+        assert!((cosine_lr(&cfg, 500) - 2e-3 * 0.51).abs() < 1e-9);
+        assert!((cosine_lr(&cfg, 999) - 4e-5).abs() < 1e-7);
+    }
+
+    #[test]
+    fn weight_average_is_what_install_leaves_in_the_variables() {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let w = vb
+            .get_with_hints(2, "w", candle_nn::Init::Const(0.0))
+            .unwrap();
+        let var = varmap.all_vars().pop().unwrap();
+        let mut avg = WeightAverage::new(&varmap).unwrap();
+        for value in [1.0f32, 2.0] {
+            var.set(&Tensor::new(&[value, -value], &Device::Cpu).unwrap())
+                .unwrap();
+            avg.update(0.5).unwrap();
+        }
+        avg.install().unwrap();
+        // 0 -> 0.5 * 0 + 0.5 * 1 = 0.5 -> 0.5 * 0.5 + 0.5 * 2 = 1.25.
+        assert_eq!(w.to_vec1::<f32>().unwrap(), [1.25, -1.25]);
+    }
 
     #[test]
     fn hand_written_gradients_equal_candle_autograd() {

@@ -84,6 +84,14 @@ struct TrainArgs {
     batch: usize,
     #[arg(long, default_value_t = 2e-3)]
     lr: f64,
+    /// The cosine decay of the learning rate ends at this fraction of --lr.
+    #[arg(long, default_value_t = 0.1)]
+    lr_floor: f64,
+    /// Return an exponential moving average of the weights with this decay
+    /// per step (e.g. 0.999), not the last weights; 0 turns it off.
+    /// Checkpoints hold the last weights.
+    #[arg(long, default_value_t = 0.0)]
+    ema: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Save the weights so far to --out every this many steps (0: only at the end).
@@ -191,6 +199,18 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     cfg.steps = a.steps;
     cfg.batch = a.batch;
     cfg.learning_rate = a.lr;
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&a.lr_floor),
+        "--lr-floor {} is not a fraction in 0..=1",
+        a.lr_floor
+    );
+    anyhow::ensure!(
+        (0.0..1.0).contains(&a.ema),
+        "--ema {} is not a decay in 0..1",
+        a.ema
+    );
+    cfg.lr_floor = a.lr_floor;
+    cfg.ema_decay = a.ema;
     cfg.seed = a.seed;
     cfg.modality_dropout = a.modality_dropout;
     cfg.checkpoint_every = a.checkpoint_every;
@@ -206,7 +226,7 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         _ => SnrMode::paper_mixed(),
     };
     let norm = train::measure_normalization(&pours);
-    let recipe = format!(
+    let mut recipe = format!(
         "{} pours from {}, seed {}, {} steps of {}, {}",
         pours.len(),
         a.data.display(),
@@ -215,6 +235,12 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         a.batch,
         noise_label
     );
+    if a.lr_floor != 0.1 {
+        recipe += &format!(", lr {} cosine to {} of it", a.lr, a.lr_floor);
+    }
+    if a.ema > 0.0 {
+        recipe += &format!(", weights averaged (EMA {})", a.ema);
+    }
     let bar = ProgressBar::new(a.steps as u64);
     bar.set_style(
         ProgressStyle::with_template("[{elapsed_precise}] {bar:40} {pos}/{len} {msg} eta {eta}")
