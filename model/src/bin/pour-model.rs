@@ -84,6 +84,13 @@ struct TrainArgs {
     batch: usize,
     #[arg(long, default_value_t = 2e-3)]
     lr: f64,
+    /// Every this many batches is one of long clips (0: never), so a model
+    /// run statefully over a whole pour stays accurate.
+    #[arg(long, default_value_t = 4)]
+    long_every: usize,
+    /// Long clips are this many times 4 s (in as many times fewer clips).
+    #[arg(long, default_value_t = 4)]
+    long_factor: usize,
     /// The cosine decay of the learning rate ends at this fraction of --lr.
     #[arg(long, default_value_t = 0.1)]
     lr_floor: f64,
@@ -210,6 +217,9 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         a.ema
     );
     cfg.lr_floor = a.lr_floor;
+    anyhow::ensure!(a.long_factor >= 1, "--long-factor must be at least 1");
+    cfg.long_every = a.long_every;
+    cfg.long_factor = a.long_factor;
     cfg.ema_decay = a.ema;
     cfg.seed = a.seed;
     cfg.modality_dropout = a.modality_dropout;
@@ -237,6 +247,13 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     );
     if a.lr_floor != 0.1 {
         recipe += &format!(", lr {} cosine to {} of it", a.lr, a.lr_floor);
+    }
+    if (a.long_every, a.long_factor) != (4, 4) {
+        recipe += &format!(
+            ", every {}th batch of {} s clips",
+            a.long_every,
+            4 * a.long_factor
+        );
     }
     if a.ema > 0.0 {
         recipe += &format!(", weights averaged (EMA {})", a.ema);
