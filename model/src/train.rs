@@ -37,8 +37,9 @@ pub struct TrainConfig {
     pub lr_floor: f64,
     /// Decay of an exponential moving average of the weights, which is what
     /// training returns (0: the last weights). Why: accuracy came mostly at
-    /// the end of the cosine decay, i.e. gradient noise, not steps, limited
-    /// it; an average of the last thousand steps takes out more of that noise.
+    /// the end of the cosine decay, which points at gradient noise; an
+    /// average takes some of it out (tried on MP-Net: no better, see
+    /// docs/results/fig7-notes.md).
     pub ema_decay: f64,
     pub alpha: f64,
     /// Probability that a clip loses its audio or its F/T.
