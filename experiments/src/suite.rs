@@ -76,10 +76,40 @@ pub fn verdicts(studies: &[Study], outcomes: &[Outcome], models: &[ModelRef]) ->
     v
 }
 
+/// Which rule stopped the pours, and where the overfill guard had to.
+pub fn stop_summary(outcomes: &[Outcome]) -> String {
+    let mut by_cause = std::collections::BTreeMap::<&str, usize>::new();
+    let mut guarded = std::collections::BTreeMap::<(&str, &str), usize>::new();
+    for o in outcomes {
+        let Ok(r) = &o.result else { continue };
+        let cause = r.stopped_by.unwrap_or("no stop");
+        *by_cause.entry(cause).or_default() += 1;
+        if cause == "overfill guard" {
+            *guarded
+                .entry((o.job.study, o.job.model.as_str()))
+                .or_default() += 1;
+        }
+    }
+    let causes: Vec<String> = by_cause.iter().map(|(c, n)| format!("{c} {n}")).collect();
+    let mut s = format!("Stopped by: {}.", causes.join(", "));
+    if !guarded.is_empty() {
+        let places: Vec<String> = guarded
+            .iter()
+            .map(|((study, model), n)| format!("{n} in {study} ({model})"))
+            .collect();
+        s += &format!(
+            " The overfill guard (the scale weighed the target's volume before the \
+             estimate reached the target) stopped {}.",
+            places.join(", ")
+        );
+    }
+    s
+}
+
 /// Every trial as a CSV row, for one's own analysis.
 pub fn trials_csv(outcomes: &[Outcome]) -> String {
     let mut s = String::from(
-        "study,condition,model,seed,outcome,target_h_air_mm,true_h_air_mm,h_error_mm,volume_error_ml,estimated_h_air_mm,simulated_s,error\n",
+        "study,condition,model,seed,outcome,target_h_air_mm,true_h_air_mm,h_error_mm,volume_error_ml,estimated_h_air_mm,simulated_s,stopped_by,error\n",
     );
     for o in outcomes {
         let j = &o.job;
@@ -92,20 +122,21 @@ pub fn trials_csv(outcomes: &[Outcome]) -> String {
             Ok(r) => {
                 let _ = writeln!(
                     s,
-                    "{:?},{},{:.2},{:.2},{:.2},{:.2},{:.1},",
+                    "{:?},{},{:.2},{:.2},{:.2},{:.2},{:.1},{},",
                     r.outcome,
                     j.trial.condition.target_h_air_mm,
                     r.true_h_air_mm,
                     r.h_error_mm,
                     r.volume_error_ml,
                     r.estimated_h_air_mm,
-                    r.simulated_s
+                    r.simulated_s,
+                    r.stopped_by.unwrap_or("")
                 );
             }
             Err(e) => {
                 let _ = writeln!(
                     s,
-                    "failed,{},,,,,,\"{}\"",
+                    "failed,{},,,,,,,\"{}\"",
                     j.trial.condition.target_h_air_mm,
                     e.replace('"', "'")
                 );
@@ -152,6 +183,7 @@ pub fn document(
         info.seconds
     );
     let _ = writeln!(s, "Every trial: [{dir}trials.csv]({dir}trials.csv).\n");
+    let _ = writeln!(s, "{}\n", stop_summary(outcomes));
     let verdicts = verdicts(studies, outcomes, models);
     if !verdicts.is_empty() {
         s += "## Targets\n\n| target | measured | met |\n|---|---|---|\n";

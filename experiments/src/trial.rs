@@ -100,6 +100,8 @@ pub struct TrialResult {
     pub simulated_s: f32,
     /// When the stop was sent, s into the trial (0: never).
     pub stop_sent_s: f32,
+    /// Which rule sent the stop (`target`, `overfill guard`, `fault`, ...).
+    pub stopped_by: Option<&'static str>,
     /// The container shape reconstructed from the pour, if one was.
     pub profile: Option<ContainerProfile>,
     /// Estimates against truth (empty unless asked for).
@@ -224,6 +226,7 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
         } else {
             0.0
         },
+        stopped_by: status.stop_cause_label(),
         profile,
         trace: points,
     })

@@ -21,6 +21,7 @@ fn a_pour_into_container_1_ends_within_5_mm_of_its_target() {
     let r = trial::run(mpnet(), &t, true).unwrap();
     assert_eq!(r.outcome, PourState::Done, "{r:?}");
     assert!(r.h_error_mm.abs() <= 5.0, "{r:?}");
+    assert_eq!(r.stopped_by, Some("target"), "{r:?}");
     // The trace follows the pour: estimates that converge on the truth.
     let last = r.trace.last().unwrap();
     assert!((last.estimate_mm - last.truth_mm).abs() < 8.0, "{last:?}");
@@ -79,6 +80,7 @@ fn a_study_run_writes_its_table_figure_and_trials() {
     let doc = suite::document(&[study], &outcomes, &models, &info, &figures).unwrap();
     assert!(doc.contains("| 1 | ") && doc.contains("| 2 | "), "{doc}");
     assert!(doc.contains("container 1 (known)"), "{doc}");
+    assert!(doc.contains("Stopped by: target 2."), "{doc}");
     assert!(!doc.contains("AP-Net* \\|ΔH_a"), "{doc}");
     let csv = std::fs::read_to_string(figures.join("trials.csv")).unwrap();
     assert_eq!(csv.lines().count(), 3, "{csv}");

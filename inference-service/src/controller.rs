@@ -11,9 +11,12 @@
 //! estimate ~160 ms earlier; here it must also hold on 3 consecutive hops).
 //! While pouring the robot gets a heartbeat at least every 50 ms (its agent
 //! stops on its own without one), and a stalled audio or F/T stream stops the
-//! pour within one tick. Time is always an argument.
+//! pour within one tick. A known container under a scale adds a guard: once
+//! the scale has gained more than the target's whole volume the pour is past
+//! its target whatever the container held at the start, and it is stopped
+//! however late the estimate is. Time is always an argument.
 
-use pour_proto::v1::{CommandKind, PourState, PourStatus, Target, target};
+use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
 
 use crate::shape::ContainerShape;
 
@@ -61,6 +64,13 @@ pub struct ControllerConfig {
     pub stopping_timeout_ns: i64,
     /// Air-column targets when the container is unknown: at most this.
     pub max_unknown_target_mm: f32,
+    /// The overfill guard stops a pour once the scale has gained the
+    /// target's volume plus `overfill_margin_ml` plus `overfill_margin_frac`
+    /// of that volume: the falling stream's impact weighs on the scale
+    /// (about 7 g at 30 ml/s from 310 mm), and juice or milk weigh up to
+    /// 5 % more than water per ml.
+    pub overfill_margin_ml: f32,
+    pub overfill_margin_frac: f32,
 }
 
 impl Default for ControllerConfig {
@@ -82,6 +92,8 @@ impl Default for ControllerConfig {
             settle_ns: 1000 * MS,
             stopping_timeout_ns: 4000 * MS,
             max_unknown_target_mm: 300.0,
+            overfill_margin_ml: 10.0,
+            overfill_margin_frac: 0.05,
         }
     }
 }
@@ -125,6 +137,9 @@ pub struct Observation {
     pub flowing: bool,
     /// Mass out of the source bottle since the pour started (F/T), g.
     pub poured_g: Option<f32>,
+    /// Mass the scale under the target gained since the pour started, g;
+    /// `None` in a cell without a scale.
+    pub arrived_g: Option<f32>,
 }
 
 /// What the controller asks of the world.
@@ -160,6 +175,9 @@ pub struct Controller {
     /// Measured stopping latencies (stop sent to flow ended), newest last.
     latencies_ns: Vec<i64>,
     next_pour_id: u64,
+    /// The overfill guard's limit for the current pour (g on the scale);
+    /// `None` when the container is unknown.
+    overfill_limit_g: Option<f32>,
 }
 
 impl Controller {
@@ -185,6 +203,7 @@ impl Controller {
             last_observation: None,
             latencies_ns: Vec::new(),
             next_pour_id: 1,
+            overfill_limit_g: None,
         }
     }
 
@@ -301,6 +320,8 @@ impl Controller {
                 self.status.stop_sent_ns = 0;
                 self.status.settled_ns = 0;
                 self.status.final_h_air_mm = 0.0;
+                self.status.stop_cause = StopCause::Unspecified as i32;
+                self.overfill_limit_g = self.overfill_limit_g();
                 self.history.clear();
                 self.agreeing = 0;
                 self.quiet_since = None;
@@ -316,7 +337,7 @@ impl Controller {
                 if state != PourState::Pouring {
                     return Err(CommandError::NotPouring(state));
                 }
-                self.send_stop(now_ns, actions);
+                self.send_stop(StopCause::Operator, now_ns, actions);
                 Ok(())
             }
             CommandKind::Abort => {
@@ -376,8 +397,19 @@ impl Controller {
         }
     }
 
-    fn send_stop(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
+    /// The scale gain past which the current target is certainly exceeded:
+    /// the target's volume (the container may have held some already, so
+    /// the pour is at least that far) plus the margins.
+    fn overfill_limit_g(&self) -> Option<f32> {
+        let shape = self.shape.as_ref()?;
+        let liquid = shape.liquid_height(f64::from(self.status.target_h_air_mm));
+        let volume = shape.volume_at(liquid) as f32;
+        Some(volume * (1.0 + self.cfg.overfill_margin_frac) + self.cfg.overfill_margin_ml)
+    }
+
+    fn send_stop(&mut self, cause: StopCause, now_ns: i64, actions: &mut Vec<Action>) {
         actions.push(Action::Robot(CommandKind::Stop));
+        self.status.stop_cause = cause as i32;
         self.status.stop_sent_ns = now_ns;
         self.quiet_since = None;
         self.mass_quiet = None;
@@ -388,6 +420,7 @@ impl Controller {
         actions.push(Action::Robot(CommandKind::Stop));
         if self.status.stop_sent_ns == 0 {
             self.status.stop_sent_ns = now_ns;
+            self.status.stop_cause = StopCause::Fault as i32;
         }
         self.status.fault_reason = reason;
         self.set_state(PourState::Fault, now_ns, actions);
@@ -441,8 +474,14 @@ impl Controller {
                 } else {
                     self.agreeing = 0;
                 }
-                if self.agreeing >= self.cfg.confirm {
-                    self.send_stop(now, actions);
+                let overfilled = obs
+                    .arrived_g
+                    .zip(self.overfill_limit_g)
+                    .is_some_and(|(g, limit)| g >= limit);
+                if overfilled {
+                    self.send_stop(StopCause::OverfillGuard, now, actions);
+                } else if self.agreeing >= self.cfg.confirm {
+                    self.send_stop(StopCause::Target, now, actions);
                 }
             }
             PourState::Stopping => {

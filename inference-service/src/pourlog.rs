@@ -59,6 +59,9 @@ pub struct PourRow {
     pub h_air_error_mm: Option<f64>,
     pub stop_latency_ms: f64,
     pub fault_reason: String,
+    /// Why the stop was sent (`target`, `operator`, `overfill guard`,
+    /// `fault`); absent when none was, and in pours logged before it was kept.
+    pub stop_cause: Option<String>,
     pub profile_coefficients: Option<Vec<f64>>,
     pub profile_error_mm: Option<f64>,
 }
@@ -96,7 +99,8 @@ CREATE TABLE IF NOT EXISTS pours (
     stop_latency_ms REAL NOT NULL,
     fault_reason TEXT NOT NULL,
     profile BLOB,
-    scale_h_air_mm REAL
+    scale_h_air_mm REAL,
+    stop_cause TEXT
 );
 CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
 CREATE UNIQUE INDEX IF NOT EXISTS pours_once ON pours (cell, pour_id, started_ns);
@@ -108,8 +112,10 @@ fn migrate(conn: &Connection) -> rusqlite::Result<()> {
     let cols: Vec<String> = stmt
         .query_map([], |r| r.get(0))?
         .collect::<rusqlite::Result<_>>()?;
-    if !cols.iter().any(|c| c == "scale_h_air_mm") {
-        conn.execute_batch("ALTER TABLE pours ADD COLUMN scale_h_air_mm REAL")?;
+    for (col, ty) in [("scale_h_air_mm", "REAL"), ("stop_cause", "TEXT")] {
+        if !cols.iter().any(|c| c == col) {
+            conn.execute_batch(&format!("ALTER TABLE pours ADD COLUMN {col} {ty}"))?;
+        }
     }
     Ok(())
 }
@@ -153,8 +159,8 @@ impl PourLog {
         let inserted = self.conn.execute(
             "INSERT OR IGNORE INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
                 final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml,
-                stop_latency_ms, fault_reason, profile, scale_h_air_mm)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+                stop_latency_ms, fault_reason, profile, scale_h_air_mm, stop_cause)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
             params![
                 cell,
                 st.pour_id as i64,
@@ -170,6 +176,7 @@ impl PourLog {
                 st.fault_reason,
                 s.profile.as_ref().map(|p| p.encode_to_vec()),
                 s.scale_h_air_mm,
+                st.stop_cause_label(),
             ],
         )?;
         Ok(inserted == 1)
@@ -187,7 +194,7 @@ impl PourLog {
         let mut stmt = self.conn.prepare(
             "SELECT id, cell, pour_id, container_id, outcome, target_h_air_mm, final_h_air_mm,
                     started_ns, ended_ns, estimated_volume_ml, scale_volume_ml, stop_latency_ms,
-                    fault_reason, profile, scale_h_air_mm
+                    fault_reason, profile, scale_h_air_mm, stop_cause
              FROM pours
              WHERE (?1 IS NULL OR cell = ?1) AND ended_ns >= ?2 AND ended_ns < ?3
              ORDER BY ended_ns DESC LIMIT ?4",
@@ -218,6 +225,7 @@ impl PourLog {
                 h_air_error_mm: scale_h.map(|h| final_h - h),
                 stop_latency_ms: r.get(11)?,
                 fault_reason: r.get(12)?,
+                stop_cause: r.get(15)?,
                 profile_coefficients: profile.as_ref().map(|p| p.fit_coefficients.clone()),
                 profile_error_mm: profile
                     .as_ref()
@@ -231,7 +239,7 @@ impl PourLog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pour_proto::v1::PourStatus;
+    use pour_proto::v1::{PourStatus, StopCause};
 
     fn summary(pour_id: u64, state: PourState) -> PourSummary {
         PourSummary {
@@ -243,6 +251,11 @@ mod tests {
                 final_h_air_mm: 51.5,
                 pour_started_ns: 1_000_000_000,
                 stop_latency_ms: 320.0,
+                stop_cause: if state == PourState::Done {
+                    StopCause::OverfillGuard as i32
+                } else {
+                    StopCause::Unspecified as i32
+                },
                 ..PourStatus::default()
             },
             profile: Some(ContainerProfile {
@@ -257,13 +270,13 @@ mod tests {
     }
 
     #[test]
-    fn a_log_from_before_the_scale_column_is_migrated() {
+    fn a_log_from_before_the_scale_and_stop_columns_is_migrated() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("old.db");
         {
             let conn = Connection::open(&path).unwrap();
-            let old = SCHEMA.replace(",\n    scale_h_air_mm REAL", "");
-            assert!(!old.contains("scale_h_air_mm"));
+            let old = SCHEMA.replace(",\n    scale_h_air_mm REAL,\n    stop_cause TEXT", "");
+            assert!(!old.contains("scale_h_air_mm") && !old.contains("stop_cause"));
             conn.execute_batch(&old).unwrap();
         }
         let log = PourLog::open(&path).unwrap();
@@ -271,6 +284,7 @@ mod tests {
             .unwrap();
         let rows = log.query(None, 0, i64::MAX, 10).unwrap();
         assert_eq!(rows[0].scale_h_air_mm, Some(50.5));
+        assert_eq!(rows[0].stop_cause.as_deref(), Some("overfill guard"));
     }
 
     #[test]
@@ -304,6 +318,7 @@ mod tests {
         assert!((row.duration_s - 19.0).abs() < 1e-9);
         let c2 = log.query(Some("lab/c2"), 0, i64::MAX, 100).unwrap();
         assert_eq!(c2[0].outcome, "aborted");
+        assert_eq!(c2[0].stop_cause, None);
     }
 
     #[test]

@@ -5,7 +5,9 @@ use pour_inference::controller::{
     Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
 };
 use pour_inference::shape::ContainerShape;
-use pour_proto::v1::{CommandKind, ContainerSpec, PourState, ProfilePoint, Target, target};
+use pour_proto::v1::{
+    CommandKind, ContainerSpec, PourState, ProfilePoint, StopCause, Target, target,
+};
 
 const MS: i64 = 1_000_000;
 const HOP: i64 = 16 * MS;
@@ -41,8 +43,12 @@ fn cylinder() -> ContainerShape {
     .unwrap()
 }
 
+/// ml per mm of the cylinder (radius 40 mm).
+const CYLINDER_ML_PER_MM: f32 = std::f32::consts::PI * 1.6;
+
 /// A cell whose air column falls at `rate` mm/s from 110 mm once started
-/// and keeps falling for `latency` after the stop (the robot's reaction).
+/// and keeps falling for `latency` after the stop (the robot's reaction);
+/// with `scale`, a scale under the cylinder weighs what arrived.
 struct Sim {
     ctl: Controller,
     now: i64,
@@ -53,6 +59,7 @@ struct Sim {
     robot: Vec<(i64, CommandKind)>,
     states: Vec<(i64, PourState)>,
     sensors: bool,
+    scale: bool,
 }
 
 impl Sim {
@@ -67,6 +74,7 @@ impl Sim {
             robot: Vec::new(),
             states: Vec::new(),
             sensors: true,
+            scale: true,
         }
     }
 
@@ -112,6 +120,7 @@ impl Sim {
                     dh_dt_mm_s: -rate,
                     flowing: self.flowing(),
                     poured_g: None,
+                    arrived_g: self.scale.then(|| (110.0 - self.h) * CYLINDER_ML_PER_MM),
                 },
                 &mut a,
             );
@@ -147,6 +156,7 @@ fn a_pour_stops_ahead_of_the_target_by_the_stopping_latency() {
     let mut sim = Sim::new();
     sim.start(mm(40.0));
     sim.run_until_done();
+    assert_eq!(sim.ctl.status().stop_cause, StopCause::Target as i32);
     let seq: Vec<PourState> = sim.states.iter().map(|s| s.1).collect();
     assert_eq!(
         seq,
@@ -236,7 +246,9 @@ fn a_sensor_stall_stops_the_robot_within_50_ms() {
 #[test]
 fn a_pour_that_never_reaches_its_target_is_stopped_at_the_time_limit() {
     let mut sim = Sim::new();
-    // An estimate stuck 100 mm above the truth never reaches the target.
+    // An estimate stuck 100 mm above the truth never reaches the target;
+    // no scale, so no overfill guard.
+    sim.scale = false;
     sim.rate = 0.5;
     sim.start(mm(40.0));
     let started = sim.now;
@@ -246,12 +258,55 @@ fn a_pour_that_never_reaches_its_target_is_stopped_at_the_time_limit() {
     }
     assert_eq!(sim.ctl.state(), PourState::Fault);
     assert!(sim.ctl.status().fault_reason.contains("not reached"));
+    assert_eq!(sim.ctl.status().stop_cause, StopCause::Fault as i32);
     let stop = sim.stop_at.expect("a stop was sent");
     assert!(
         (stop - started - limit).abs() <= 20 * MS,
         "{} ms",
         (stop - started) / MS
     );
+}
+
+#[test]
+fn the_scale_stops_a_pour_whose_estimate_lags_once_the_target_volume_arrived() {
+    let mut sim = Sim::new();
+    // The estimate reads 45 mm high, so the stop rule would fire only after
+    // the cylinder overflowed (110 mm of air -> 0 at 6 mm/s: 18 s).
+    sim.start(mm(40.0));
+    let target_ml = 80.0 * CYLINDER_ML_PER_MM;
+    let cfg = ControllerConfig::default();
+    let limit = target_ml * (1.0 + cfg.overfill_margin_frac) + cfg.overfill_margin_ml;
+    while sim.stop_at.is_none() {
+        sim.hop(45.0);
+        assert!(sim.h > 0.0, "overflowed");
+    }
+    let arrived = (110.0 - sim.h) * CYLINDER_ML_PER_MM;
+    assert!(
+        arrived >= limit && arrived < limit + 6.0 * 0.016 * CYLINDER_ML_PER_MM,
+        "stopped at {arrived} ml, limit {limit} ml"
+    );
+    assert_eq!(sim.ctl.status().stop_cause, StopCause::OverfillGuard as i32);
+    sim.run_until_done();
+    // Never early: the cylinder started with 10 mm of liquid, so it is
+    // past its 80 mm target by those 10 mm and the margins.
+    assert!(sim.h < 40.0 - 10.0, "air column {}", sim.h);
+}
+
+#[test]
+fn an_operator_stop_says_so() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    for _ in 0..100 {
+        sim.hop(0.0);
+    }
+    let mut a = Vec::new();
+    sim.ctl.command(CommandKind::Stop, sim.now, &mut a).unwrap();
+    sim.apply(a);
+    sim.run_until_done();
+    assert_eq!(sim.ctl.status().stop_cause, StopCause::Operator as i32);
+    // The next pour starts without a cause.
+    sim.start(mm(40.0));
+    assert_eq!(sim.ctl.status().stop_cause, StopCause::Unspecified as i32);
 }
 
 #[test]

@@ -36,6 +36,21 @@ impl v1::Wrench {
     }
 }
 
+impl v1::PourStatus {
+    /// Why the stop was sent, in words (`target`, `operator`, `overfill
+    /// guard`, `fault`); `None` before a stop or for an unknown value.
+    pub fn stop_cause_label(&self) -> Option<&'static str> {
+        use v1::StopCause;
+        Some(match StopCause::try_from(self.stop_cause).ok()? {
+            StopCause::Unspecified => return None,
+            StopCause::Target => "target",
+            StopCause::Operator => "operator",
+            StopCause::OverfillGuard => "overfill guard",
+            StopCause::Fault => "fault",
+        })
+    }
+}
+
 /// Encoded `google.protobuf.FileDescriptorSet` of every `pour.v1` file.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/pour_v1_descriptor.bin"));

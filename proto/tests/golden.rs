@@ -181,8 +181,10 @@ fn control_messages() {
         container_id: "c1".into(),
         sequence: 77,
         final_h_air_mm: 60.4,
-        // Empty, so the bytes pinned before the field existed still hold.
+        // Empty and unspecified, so the bytes pinned before these fields
+        // existed still hold.
         worker: String::new(),
+        stop_cause: 0,
     });
     pin(PourCommand {
         kind: CommandKind::Heartbeat as i32,

@@ -104,6 +104,10 @@ pub struct CellSummary {
     pub latency_ms: Option<f32>,
     pub estimate_time_ns: Option<i64>,
     pub fault_reason: Option<String>,
+    /// Why the current or last pour was stopped: `target`, `operator`,
+    /// `overfill guard` (the scale weighed the target's volume first) or
+    /// `fault`; absent before a stop.
+    pub stop_cause: Option<String>,
     pub health: Health,
 }
 
@@ -238,6 +242,11 @@ impl View {
                 .as_ref()
                 .map(|s| s.fault_reason.clone())
                 .filter(|r| !r.is_empty()),
+            stop_cause: c
+                .status
+                .as_ref()
+                .and_then(|s| s.stop_cause_label())
+                .map(str::to_owned),
             health: Health {
                 agents: c.agents.iter().cloned().collect(),
                 degraded: e.is_some_and(|e| e.degraded),

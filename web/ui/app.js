@@ -3,6 +3,8 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
+// Text from the wire (ids, fault reasons) goes into innerHTML escaped.
+const esc = (s) => String(s).replace(/[&<>"']/g, (ch) => `&#${ch.charCodeAt(0)};`);
 const fmt = (v, d = 1) => (v === null || v === undefined ? "–" : Number(v).toFixed(d));
 const tokenInput = $("token");
 tokenInput.value = localStorage.getItem("pour-token") || "";
@@ -34,11 +36,11 @@ function card(c) {
   const fill = c.fill === null ? 0 : c.fill * 100;
   const health = c.health.stale ? "stale" : c.health.degraded ? "degraded" : "ok";
   a.innerHTML = `
-    <h3><span>${c.cell}</span><span class="state ${c.state}">${c.state}</span></h3>
-    <div class="muted">${c.container_name || "container unknown"}</div>
+    <h3><span>${esc(c.cell)}</span><span class="state ${c.state}">${c.state}</span></h3>
+    <div class="muted">${esc(c.container_name || "container unknown")}</div>
     <div class="fill"><div style="width:${fill.toFixed(0)}%"></div></div>
     <div>H<sub>a</sub> <b class="h-air">${fmt(c.h_air_mm)}</b> mm · target ${fmt(c.target_h_air_mm)} mm</div>
-    <div class="muted health ${health === "ok" ? "" : "bad"}">${health} · ${c.health.agents.join(", ") || "no agents"}</div>`;
+    <div class="muted health ${health === "ok" ? "" : "bad"}">${health} · ${esc(c.health.agents.join(", ") || "no agents")}</div>`;
   return a;
 }
 
@@ -143,7 +145,8 @@ function onCell(msg) {
     ["state", d.state], ["H_a", fmt(d.h_air_mm) + " mm"], ["target", fmt(d.target_h_air_mm) + " mm"],
     ["volume", fmt(d.volume_ml, 0) + " ml"], ["dH/dt", fmt(d.dh_air_dt_mm_s) + " mm/s"],
     ["latency", fmt(d.latency_ms) + " ms"], ["truth", fmt(d.true_h_air_mm) + " mm"],
-  ].map(([k, v]) => `<div><span class="muted">${k}</span><b>${v}</b></div>`).join("");
+    ["stopped by", d.fault_reason || d.stop_cause || "–"],
+  ].map(([k, v]) => `<div><span class="muted">${k}</span><b>${esc(v)}</b></div>`).join("");
   if (d.estimate_time_ns) {
     const t = d.estimate_time_ns / 1e9;
     const [xs, est, raw, truth, target] = series;
@@ -164,7 +167,7 @@ async function loadHistory(cell) {
   if (!r.ok) return;
   const rows = await r.json();
   $("history").tBodies[0].innerHTML = rows.map((p) => `<tr>
-    <td>${new Date(p.ended_ns / 1e6).toLocaleTimeString()}</td><td>${p.outcome}</td>
+    <td>${new Date(p.ended_ns / 1e6).toLocaleTimeString()}</td><td title="${esc(p.fault_reason || "")}">${esc(p.outcome)}${p.stop_cause ? `<div class="muted">${esc(p.stop_cause)}</div>` : ""}</td>
     <td>${fmt(p.target_h_air_mm)}</td><td>${fmt(p.final_h_air_mm)}</td>
     <td>${fmt(p.estimated_volume_ml, 0)}</td><td>${fmt(p.scale_volume_ml, 0)}</td><td>${fmt(p.duration_s)}</td></tr>`).join("");
 }
