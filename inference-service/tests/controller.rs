@@ -120,7 +120,7 @@ impl Sim {
                     dh_dt_mm_s: -rate,
                     flowing: self.flowing(),
                     poured_g: None,
-                    arrived_g: self.scale.then(|| (110.0 - self.h) * CYLINDER_ML_PER_MM),
+                    arrived_g: self.scale.then_some((110.0 - self.h) * CYLINDER_ML_PER_MM),
                 },
                 &mut a,
             );
