@@ -349,10 +349,7 @@ impl CellPipeline {
                 dh_dt_mm_s: rate,
                 flowing: established,
                 poured_g: self.poured_g().map(|g| g as f32),
-                arrived_g: self
-                    .scale_at_start
-                    .and(self.scale_poured_g())
-                    .map(|g| g as f32),
+                arrived_g: self.scale_poured_g().map(|g| g as f32),
             },
             &mut out.actions,
         );
