@@ -37,6 +37,10 @@ pub const RECIPES: &[(&str, &str)] = &[
         "the paper's 300 pours: 100 each into containers 1-3, water, S1, 310 mm, clean",
     ),
     (
+        "train-full",
+        "300 pours like train (new seeds), half of them stopped 88-98 % full",
+    ),
+    (
         "heldout",
         "30 more pours into containers 1-3 (new seeds), for evaluation",
     ),
@@ -65,7 +69,7 @@ pub const RECIPES: &[(&str, &str)] = &[
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RecipeError {
     #[error(
-        "unknown recipe {0:?}; known: train, heldout, heldout-containers, heldout-liquids, heldout-heights, heldout-noise, heldout-sources, custom"
+        "unknown recipe {0:?}; known: train, train-full, heldout, heldout-containers, heldout-liquids, heldout-heights, heldout-noise, heldout-sources, custom"
     )]
     Unknown(String),
     #[error(transparent)]
@@ -118,6 +122,13 @@ pub fn recipe(
         };
     match recipe {
         "train" => each(known()?, 100, Variation::default(), &mut plan),
+        "train-full" => {
+            let v = Variation {
+                near_full_share: 0.5,
+                ..Default::default()
+            };
+            each(known()?, 100, v, &mut plan)
+        }
         "heldout" => each(known()?, 10, Variation::default(), &mut plan),
         "heldout-containers" => {
             let unseen = (4..=9)
@@ -203,6 +214,10 @@ struct Variation {
     spout: bool,
     height: Option<f64>,
     noise: Option<NoiseKind>,
+    /// Share of the pours stopped 88-98 % full: with stops spread over
+    /// 30-95 %, few frames lie in the last 15 mm, and a model trained on
+    /// them lags there (shape pours go to 90 % full).
+    near_full_share: f64,
 }
 
 impl Default for Variation {
@@ -213,6 +228,7 @@ impl Default for Variation {
             spout: false,
             height: None,
             noise: None,
+            near_full_share: 0.0,
         }
     }
 }
@@ -247,7 +263,7 @@ impl Variation {
             snr_db: 5.0,
             speaker_distances_m: vec![rng.uniform(0.8, 1.5)],
         });
-        PourSpec {
+        let mut spec = PourSpec {
             recipe,
             index,
             scenario: s,
@@ -257,7 +273,13 @@ impl Variation {
             // "silence after a pour means full".
             stop_fraction: rng.uniform(lowest_stop, 0.95),
             tail_s: rng.uniform(2.0, 4.0),
+        };
+        // Drawn last and only when asked, so the other recipes' pours stay
+        // as they were.
+        if self.near_full_share > 0.0 && rng.chance(self.near_full_share) {
+            spec.stop_fraction = rng.uniform(0.88, 0.98);
         }
+        spec
     }
 }
 
@@ -378,6 +400,18 @@ mod tests {
                 .iter()
                 .all(|p| train.iter().all(|t| t.scenario.seed != p.scenario.seed))
         );
+    }
+
+    #[test]
+    fn train_full_stops_half_its_pours_near_full_and_train_stays_as_it_was() {
+        let full = recipe("train-full", 1, None).unwrap();
+        assert_eq!(full.len(), 300);
+        let near = full.iter().filter(|p| p.stop_fraction >= 0.95).count();
+        // Half drawn from 88-98 % puts about 150 x 0.3 = 45 of them above
+        // 95 %, which `train` never does.
+        assert!((25..=70).contains(&near), "{near} stops above 95 %");
+        let train = recipe("train", 1, None).unwrap();
+        assert!(train.iter().all(|p| p.stop_fraction <= 0.95));
     }
 
     #[test]
