@@ -17,6 +17,8 @@ use crate::train::Trained;
 #[derive(Debug, Clone, Default)]
 pub struct Errors {
     pub abs_mm: Vec<f32>,
+    /// Estimate minus truth: a model that lags an emptying target reads high.
+    pub signed_mm: Vec<f32>,
     pub true_mm: Vec<f32>,
     pub position: Vec<u32>,
     pub pour: Vec<u32>,
@@ -35,8 +37,15 @@ impl Errors {
         self.abs_mm.iter().map(|e| f64::from(*e)).sum::<f64>() / self.abs_mm.len().max(1) as f64
     }
 
+    /// Mean of estimate minus truth.
+    pub fn bias(&self) -> f64 {
+        self.signed_mm.iter().map(|e| f64::from(*e)).sum::<f64>()
+            / self.signed_mm.len().max(1) as f64
+    }
+
     pub fn extend(&mut self, other: Errors) {
         self.abs_mm.extend(other.abs_mm);
+        self.signed_mm.extend(other.signed_mm);
         self.true_mm.extend(other.true_mm);
         self.position.extend(other.position);
         self.pour.extend(other.pour);
@@ -44,6 +53,7 @@ impl Errors {
 
     fn push(&mut self, predicted: f32, truth: f32, position: usize) {
         self.abs_mm.push((predicted - truth).abs());
+        self.signed_mm.push(predicted - truth);
         self.true_mm.push(truth);
         self.position.push(position as u32);
     }
@@ -62,6 +72,7 @@ impl Errors {
         let mut out = Errors::default();
         for i in (0..self.abs_mm.len()).filter(|&i| keep(i)) {
             out.abs_mm.push(self.abs_mm[i]);
+            out.signed_mm.push(self.signed_mm[i]);
             out.true_mm.push(self.true_mm[i]);
             out.position.push(self.position[i]);
             out.pour.push(self.pour[i]);

@@ -44,6 +44,10 @@ pub struct TrainConfig {
     pub alpha: f64,
     /// Probability that a clip loses its audio or its F/T.
     pub modality_dropout: f64,
+    /// Share of clips that start where the air column is at least
+    /// [`LONG_COLUMN_MM`]: only the tallest container has such columns, and
+    /// models read them low (their estimates shrink towards the middle).
+    pub long_column_share: f64,
     pub seed: u64,
     /// Steps between checkpoints (0: none).
     pub checkpoint_every: usize,
@@ -64,6 +68,7 @@ impl TrainConfig {
             ema_decay: 0.0,
             alpha: 0.01,
             modality_dropout: 0.0,
+            long_column_share: 0.0,
             seed: 1,
             checkpoint_every: 500,
         }
@@ -117,6 +122,9 @@ pub fn measure_normalization(pours: &[Pour]) -> Normalization {
     norm
 }
 
+/// Where [`TrainConfig::long_column_share`]'s clips start, at the least.
+pub const LONG_COLUMN_MM: f32 = 120.0;
+
 /// A batch: inputs `[B, T, 257]`, `[B, T, 48]`, targets `[B, T]` in [0, 1].
 #[derive(Debug)]
 pub struct Batch {
@@ -138,8 +146,7 @@ pub struct Sampler<'a> {
 impl Sampler<'_> {
     /// A batch of `batch` random clips of `frames` frames (noise and dropout per clip).
     pub fn batch(&self, frames: usize, batch: usize, rng: &mut Rng) -> candle_core::Result<Batch> {
-        let (pours, cfg, norm, noise, device) =
-            (self.pours, self.cfg, &self.norm, &self.noise, &self.device);
+        let (cfg, norm, noise, device) = (self.cfg, &self.norm, &self.noise, &self.device);
         let mut audio = Vec::with_capacity(batch * frames * AUDIO_BINS);
         let mut ft = Vec::with_capacity(batch * frames * FT_VALUES);
         let mut target = Vec::with_capacity(batch * frames);
@@ -147,11 +154,12 @@ impl Sampler<'_> {
             / norm.audio_std_db;
         let mut filled = 0;
         while filled < batch {
-            let pour = &pours[rng.below(pours.len())];
-            if pour.frames() < frames {
+            // Drawn once per clip (and only when asked), so other recipes
+            // draw the very clips they always did.
+            let long_column = cfg.long_column_share > 0.0 && rng.chance(cfg.long_column_share);
+            let Some((pour, start)) = self.draw_clip(frames, long_column, rng) else {
                 continue;
-            }
-            let start = rng.below(pour.frames() - frames + 1);
+            };
             let (a, f) = pour.clip(start, frames);
             let mut a = a.to_vec();
             if let Some(snr) = cfg.snr.draw(rng) {
@@ -187,6 +195,29 @@ impl Sampler<'_> {
             ft: Tensor::from_vec(ft, (batch, frames, FT_VALUES), device)?,
             target: Tensor::from_vec(target, (batch, frames), device)?,
         })
+    }
+}
+
+impl Sampler<'_> {
+    /// A random pour and clip start; with `long_column`, one whose first
+    /// frame's air column is at least [`LONG_COLUMN_MM`] (none if a thousand
+    /// draws find no such clip).
+    fn draw_clip(&self, frames: usize, long_column: bool, rng: &mut Rng) -> Option<(&Pour, usize)> {
+        for _ in 0..1000 {
+            let pour = &self.pours[rng.below(self.pours.len())];
+            if pour.frames() < frames {
+                // Another draw: a long-column clip is drawn until found.
+                if long_column {
+                    continue;
+                }
+                return None;
+            }
+            let start = rng.below(pour.frames() - frames + 1);
+            if !long_column || pour.h_air_mm[start] >= LONG_COLUMN_MM {
+                return Some((pour, start));
+            }
+        }
+        None
     }
 }
 
@@ -579,6 +610,63 @@ mod tests {
         avg.install().unwrap();
         // 0 -> 0.5 * 0 + 0.5 * 1 = 0.5 -> 0.5 * 0.5 + 0.5 * 2 = 1.25.
         assert_eq!(w.to_vec1::<f32>().unwrap(), [1.25, -1.25]);
+    }
+
+    /// A pour of `frames` frames whose air column falls linearly from `from_mm` to `to_mm`.
+    fn ramp_pour(frames: usize, from_mm: f32, to_mm: f32) -> Pour {
+        let step = (to_mm - from_mm) / (frames - 1) as f32;
+        Pour {
+            name: format!("ramp {from_mm}-{to_mm}"),
+            metadata: None,
+            audio: vec![0.0; (frames - 1) * pour_features::contract::HOP + 512],
+            ft: vec![[0.0; FT_CHANNELS]; (frames + 1) * pour_features::contract::FT_PER_FRAME],
+            h_air_mm: (0..frames).map(|k| from_mm + step * k as f32).collect(),
+            flowing: vec![true; frames],
+        }
+    }
+
+    /// The air column (mm) at the first frame of every clip of a batch.
+    fn clip_starts_mm(share: f64, pours: &[Pour]) -> Vec<f32> {
+        let mut cfg = TrainConfig::new(ModelKind::MpNet);
+        cfg.snr = SnrMode::Clean;
+        cfg.long_column_share = share;
+        let sampler = Sampler {
+            pours,
+            cfg: &cfg,
+            norm: measure_normalization(pours),
+            noise: NoiseBank::new(1.0, 1),
+            device: Device::Cpu,
+        };
+        let b = sampler.batch(20, 64, &mut Rng::new(3)).unwrap();
+        let first = b.target.narrow(1, 0, 1).unwrap().flatten_all().unwrap();
+        first
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|u| u * H_AIR_SCALE_MM)
+            .collect()
+    }
+
+    #[test]
+    fn long_column_share_starts_that_share_of_clips_in_long_air_columns() {
+        // One short pour (skipped for 20-frame clips), a shallow one that never
+        // has a long column, and a tall one with a fifth of its frames above 120 mm.
+        let pours = [
+            ramp_pour(10, 150.0, 140.0),
+            ramp_pour(200, 60.0, 20.0),
+            ramp_pour(200, 145.0, 20.0),
+        ];
+        let long = |mm: &[f32]| mm.iter().filter(|h| **h >= LONG_COLUMN_MM).count();
+        let even = clip_starts_mm(0.0, &pours);
+        let all_long = clip_starts_mm(1.0, &pours);
+        assert_eq!(even.len(), 64);
+        assert!(long(&even) < 20, "{} of 64 clips start long", long(&even));
+        assert_eq!(long(&all_long), 64, "{all_long:?}");
+        let half = long(&clip_starts_mm(0.5, &pours));
+        assert!(
+            (24..=48).contains(&half),
+            "{half} of 64 with a share of 0.5"
+        );
     }
 
     #[test]

@@ -78,6 +78,10 @@ struct TrainArgs {
     /// Probability that a clip loses its audio or its F/T.
     #[arg(long, default_value_t = 0.0)]
     modality_dropout: f64,
+    /// Share of clips that start where the air column is at least 120 mm
+    /// (only the tallest container has such columns); 0 draws starts evenly.
+    #[arg(long, default_value_t = 0.0)]
+    long_column_share: f64,
     #[arg(long, default_value_t = 3000)]
     steps: usize,
     #[arg(long, default_value_t = 32)]
@@ -223,6 +227,12 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     cfg.ema_decay = a.ema;
     cfg.seed = a.seed;
     cfg.modality_dropout = a.modality_dropout;
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&a.long_column_share),
+        "--long-column-share {} is not a fraction in 0..=1",
+        a.long_column_share
+    );
+    cfg.long_column_share = a.long_column_share;
     cfg.checkpoint_every = a.checkpoint_every;
     let noise_label = match a.noise.as_str() {
         "paper" => "noise 0-20 dB mixed",
@@ -253,6 +263,13 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
             ", every {}th batch of {} s clips",
             a.long_every,
             4 * a.long_factor
+        );
+    }
+    if a.long_column_share > 0.0 {
+        recipe += &format!(
+            ", {} of clips starting at >= {} mm of air",
+            a.long_column_share,
+            train::LONG_COLUMN_MM
         );
     }
     if a.ema > 0.0 {
@@ -319,17 +336,38 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         s.mean()
     );
     println!(
-        "\nwithin 5 mm by true air column:\n| H_a mm | frames | windows | whole pours |\n|---|---|---|---|"
+        "\nwithin 5 mm by true air column:\n| H_a mm | frames | windows | whole pours | bias whole pours mm |\n|---|---|---|---|---|"
     );
     for lo in (0..150).step_by(30) {
         let band = |e: &eval::Errors| e.filter(|h, _| h >= lo as f32 && h < (lo + 30) as f32);
         let (bw, bs) = (band(&w), band(&s));
         println!(
-            "| {lo}-{} | {} | {:.1} % | {:.1} % |",
+            "| {lo}-{} | {} | {:.1} % | {:.1} % | {:+.2} |",
             lo + 30,
             bw.abs_mm.len(),
             100.0 * bw.within(5.0),
-            100.0 * bs.within(5.0)
+            100.0 * bs.within(5.0),
+            bs.bias()
+        );
+    }
+    // Only container 3 holds air columns over 120 mm, so a band's figure is
+    // partly a container's.
+    let mut containers: Vec<&str> = pours.iter().map(|p| p.container_id()).collect();
+    containers.sort_unstable();
+    containers.dedup();
+    println!(
+        "\nwithin 5 mm by target container:\n| container | pours | windows | whole pours | mean |error| windows mm | bias whole pours mm |\n|---|---|---|---|---|---|"
+    );
+    for id in containers {
+        let of = |e: &eval::Errors| e.of_pours(|i| pours[i].container_id() == id);
+        let (cw, cs) = (of(&w), of(&s));
+        let count = pours.iter().filter(|p| p.container_id() == id).count();
+        println!(
+            "| {id} | {count} | {:.1} % | {:.1} % | {:.2} | {:+.2} |",
+            100.0 * cw.within(5.0),
+            100.0 * cs.within(5.0),
+            cw.mean(),
+            cs.bias()
         );
     }
     // The target's fill before the pour: MP-Net's F/T tells how long the
