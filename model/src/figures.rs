@@ -2,10 +2,13 @@
 //! charts: (a) fraction of frames within e = 1..10 mm at SNR 5 for the five
 //! models, (b) fraction within 5 mm against SNR, and a per-container report.
 //!
-//! Protocol for (b), cheaper than the paper's one model per SNR: one MP-Net and
-//! one AP-Net trained on the whole range (-20..20 dB in 5 dB steps and clean,
-//! [`SnrMode::wide`](crate::augment::SnrMode::wide)), each evaluated at every
-//! SNR; FT-Net hears nothing, so it is the same model at every SNR.
+//! Protocol for (b), cheaper than the paper's one model per SNR: two models
+//! per modality, each answering the band of SNRs it was trained for. From
+//! 0 dB up the models of (a) (trained on 0..20 dB and clean), below 0 dB one
+//! MP-Net and one AP-Net trained on the whole range (-20..20 dB in 5 dB steps
+//! and clean, [`SnrMode::wide`](crate::augment::SnrMode::wide)). The wide
+//! models are also reported at every SNR (one model for all). FT-Net hears
+//! nothing, so it is the same model at every SNR.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -74,6 +77,48 @@ pub const FIG_B: [Entry; 3] = [
     },
 ];
 
+/// A modality of Fig. 7 (b) under the banded protocol: the model trained on
+/// 0..20 dB answers from [`BAND_SPLIT_DB`] up, the wide one below.
+#[derive(Debug, Clone, Copy)]
+pub struct Banded {
+    pub label: &'static str,
+    pub wide: &'static str,
+    pub paper: &'static str,
+}
+
+/// The lowest SNR answered by the models trained on 0..20 dB.
+pub const BAND_SPLIT_DB: f64 = 0.0;
+
+/// The three modalities of Fig. 7 (b).
+pub const FIG_B_BANDED: [Banded; 3] = [
+    Banded {
+        label: "MP-Net",
+        wide: "mpnet-wide",
+        paper: "mpnet",
+    },
+    Banded {
+        label: "AP-Net",
+        wide: "apnet-wide",
+        paper: "apnet",
+    },
+    Banded {
+        label: "FT-Net",
+        wide: "ftnet",
+        paper: "ftnet",
+    },
+];
+
+impl Banded {
+    /// The model stem that answers at `snr_db`.
+    pub fn stem_at(&self, snr_db: f64) -> &'static str {
+        if snr_db >= BAND_SPLIT_DB {
+            self.paper
+        } else {
+            self.wide
+        }
+    }
+}
+
 /// Errors of one model at one SNR, windowed and stateful.
 #[derive(Debug, Clone, Default)]
 pub struct Scores {
@@ -94,8 +139,10 @@ fn score(model: &Trained, pours: &[Pour], bank: &NoiseBank, snr: f64) -> Result<
 pub struct Results {
     /// Per Fig. 7 (a) model: its scores at [`SNR_A_DB`].
     pub fig_a: Vec<(Entry, Scores)>,
-    /// Per Fig. 7 (b) model: scores at each of [`SNRS_B_DB`].
+    /// Per wide model of Fig. 7 (b): scores at each of [`SNRS_B_DB`].
     pub fig_b: Vec<(Entry, Vec<Scores>)>,
+    /// Per modality of Fig. 7 (b), banded protocol: scores at each of [`SNRS_B_DB`].
+    pub fig_b_banded: Vec<(Banded, Vec<Scores>)>,
     /// Per container of the second set: (id, pours, MP-Net, AP-Net scores at SNR 5).
     pub containers: Vec<(String, usize, Scores, Scores)>,
     pub heldout_pours: usize,
@@ -137,6 +184,41 @@ pub fn evaluate(
         }
         fig_b.push((entry, per_snr));
     }
+    let mut fig_b_banded = Vec::new();
+    for banded in FIG_B_BANDED {
+        // Only the 0..20 dB model is loaded here (the wide ones were scored above).
+        let mut loaded = None;
+        let mut per_snr = Vec::new();
+        for (i, snr) in SNRS_B_DB.into_iter().enumerate() {
+            let stem = banded.stem_at(snr);
+            // Reuse what (a) and the wide rows already scored.
+            let known = fig_b
+                .iter()
+                .find(|(e, _)| e.stem == stem)
+                .map(|(_, s)| &s[i])
+                .or_else(|| {
+                    fig_a
+                        .iter()
+                        .find(|(e, _)| e.stem == stem && snr == SNR_A_DB)
+                        .map(|(_, s)| s)
+                });
+            let scores = match known {
+                Some(s) => s.clone(),
+                None => {
+                    progress(&format!("Fig. 7 (b): {stem} at {snr} dB"));
+                    let model = match loaded.take() {
+                        Some(m) => m,
+                        None => load_model(models, stem)?,
+                    };
+                    let s = score(&model, heldout, &bank, snr)?;
+                    loaded = Some(model);
+                    s
+                }
+            };
+            per_snr.push(scores);
+        }
+        fig_b_banded.push((banded, per_snr));
+    }
     let mp = load_model(models, "mpnet")?;
     let ap = load_model(models, "apnet")?;
     let mut ids: Vec<String> = other_containers
@@ -162,6 +244,7 @@ pub fn evaluate(
     Ok(Results {
         fig_a,
         fig_b,
+        fig_b_banded,
         containers,
         heldout_pours: heldout.len(),
     })
@@ -169,6 +252,14 @@ pub fn evaluate(
 
 fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
+}
+
+/// MP-Net's share within 5 mm minus AP-Net's, per SNR, in 4 s windows.
+fn window_gaps(mp: &[Scores], ap: &[Scores]) -> Vec<f64> {
+    mp.iter()
+        .zip(ap)
+        .map(|(m, a)| m.windows.within(5.0) - a.windows.within(5.0))
+        .collect()
 }
 
 /// The issue's acceptance checks, each with whether it holds.
@@ -185,13 +276,9 @@ pub fn checks(r: &Results) -> Vec<(String, bool)> {
             w >= 0.9 && st >= 0.9,
         ));
     }
-    let find = |stem: &str| r.fig_b.iter().find(|(e, _)| e.stem == stem);
-    if let (Some((_, mp)), Some((_, ap))) = (find("mpnet-wide"), find("apnet-wide")) {
-        let gaps: Vec<f64> = mp
-            .iter()
-            .zip(ap)
-            .map(|(m, a)| m.windows.within(5.0) - a.windows.within(5.0))
-            .collect();
+    let find = |label: &str| r.fig_b_banded.iter().find(|(b, _)| b.label == label);
+    if let (Some((_, mp)), Some((_, ap))) = (find("MP-Net"), find("AP-Net")) {
+        let gaps = window_gaps(mp, ap);
         let worst = gaps.iter().copied().fold(f64::INFINITY, f64::min);
         out.push((
             format!(
@@ -200,13 +287,12 @@ pub fn checks(r: &Results) -> Vec<(String, bool)> {
             ),
             worst >= 0.0,
         ));
-        let low: Vec<f64> = SNRS_B_DB
+        let low_worst = SNRS_B_DB
             .iter()
             .zip(&gaps)
             .filter(|(s, _)| **s <= -15.0)
             .map(|(_, g)| *g)
-            .collect();
-        let low_worst = low.iter().copied().fold(f64::INFINITY, f64::min);
+            .fold(f64::INFINITY, f64::min);
         out.push((
             format!(
                 "MP-Net >= 20 points above AP-Net at SNR <= -15: smallest gap {} points",
@@ -216,6 +302,27 @@ pub fn checks(r: &Results) -> Vec<(String, bool)> {
         ));
     }
     out
+}
+
+/// A table of the share within 5 mm per SNR, windows and whole pours per row.
+fn snr_table(md: &mut String, rows: &[(&str, &[Scores])]) {
+    let mut header = String::from("| model |");
+    let mut rule = String::from("|---|");
+    for s in SNRS_B_DB {
+        let _ = write!(header, " {s} dB |");
+        rule.push_str("---|");
+    }
+    let _ = writeln!(md, "{header}\n{rule}");
+    for (label, per_snr) in rows {
+        for (name, stateful) in [("windows", false), ("whole", true)] {
+            let _ = write!(md, "| {label} ({name}) |");
+            for s in *per_snr {
+                let errs = if stateful { &s.stateful } else { &s.windows };
+                let _ = write!(md, " {} |", pct(errs.within(5.0)));
+            }
+            md.push('\n');
+        }
+    }
 }
 
 /// The markdown report (tables, checks, chart links).
@@ -258,27 +365,29 @@ pub fn markdown(r: &Results, command: &str) -> String {
     let _ = writeln!(
         md,
         "\n## (b) Fraction of frames within 5 mm against SNR\n\n\
-         One MP-Net and one AP-Net trained on -20..20 dB (5 dB steps) and clean, evaluated at \
-         each SNR (the paper trains one model per SNR); FT-Net does not hear.\n\n\
+         The paper trains one model per SNR. Here each modality has two, each answering the \
+         band it was trained for: from {BAND_SPLIT_DB} dB up the models of (a) (trained on \
+         0..20 dB and clean), below it an MP-Net and an AP-Net trained on -20..20 dB (5 dB \
+         steps) and clean; FT-Net does not hear. The checks above use this table's windows.\n\n\
          ![Fig. 7 (b)](fig7b.png)\n"
     );
-    let mut header = String::from("| model |");
-    let mut rule = String::from("|---|");
-    for s in SNRS_B_DB {
-        let _ = write!(header, " {s} dB |");
-        rule.push_str("---|");
-    }
-    let _ = writeln!(md, "{header}\n{rule}");
-    for (entry, per_snr) in &r.fig_b {
-        for (name, pick) in [("windows", 0), ("whole", 1)] {
-            let _ = write!(md, "| {} ({name}) |", entry.label);
-            for s in per_snr {
-                let errs = if pick == 0 { &s.windows } else { &s.stateful };
-                let _ = write!(md, " {} |", pct(errs.within(5.0)));
-            }
-            md.push('\n');
-        }
-    }
+    let rows: Vec<(&str, &[Scores])> = r
+        .fig_b_banded
+        .iter()
+        .map(|(b, s)| (b.label, s.as_slice()))
+        .collect();
+    snr_table(&mut md, &rows);
+    let _ = writeln!(
+        md,
+        "\nThe -20..20 dB models alone, at every SNR (one model for all SNRs):\n"
+    );
+    let rows: Vec<(&str, &[Scores])> = r
+        .fig_b
+        .iter()
+        .filter(|(e, _)| e.stem != "ftnet")
+        .map(|(e, s)| (e.stem, s.as_slice()))
+        .collect();
+    snr_table(&mut md, &rows);
     if !r.containers.is_empty() {
         let _ = writeln!(
             md,
@@ -327,19 +436,26 @@ pub fn write(r: &Results, out: &Path, command: &str) -> Result<()> {
         },
         &fig_a,
     )?;
-    let fig_b: Vec<Series> = r
-        .fig_b
+    let per_snr_series = |label: String, per_snr: &[Scores], emphasised: bool| Series {
+        label,
+        points: SNRS_B_DB
+            .iter()
+            .zip(per_snr)
+            .map(|(snr, s)| (*snr, 100.0 * s.windows.within(5.0)))
+            .collect(),
+        emphasised,
+    };
+    let mut fig_b: Vec<Series> = r
+        .fig_b_banded
         .iter()
-        .map(|(e, per_snr)| Series {
-            label: e.label.to_owned(),
-            points: SNRS_B_DB
-                .iter()
-                .zip(per_snr)
-                .map(|(snr, s)| (*snr, 100.0 * s.windows.within(5.0)))
-                .collect(),
-            emphasised: e.stem == "mpnet-wide",
-        })
+        .map(|(b, s)| per_snr_series(b.label.to_owned(), s, b.label == "MP-Net"))
         .collect();
+    fig_b.extend(
+        r.fig_b
+            .iter()
+            .filter(|(e, _)| e.stem != "ftnet")
+            .map(|(e, s)| per_snr_series(format!("{} (one -20..20 dB model)", e.label), s, false)),
+    );
     line_chart(
         &out.join("fig7b.png"),
         &Chart {
@@ -354,4 +470,66 @@ pub fn write(r: &Results, out: &Path, command: &str) -> Result<()> {
     let path = out.join("fig7.md");
     std::fs::write(&path, markdown(r, command))
         .with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Scores with `within5` of the window frames under 5 mm (100 frames).
+    fn scores(within5: f64) -> Scores {
+        let n = 100;
+        let good = (within5 * n as f64).round() as usize;
+        let abs_mm = (0..n).map(|i| if i < good { 1.0 } else { 9.0 }).collect();
+        Scores {
+            windows: Errors {
+                abs_mm,
+                ..Errors::default()
+            },
+            stateful: Errors::default(),
+        }
+    }
+
+    fn row(per_snr: [f64; 9]) -> Vec<Scores> {
+        per_snr.into_iter().map(scores).collect()
+    }
+
+    fn results(mp: [f64; 9], ap: [f64; 9]) -> Results {
+        Results {
+            fig_a: Vec::new(),
+            fig_b: Vec::new(),
+            fig_b_banded: vec![(FIG_B_BANDED[0], row(mp)), (FIG_B_BANDED[1], row(ap))],
+            containers: Vec::new(),
+            heldout_pours: 0,
+        }
+    }
+
+    #[test]
+    fn each_snr_is_answered_by_the_model_trained_for_its_band() {
+        let mp = FIG_B_BANDED[0];
+        assert_eq!(mp.stem_at(-20.0), "mpnet-wide");
+        assert_eq!(mp.stem_at(-5.0), "mpnet-wide");
+        assert_eq!(mp.stem_at(0.0), "mpnet");
+        assert_eq!(mp.stem_at(20.0), "mpnet");
+        assert_eq!(
+            FIG_B_BANDED[2].stem_at(-20.0),
+            FIG_B_BANDED[2].stem_at(20.0)
+        );
+    }
+
+    #[test]
+    fn snr_checks_hold_only_when_mp_net_leads_by_enough() {
+        let ap = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.8];
+        let lead = [0.35, 0.45, 0.4, 0.5, 0.6, 0.7, 0.8, 0.8, 0.8];
+        let holds: Vec<bool> = checks(&results(lead, ap)).iter().map(|c| c.1).collect();
+        assert_eq!(holds, [true, true]);
+        // 19 points at -15 dB: above AP-Net everywhere, not by 20 where asked.
+        let short = [0.35, 0.39, 0.4, 0.5, 0.6, 0.7, 0.8, 0.8, 0.8];
+        let holds: Vec<bool> = checks(&results(short, ap)).iter().map(|c| c.1).collect();
+        assert_eq!(holds, [true, false]);
+        // One point below AP-Net at 20 dB.
+        let behind = [0.35, 0.45, 0.4, 0.5, 0.6, 0.7, 0.8, 0.8, 0.79];
+        let holds: Vec<bool> = checks(&results(behind, ap)).iter().map(|c| c.1).collect();
+        assert_eq!(holds, [false, true]);
+    }
 }
