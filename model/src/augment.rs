@@ -37,6 +37,13 @@ impl SnrMode {
         SnrMode::Mixed(options)
     }
 
+    /// The low band of the paper's range, -20..-5 dB in 5 dB steps, no clean
+    /// clips: the models that answer Fig. 7 (b) below 0 dB, the paper's one
+    /// model per SNR traded for one per band.
+    pub fn low() -> Self {
+        SnrMode::Mixed((-4..=-1).map(|k| Some(5.0 * f64::from(k))).collect())
+    }
+
     /// Always the same SNR.
     pub fn fixed(snr_db: f64) -> Self {
         SnrMode::Mixed(vec![Some(snr_db)])
@@ -166,5 +173,21 @@ mod tests {
             let got = 10.0 * (signal / noise).log10();
             assert!((got - snr).abs() < 0.05, "asked {snr}, got {got}");
         }
+    }
+
+    #[test]
+    fn the_low_band_draws_every_snr_below_zero_and_nothing_else() {
+        let mut rng = Rng::new(3);
+        let mut seen: Vec<i64> = (0..400)
+            .map(|_| {
+                SnrMode::low()
+                    .draw(&mut rng)
+                    .expect("the low band has no clean clips")
+            })
+            .map(|snr| snr as i64)
+            .collect();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen, vec![-20, -15, -10, -5]);
     }
 }

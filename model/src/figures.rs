@@ -8,7 +8,7 @@
 //! MP-Net and one AP-Net trained on the whole range (-20..20 dB in 5 dB steps
 //! and clean, [`SnrMode::wide`](crate::augment::SnrMode::wide)). The wide
 //! models are also reported at every SNR (one model for all). FT-Net hears
-//! nothing, so it is the same model at every SNR.
+//! nothing, so it is one model, scored once, at every SNR.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -20,6 +20,7 @@ use crate::data::Pour;
 use crate::eval::{self, Errors};
 use crate::plots::{Chart, Series, line_chart};
 use crate::train::{self, Trained};
+use pour_features::contract::ModelKind;
 
 /// Frames per evaluation window: the paper's 4 s.
 pub const WINDOW_FRAMES: usize = 251;
@@ -139,7 +140,7 @@ fn score(model: &Trained, pours: &[Pour], bank: &NoiseBank, snr: f64) -> Result<
 pub struct Results {
     /// Per Fig. 7 (a) model: its scores at [`SNR_A_DB`].
     pub fig_a: Vec<(Entry, Scores)>,
-    /// Per wide model of Fig. 7 (b): scores at each of [`SNRS_B_DB`].
+    /// Per model of [`FIG_B`]: scores at each of [`SNRS_B_DB`].
     pub fig_b: Vec<(Entry, Vec<Scores>)>,
     /// Per modality of Fig. 7 (b), banded protocol: scores at each of [`SNRS_B_DB`].
     pub fig_b_banded: Vec<(Banded, Vec<Scores>)>,
@@ -177,21 +178,29 @@ pub fn evaluate(
     let mut fig_b = Vec::new();
     for entry in FIG_B {
         let model = load_model(models, entry.stem)?;
-        let mut per_snr = Vec::new();
+        // A model that does not hear scores the same under any noise.
+        let deaf = model.info.kind == ModelKind::FtNet;
+        let mut per_snr: Vec<Scores> = Vec::new();
         for snr in SNRS_B_DB {
-            progress(&format!("Fig. 7 (b): {} at {snr} dB", entry.label));
-            per_snr.push(score(&model, heldout, &bank, snr)?);
+            let scores = match per_snr.first() {
+                Some(first) if deaf => first.clone(),
+                _ => {
+                    progress(&format!("Fig. 7 (b): {} at {snr} dB", entry.stem));
+                    score(&model, heldout, &bank, snr)?
+                }
+            };
+            per_snr.push(scores);
         }
         fig_b.push((entry, per_snr));
     }
     let mut fig_b_banded = Vec::new();
     for banded in FIG_B_BANDED {
-        // Only the 0..20 dB model is loaded here (the wide ones were scored above).
-        let mut loaded = None;
+        // Loaded when nothing above scored it, once per run of SNRs.
+        let mut loaded: Option<(&str, Trained)> = None;
         let mut per_snr = Vec::new();
         for (i, snr) in SNRS_B_DB.into_iter().enumerate() {
             let stem = banded.stem_at(snr);
-            // Reuse what (a) and the wide rows already scored.
+            // Reuse what (a) and the rows of FIG_B already scored.
             let known = fig_b
                 .iter()
                 .find(|(e, _)| e.stem == stem)
@@ -207,11 +216,11 @@ pub fn evaluate(
                 None => {
                     progress(&format!("Fig. 7 (b): {stem} at {snr} dB"));
                     let model = match loaded.take() {
-                        Some(m) => m,
-                        None => load_model(models, stem)?,
+                        Some((s, m)) if s == stem => m,
+                        _ => load_model(models, stem)?,
                     };
                     let s = score(&model, heldout, &bank, snr)?;
-                    loaded = Some(model);
+                    loaded = Some((stem, model));
                     s
                 }
             };

@@ -38,8 +38,8 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct FiguresArgs {
-    /// Directory with mpnet, apnet, ftnet, mpnet-star, apnet-star, mpnet-wide
-    /// and apnet-wide `.safetensors` (+ `.json`).
+    /// Directory with mpnet, apnet, ftnet, mpnet-star, apnet-star, mpnet-wide,
+    /// apnet-wide, mpnet-low and apnet-low `.safetensors` (+ `.json`).
     #[arg(long, default_value = "models")]
     models: PathBuf,
     /// Held-out pours into containers 1-3 (`pour-sim generate --recipe heldout`).
@@ -72,7 +72,8 @@ struct TrainArgs {
     #[arg(long, default_value = "mpnet")]
     kind: String,
     /// Noise augmentation: `paper` (0-20 dB and clean, as MP-Net), `wide`
-    /// (-20..20 dB and clean, for Fig. 7 b) or `clean` (none: MP-Net*, AP-Net*).
+    /// (-20..20 dB and clean), `low` (-20..-5 dB, Fig. 7 b below 0 dB) or
+    /// `clean` (none: MP-Net*, AP-Net*).
     #[arg(long, default_value = "paper")]
     noise: String,
     /// Probability that a clip loses its audio or its F/T.
@@ -237,11 +238,13 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     let noise_label = match a.noise.as_str() {
         "paper" => "noise 0-20 dB mixed",
         "wide" => "noise -20..20 dB mixed",
+        "low" => "noise -20..-5 dB mixed",
         "clean" => "clean",
-        other => anyhow::bail!("unknown --noise {other:?}; use paper, wide or clean"),
+        other => anyhow::bail!("unknown --noise {other:?}; use paper, wide, low or clean"),
     };
     cfg.snr = match a.noise.as_str() {
         "wide" => SnrMode::wide(),
+        "low" => SnrMode::low(),
         "clean" => SnrMode::Clean,
         _ => SnrMode::paper_mixed(),
     };

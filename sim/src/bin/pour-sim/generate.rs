@@ -14,7 +14,7 @@ use crate::render::container;
 
 #[derive(clap::Args, Debug)]
 pub struct GenerateArgs {
-    /// Recipe: train, heldout, heldout-containers, heldout-liquids,
+    /// Recipe: train, train-full, heldout, heldout-containers, heldout-liquids,
     /// heldout-heights, heldout-noise, heldout-sources, or custom (with
     /// --pours and --containers). `--recipe list` prints what each holds.
     #[arg(long, default_value = "custom")]
