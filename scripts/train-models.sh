@@ -15,7 +15,7 @@ declare -A recipe=(
     [ftnet]="ftnet paper 9000 train 1"
     [mpnet-star]="mpnet clean 9000 train 1"
     [apnet-star]="apnet clean 9000 train 1"
-    [mpnet-wide]="mpnet wide 9000 train 1"
+    [mpnet-wide]="mpnet wide 9000 train-full 2 --lr-floor 0.02 --long-factor 6 --long-column-share 0.3"
     [apnet-wide]="apnet wide 9000 train 1"
 )
 names=("$@")
