@@ -235,19 +235,14 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     );
     cfg.long_column_share = a.long_column_share;
     cfg.checkpoint_every = a.checkpoint_every;
-    let noise_label = match a.noise.as_str() {
-        "paper" => "noise 0-20 dB mixed",
-        "wide" => "noise -20..20 dB mixed",
-        "low" => "noise -20..-5 dB mixed",
-        "clean" => "clean",
+    let (noise_label, snr) = match a.noise.as_str() {
+        "paper" => ("noise 0-20 dB mixed", SnrMode::paper_mixed()),
+        "wide" => ("noise -20..20 dB mixed", SnrMode::wide()),
+        "low" => ("noise -20..-5 dB mixed", SnrMode::low()),
+        "clean" => ("clean", SnrMode::Clean),
         other => anyhow::bail!("unknown --noise {other:?}; use paper, wide, low or clean"),
     };
-    cfg.snr = match a.noise.as_str() {
-        "wide" => SnrMode::wide(),
-        "low" => SnrMode::low(),
-        "clean" => SnrMode::Clean,
-        _ => SnrMode::paper_mixed(),
-    };
+    cfg.snr = snr;
     let norm = train::measure_normalization(&pours);
     let mut recipe = format!(
         "{} pours from {}, seed {}, {} steps of {}, {}",
