@@ -291,11 +291,49 @@ impl PourNet {
     }
 }
 
-/// MSE plus alpha times the summed rises (the air column only shrinks while
-/// pouring), both on [0, 1] units; `pred` and `target` are `[B, T]`.
-pub fn mpnet_loss(pred: &Tensor, target: &Tensor, alpha: f64) -> Result<Tensor> {
-    let mse = (pred - target)?.sqr()?.mean_all()?;
+/// Extra weight on the squared errors of a clip's first frames: a causal
+/// network starting from a zero state has heard least there, and those
+/// frames are a small share of the loss (`weight` 1: the paper's plain MSE).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Warmup {
+    pub frames: usize,
+    pub weight: f64,
+}
+
+impl Warmup {
+    pub const NONE: Self = Self {
+        frames: 0,
+        weight: 1.0,
+    };
+
+    /// Per-frame weights of a `t`-frame clip, scaled to a mean of 1 so the
+    /// loss keeps its size and the learning rate its meaning.
+    fn frame_weights(&self, t: usize) -> Option<Vec<f32>> {
+        if self.frames == 0 || self.weight == 1.0 || t == 0 {
+            return None;
+        }
+        let early = self.frames.min(t);
+        let mean = (early as f64 * self.weight + (t - early) as f64) / t as f64;
+        Some(
+            (0..t)
+                .map(|i| (if i < early { self.weight } else { 1.0 } / mean) as f32)
+                .collect(),
+        )
+    }
+}
+
+/// MSE (weighted by `warmup`) plus alpha times the summed rises (the air
+/// column only shrinks while pouring), both on [0, 1] units; `pred` and
+/// `target` are `[B, T]`.
+pub fn mpnet_loss(pred: &Tensor, target: &Tensor, alpha: f64, warmup: Warmup) -> Result<Tensor> {
     let t = pred.dim(1)?;
+    let sq = (pred - target)?.sqr()?;
+    let mse = match warmup.frame_weights(t) {
+        Some(w) => sq
+            .broadcast_mul(&Tensor::from_vec(w, (1, t), pred.device())?)?
+            .mean_all()?,
+        None => sq.mean_all()?,
+    };
     if t < 2 || alpha == 0.0 {
         return Ok(mse);
     }
@@ -370,16 +408,38 @@ mod tests {
         let target = Tensor::new(&[[0.5f32, 0.5, 0.5]], &dev).unwrap();
         let falling = Tensor::new(&[[0.6f32, 0.5, 0.4]], &dev).unwrap();
         let rising = Tensor::new(&[[0.4f32, 0.5, 0.6]], &dev).unwrap();
-        let lf: f32 = mpnet_loss(&falling, &target, 0.01)
+        let lf: f32 = mpnet_loss(&falling, &target, 0.01, Warmup::NONE)
             .unwrap()
             .to_scalar()
             .unwrap();
-        let lr: f32 = mpnet_loss(&rising, &target, 0.01)
+        let lr: f32 = mpnet_loss(&rising, &target, 0.01, Warmup::NONE)
             .unwrap()
             .to_scalar()
             .unwrap();
         let mse = (0.01 + 0.0 + 0.01) / 3.0;
         assert!((lf - mse).abs() < 1e-6, "{lf}");
         assert!((lr - (mse + 0.01 * 0.2)).abs() < 1e-6, "{lr}");
+    }
+
+    #[test]
+    fn the_warmup_weight_charges_early_errors_more_and_keeps_the_mean() {
+        let dev = Device::Cpu;
+        let target = Tensor::new(&[[0.5f32; 4]], &dev).unwrap();
+        let early = Tensor::new(&[[0.7f32, 0.5, 0.5, 0.5]], &dev).unwrap();
+        let late = Tensor::new(&[[0.5f32, 0.5, 0.5, 0.3]], &dev).unwrap();
+        let loss = |p: &Tensor, w: Warmup| -> f32 {
+            mpnet_loss(p, &target, 0.0, w).unwrap().to_scalar().unwrap()
+        };
+        let w = Warmup {
+            frames: 1,
+            weight: 3.0,
+        };
+        // Weights 3, 1, 1, 1 over their mean 1.5: 2 and 2/3.
+        assert!((loss(&early, w) - 0.04 * 2.0 / 4.0).abs() < 1e-6);
+        assert!((loss(&late, w) - 0.04 * (2.0 / 3.0) / 4.0).abs() < 1e-6);
+        assert!((loss(&late, Warmup::NONE) - 0.01).abs() < 1e-6);
+        // An even error costs what plain MSE charges.
+        let even = Tensor::new(&[[0.6f32; 4]], &dev).unwrap();
+        assert!((loss(&even, w) - loss(&even, Warmup::NONE)).abs() < 1e-6);
     }
 }

@@ -17,7 +17,7 @@ use pour_sim::rng::Rng;
 use crate::augment::{Dropout, NoiseBank, SnrMode};
 use crate::bptt::{LayerGrads, LayerTrace, LayerWeights};
 use crate::data::Pour;
-use crate::net::{NetConfig, PourNet, mpnet_loss};
+use crate::net::{NetConfig, PourNet, Warmup, mpnet_loss};
 
 /// How to train one model.
 #[derive(Debug, Clone)]
@@ -42,6 +42,8 @@ pub struct TrainConfig {
     /// docs/results/fig7-notes.md).
     pub ema_decay: f64,
     pub alpha: f64,
+    /// Extra loss weight on each clip's first frames (see [`Warmup`]).
+    pub warmup: Warmup,
     /// Probability that a clip loses its audio or its F/T.
     pub modality_dropout: f64,
     /// Share of clips that start where the air column is at least
@@ -67,6 +69,7 @@ impl TrainConfig {
             lr_floor: 0.1,
             ema_decay: 0.0,
             alpha: 0.01,
+            warmup: Warmup::NONE,
             modality_dropout: 0.0,
             long_column_share: 0.0,
             seed: 1,
@@ -343,12 +346,13 @@ pub fn loss_and_grads(
     net: &PourNet,
     b: &Batch,
     alpha: f64,
+    warmup: Warmup,
 ) -> candle_core::Result<(f32, GradStore)> {
     let device = b.target.device();
     let (weights, shards, top) = lstm_stack(net, &b.audio, &b.ft)?;
     let top = Var::from_tensor(&top)?;
     let pred = net.head_unit(top.as_tensor(), true)?;
-    let loss = mpnet_loss(&pred, &b.target, alpha)?;
+    let loss = mpnet_loss(&pred, &b.target, alpha, warmup)?;
     let mut grads = loss.backward()?;
     let d_top = grads
         .remove(top.as_tensor())
@@ -483,7 +487,7 @@ pub fn train(
             let b = rx
                 .recv()
                 .map_err(|_| candle_core::Error::Msg("the batch sampler stopped".into()))??;
-            let (loss, grads) = loss_and_grads(&net, &b, cfg.alpha)?;
+            let (loss, grads) = loss_and_grads(&net, &b, cfg.alpha, cfg.warmup)?;
             opt.step(&grads)?;
             if let Some(avg) = average.as_mut() {
                 avg.update(cfg.ema_decay)?;
@@ -676,6 +680,10 @@ mod tests {
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
         let net = PourNet::new(NetConfig::paper(ModelKind::MpNet), vb).unwrap();
         let (batch, frames) = (3, 9);
+        let warmup = Warmup {
+            frames: 3,
+            weight: 2.0,
+        };
         let b = Batch {
             audio: Tensor::randn(0f32, 1.0, (batch, frames, AUDIO_BINS), &dev).unwrap(),
             ft: Tensor::randn(0f32, 1.0, (batch, frames, FT_VALUES), &dev).unwrap(),
@@ -692,9 +700,9 @@ mod tests {
             .to_scalar()
             .unwrap();
         assert!(diff < 1e-3, "inference differs by {diff} mm");
-        let (fast_loss, fast) = loss_and_grads(&net, &b, 0.01).unwrap();
+        let (fast_loss, fast) = loss_and_grads(&net, &b, 0.01, warmup).unwrap();
         let (pred, _) = net.forward_unit(&b.audio, &b.ft, None, true).unwrap();
-        let loss = mpnet_loss(&pred, &b.target, 0.01).unwrap();
+        let loss = mpnet_loss(&pred, &b.target, 0.01, warmup).unwrap();
         let reference = loss.backward().unwrap();
         assert!((fast_loss - loss.to_scalar::<f32>().unwrap()).abs() < 1e-5);
         let mut compared = 0;

@@ -11,6 +11,7 @@ use pour_features::contract::{ModelInfo, ModelKind};
 use pour_model::augment::{NoiseBank, SnrMode};
 use pour_model::data::{Pour, list_pours, load_pour};
 use pour_model::eval;
+use pour_model::net::Warmup;
 use pour_model::train::{self, Progress, TrainConfig};
 
 #[derive(Parser, Debug)]
@@ -104,6 +105,14 @@ struct TrainArgs {
     /// Checkpoints hold the last weights.
     #[arg(long, default_value_t = 0.0)]
     ema: f64,
+    /// Weight of the squared errors in each clip's first --warmup-frames
+    /// frames against 1 for the rest (1: the paper's plain MSE): a causal
+    /// network starting from a zero state is weakest there.
+    #[arg(long, default_value_t = 1.0)]
+    warmup_weight: f64,
+    /// Frames (16 ms each) that --warmup-weight covers.
+    #[arg(long, default_value_t = 63)]
+    warmup_frames: usize,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Save the weights so far to --out every this many steps (0: only at the end).
@@ -234,6 +243,15 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
         a.long_column_share
     );
     cfg.long_column_share = a.long_column_share;
+    anyhow::ensure!(
+        a.warmup_weight.is_finite() && a.warmup_weight > 0.0,
+        "--warmup-weight {} is not a positive weight",
+        a.warmup_weight
+    );
+    cfg.warmup = Warmup {
+        frames: a.warmup_frames,
+        weight: a.warmup_weight,
+    };
     cfg.checkpoint_every = a.checkpoint_every;
     let (noise_label, snr) = match a.noise.as_str() {
         "paper" => ("noise 0-20 dB mixed", SnrMode::paper_mixed()),
@@ -268,6 +286,12 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
             ", {} of clips starting at >= {} mm of air",
             a.long_column_share,
             train::LONG_COLUMN_MM
+        );
+    }
+    if a.warmup_weight != 1.0 {
+        recipe += &format!(
+            ", errors of the first {} frames weighted {}",
+            a.warmup_frames, a.warmup_weight
         );
     }
     if a.ema > 0.0 {
