@@ -33,6 +33,41 @@ impl Errors {
         self.abs_mm.iter().filter(|e| **e < threshold_mm).count() as f64 / self.abs_mm.len() as f64
     }
 
+    /// A 95 % interval for [`Errors::within`] from a bootstrap over pours
+    /// (frames of one pour are not independent, pours are): on 30 held-out
+    /// pours it is several points wide, so two models closer than that are
+    /// not told apart by one set. Seeded, so a report is reproducible.
+    pub fn within_interval(&self, threshold_mm: f32) -> (f64, f64) {
+        const RESAMPLES: usize = 2000;
+        let mut per_pour: std::collections::BTreeMap<u32, (u64, u64)> = Default::default();
+        for (e, p) in self.abs_mm.iter().zip(&self.pour) {
+            let (hit, all) = per_pour.entry(*p).or_default();
+            *hit += u64::from(*e < threshold_mm);
+            *all += 1;
+        }
+        let pours: Vec<(u64, u64)> = per_pour.into_values().collect();
+        if pours.is_empty() {
+            return (0.0, 0.0);
+        }
+        let mut rng = Rng::new(0x626f_6f74);
+        let mut shares: Vec<f64> = (0..RESAMPLES)
+            .map(|_| {
+                let (mut hit, mut all) = (0u64, 0u64);
+                for _ in 0..pours.len() {
+                    let (h, a) = pours[rng.below(pours.len())];
+                    hit += h;
+                    all += a;
+                }
+                hit as f64 / all.max(1) as f64
+            })
+            .collect();
+        shares.sort_by(f64::total_cmp);
+        (
+            shares[RESAMPLES / 40],
+            shares[RESAMPLES - 1 - RESAMPLES / 40],
+        )
+    }
+
     pub fn mean(&self) -> f64 {
         self.abs_mm.iter().map(|e| f64::from(*e)).sum::<f64>() / self.abs_mm.len().max(1) as f64
     }
@@ -220,4 +255,44 @@ fn windows_one(
         }
     }
     Ok(errors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `pours` pours of 100 frames; pour i has `hits(i)` frames within 5 mm.
+    fn errors(pours: u32, hits: impl Fn(u32) -> u32) -> Errors {
+        let mut e = Errors::default();
+        for p in 0..pours {
+            for k in 0..100 {
+                let err = if k < hits(p) { 1.0 } else { 9.0 };
+                e.push(50.0 + err, 50.0, k as usize);
+                e.pour.push(p);
+            }
+        }
+        e
+    }
+
+    #[test]
+    fn the_interval_is_a_point_when_every_pour_scores_alike() {
+        let e = errors(30, |_| 80);
+        assert_eq!(e.within_interval(5.0), (0.8, 0.8));
+    }
+
+    #[test]
+    fn the_interval_holds_the_share_and_narrows_with_more_pours() {
+        let few = errors(4, |p| if p % 2 == 0 { 100 } else { 60 });
+        let many = errors(40, |p| if p % 2 == 0 { 100 } else { 60 });
+        for e in [&few, &many] {
+            let (lo, hi) = e.within_interval(5.0);
+            assert!(lo < e.within(5.0) && e.within(5.0) < hi, "{lo} {hi}");
+        }
+        let width = |e: &Errors| {
+            let (lo, hi) = e.within_interval(5.0);
+            hi - lo
+        };
+        assert!(width(&many) < 0.5 * width(&few));
+        assert_eq!(Errors::default().within_interval(5.0), (0.0, 0.0));
+    }
 }

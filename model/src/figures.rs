@@ -276,11 +276,18 @@ pub fn checks(r: &Results) -> Vec<(String, bool)> {
     let mut out = Vec::new();
     if let Some((_, s)) = r.fig_a.iter().find(|(e, _)| e.stem == "mpnet") {
         let (w, st) = (s.windows.within(5.0), s.stateful.within(5.0));
+        let interval = |e: &Errors| {
+            let (lo, hi) = e.within_interval(5.0);
+            format!("{}-{}", pct(lo), pct(hi))
+        };
         out.push((
             format!(
-                "MP-Net >= 90 % within 5 mm at SNR 5: {} % in 4 s windows, {} % over whole pours",
+                "MP-Net >= 90 % within 5 mm at SNR 5: {} % in 4 s windows, {} % over whole pours \
+                 (95 % intervals over pours: {} and {} %)",
                 pct(w),
-                pct(st)
+                pct(st),
+                interval(&s.windows),
+                interval(&s.stateful)
             ),
             w >= 0.9 && st >= 0.9,
         ));

@@ -357,6 +357,14 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
         w.mean(),
         s.mean()
     );
+    let ((wl, wh), (sl, sh)) = (w.within_interval(5.0), s.within_interval(5.0));
+    println!(
+        "within 5 mm, 95 % interval over pours (bootstrap): windows {:.1}-{:.1} %, whole pours {:.1}-{:.1} %",
+        100.0 * wl,
+        100.0 * wh,
+        100.0 * sl,
+        100.0 * sh
+    );
     println!(
         "\nwithin 5 mm by true air column:\n| H_a mm | frames | windows | whole pours | bias whole pours mm |\n|---|---|---|---|---|"
     );
