@@ -433,6 +433,12 @@ fn eval_cmd(a: EvalArgs) -> Result<()> {
             100.0 * part.within(5.0)
         );
     }
+    // The paper counts "input sequences"; a causal network's answer for a
+    // 4 s sequence is its last frame, the one the paper's control rule uses.
+    println!(
+        "last frame of each 4 s window (the paper's input sequences): {:.1} % within 5 mm",
+        100.0 * w.filter(|_, p| p == 250).within(5.0)
+    );
     Ok(())
 }
 
