@@ -38,34 +38,29 @@ impl Errors {
     /// pours it is several points wide, so two models closer than that are
     /// not told apart by one set. Seeded, so a report is reproducible.
     pub fn within_interval(&self, threshold_mm: f32) -> (f64, f64) {
-        const RESAMPLES: usize = 2000;
+        let pours = self.per_pour(threshold_mm);
+        bootstrap(pours.len(), |pick| share(&pours, pick))
+    }
+
+    /// A 95 % interval for `self.within - other.within`, both evaluated on
+    /// the same pours: each resample draws the same pours for both models.
+    pub fn gap_interval(&self, other: &Errors, threshold_mm: f32) -> (f64, f64) {
+        let (a, b) = (self.per_pour(threshold_mm), other.per_pour(threshold_mm));
+        if a.len() != b.len() {
+            return (f64::NAN, f64::NAN);
+        }
+        bootstrap(a.len(), |pick| share(&a, pick) - share(&b, pick))
+    }
+
+    /// (frames within, frames) of each pour, in pour order.
+    fn per_pour(&self, threshold_mm: f32) -> Vec<(u64, u64)> {
         let mut per_pour: std::collections::BTreeMap<u32, (u64, u64)> = Default::default();
         for (e, p) in self.abs_mm.iter().zip(&self.pour) {
             let (hit, all) = per_pour.entry(*p).or_default();
             *hit += u64::from(*e < threshold_mm);
             *all += 1;
         }
-        let pours: Vec<(u64, u64)> = per_pour.into_values().collect();
-        if pours.is_empty() {
-            return (0.0, 0.0);
-        }
-        let mut rng = Rng::new(0x626f_6f74);
-        let mut shares: Vec<f64> = (0..RESAMPLES)
-            .map(|_| {
-                let (mut hit, mut all) = (0u64, 0u64);
-                for _ in 0..pours.len() {
-                    let (h, a) = pours[rng.below(pours.len())];
-                    hit += h;
-                    all += a;
-                }
-                hit as f64 / all.max(1) as f64
-            })
-            .collect();
-        shares.sort_by(f64::total_cmp);
-        (
-            shares[RESAMPLES / 40],
-            shares[RESAMPLES - 1 - RESAMPLES / 40],
-        )
+        per_pour.into_values().collect()
     }
 
     pub fn mean(&self) -> f64 {
@@ -114,6 +109,35 @@ impl Errors {
         }
         out
     }
+}
+
+/// The 2.5th and 97.5th percentiles of `stat` over resamples of `n` pours
+/// drawn with replacement ((0, 0) without pours).
+fn bootstrap(n: usize, stat: impl Fn(&[usize]) -> f64) -> (f64, f64) {
+    const RESAMPLES: usize = 2000;
+    if n == 0 {
+        return (0.0, 0.0);
+    }
+    let mut rng = Rng::new(0x626f_6f74);
+    let mut pick = vec![0; n];
+    let mut stats: Vec<f64> = (0..RESAMPLES)
+        .map(|_| {
+            for p in pick.iter_mut() {
+                *p = rng.below(n);
+            }
+            stat(&pick)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    (stats[RESAMPLES / 40], stats[RESAMPLES - 1 - RESAMPLES / 40])
+}
+
+/// Share of frames within the threshold over the picked pours.
+fn share(pours: &[(u64, u64)], pick: &[usize]) -> f64 {
+    let (hit, all) = pick
+        .iter()
+        .fold((0, 0), |(h, a), &i| (h + pours[i].0, a + pours[i].1));
+    hit as f64 / all.max(1) as f64
 }
 
 /// Frames from the first to the last with flow at the lip (the pour itself).
@@ -294,5 +318,22 @@ mod tests {
         };
         assert!(width(&many) < 0.5 * width(&few));
         assert_eq!(Errors::default().within_interval(5.0), (0.0, 0.0));
+    }
+
+    #[test]
+    fn a_gap_on_the_same_pours_is_tighter_than_the_shares_it_subtracts() {
+        // Pours differ a lot in difficulty; the better model is 10 points
+        // better on every one of them.
+        let hard = |p: u32| 40 + 5 * (p % 10);
+        let better = errors(30, |p| hard(p) + 10);
+        let worse = errors(30, hard);
+        let (lo, hi) = better.gap_interval(&worse, 5.0);
+        assert!(
+            (lo - 0.1).abs() < 1e-9 && (hi - 0.1).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        let (a, b) = better.within_interval(5.0);
+        assert!(b - a > 0.03, "{a} {b}");
+        assert!(better.gap_interval(&errors(29, hard), 5.0).0.is_nan());
     }
 }

@@ -303,16 +303,28 @@ pub fn checks(r: &Results) -> Vec<(String, bool)> {
             ),
             worst >= 0.0,
         ));
-        let low_worst = SNRS_B_DB
+        let (low_snr, low_worst) = SNRS_B_DB
             .iter()
             .zip(&gaps)
             .filter(|(s, _)| **s <= -15.0)
-            .map(|(_, g)| *g)
-            .fold(f64::INFINITY, f64::min);
+            .map(|(s, g)| (*s, *g))
+            .fold(
+                (f64::NAN, f64::INFINITY),
+                |a, b| if b.1 < a.1 { b } else { a },
+            );
+        let interval = SNRS_B_DB
+            .iter()
+            .position(|s| *s == low_snr)
+            .map(|i| mp[i].windows.gap_interval(&ap[i].windows, 5.0));
         out.push((
             format!(
-                "MP-Net >= 20 points above AP-Net at SNR <= -15: smallest gap {} points",
-                pct(low_worst)
+                "MP-Net >= 20 points above AP-Net at SNR <= -15: smallest gap {} points{}",
+                pct(low_worst),
+                interval.map_or(String::new(), |(lo, hi)| format!(
+                    " (at {low_snr} dB; 95 % interval over pours {}-{})",
+                    pct(lo),
+                    pct(hi)
+                ))
             ),
             low_worst >= 0.2,
         ));
