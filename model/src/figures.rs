@@ -303,28 +303,24 @@ pub fn checks(r: &Results) -> Vec<(String, bool)> {
             ),
             worst >= 0.0,
         ));
-        let (low_snr, low_worst) = SNRS_B_DB
-            .iter()
-            .zip(&gaps)
-            .filter(|(s, _)| **s <= -15.0)
-            .map(|(s, g)| (*s, *g))
-            .fold(
-                (f64::NAN, f64::INFINITY),
-                |a, b| if b.1 < a.1 { b } else { a },
-            );
-        let interval = SNRS_B_DB
-            .iter()
-            .position(|s| *s == low_snr)
-            .map(|i| mp[i].windows.gap_interval(&ap[i].windows, 5.0));
+        // The SNR <= -15 dB where the gap is smallest, by its index.
+        let weakest = (0..gaps.len().min(SNRS_B_DB.len()))
+            .filter(|&i| SNRS_B_DB[i] <= -15.0)
+            .min_by(|&i, &j| gaps[i].total_cmp(&gaps[j]));
+        let low_worst = weakest.map_or(f64::INFINITY, |i| gaps[i]);
+        let interval = weakest.map_or(String::new(), |i| {
+            let (lo, hi) = mp[i].windows.gap_interval(&ap[i].windows, 5.0);
+            format!(
+                " (at {} dB; 95 % interval over pours {}-{})",
+                SNRS_B_DB[i],
+                pct(lo),
+                pct(hi)
+            )
+        });
         out.push((
             format!(
-                "MP-Net >= 20 points above AP-Net at SNR <= -15: smallest gap {} points{}",
-                pct(low_worst),
-                interval.map_or(String::new(), |(lo, hi)| format!(
-                    " (at {low_snr} dB; 95 % interval over pours {}-{})",
-                    pct(lo),
-                    pct(hi)
-                ))
+                "MP-Net >= 20 points above AP-Net at SNR <= -15: smallest gap {} points{interval}",
+                pct(low_worst)
             ),
             low_worst >= 0.2,
         ));
