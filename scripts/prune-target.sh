@@ -8,6 +8,8 @@
 set -euo pipefail
 target="${CARGO_TARGET_DIR:-$HOME/.cache/mpnet-pour/target}"
 keep_s=$((6 * 3600))
+# A fresh machine has no target directory yet: nothing to prune.
+[ -d "$target" ] || exit 0
 for deps in "$target"/debug/deps "$target"/release/deps; do
     [ -d "$deps" ] || continue
     # "mtime name path" of every extension-less executable, by name then newest first.
