@@ -240,13 +240,7 @@ enum Command {
 }
 
 fn init_tracing() {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn".into()),
-        )
-        .init();
+    pour_zenoh::init_logging("info,zenoh=warn");
 }
 
 #[tokio::main(flavor = "multi_thread")]

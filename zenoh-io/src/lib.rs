@@ -6,6 +6,7 @@
 //! - [`open`]: a session from those flags.
 //! - [`decode`] / [`encode`]: protobuf payloads, with errors that say what
 //!   arrived on which key.
+//! - [`init_logging`]: the structured logs every binary writes to stderr.
 //!
 //! Key expressions are built only in `pour_proto::keys`.
 
@@ -152,6 +153,18 @@ pub struct DecodeError {
     pub key: String,
     pub type_name: &'static str,
     pub reason: String,
+}
+
+/// Structured logs (tracing) to stderr, so stdout stays for what a binary
+/// prints for people or scripts. `RUST_LOG` overrides `default_filter`.
+pub fn init_logging(default_filter: &str) {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| default_filter.into()),
+        )
+        .init();
 }
 
 /// Decodes a protobuf payload received on `key`.

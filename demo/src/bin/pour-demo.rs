@@ -91,13 +91,7 @@ fn print_tally(tally: (usize, usize, f32)) {
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "warn,pour_demo=info".into()),
-        )
-        .init();
+    pour_zenoh::init_logging("warn,pour_demo=info");
     let cli = Cli::parse();
     pour_proto::keys::validate_id(pour_proto::keys::IdKind::Site, &cli.site)?;
     let mut tally = (0, 0, 0.0);

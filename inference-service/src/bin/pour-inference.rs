@@ -62,13 +62,7 @@ fn default_worker_id() -> String {
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn".into()),
-        )
-        .init();
+    pour_zenoh::init_logging("info,zenoh=warn");
     let cli = Cli::parse();
     let mut cfg = ServiceConfig {
         site: cli.site.clone(),

@@ -50,13 +50,7 @@ enum Command {
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,zenoh=warn,tower_http=info".into()),
-        )
-        .init();
+    pour_zenoh::init_logging("info,zenoh=warn,tower_http=info");
     let cli = Cli::parse();
     if let Some(Command::HashToken { token }) = &cli.command {
         println!("{}", hash_token(token).map_err(anyhow::Error::msg)?);
