@@ -5,14 +5,15 @@
 //! from the capture start; a device that does not exist is reported by name
 //! and retried, never a crash.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pour_edge::mic_agent::{self, MicConfig};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::AudioFrame;
-use pour_zenoh::decode;
+
+mod common;
 
 #[tokio::test(flavor = "multi_thread")]
 async fn captures_from_alsa_and_survives_a_missing_device() {
@@ -23,17 +24,7 @@ async fn captures_from_alsa_and_survives_a_missing_device() {
         .unwrap_or_else(|| panic!("ALSA's null device among {devices:?}"));
     let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "m1").unwrap();
-    let got: Arc<Mutex<Vec<AudioFrame>>> = Arc::default();
-    let g2 = got.clone();
-    let _sub = client
-        .declare_subscriber(cell.stream(Stream::Audio))
-        .callback(move |s| {
-            g2.lock()
-                .unwrap()
-                .push(decode("audio", s.payload()).unwrap())
-        })
-        .await
-        .unwrap();
+    let (got, _sub) = common::collect::<AudioFrame>(&client, cell.stream(Stream::Audio)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
 
     let run = |device: &str| {

@@ -16,7 +16,8 @@ use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::WrenchBatch;
 use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
-use pour_zenoh::decode;
+
+mod common;
 
 fn calibration() -> Calibration {
     Calibration {
@@ -52,8 +53,6 @@ async fn the_agent_publishes_what_the_box_streams() {
 
     let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "ft1").unwrap();
-    let got: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();
-    let g2 = got.clone();
     let status: Arc<Mutex<Vec<serde_json::Value>>> = Arc::default();
     let s2 = status.clone();
     let _status_sub = client
@@ -65,11 +64,7 @@ async fn the_agent_publishes_what_the_box_streams() {
         })
         .await
         .unwrap();
-    let _sub = client
-        .declare_subscriber(cell.stream(Stream::Ft))
-        .callback(move |s| g2.lock().unwrap().push(decode("ft", s.payload()).unwrap()))
-        .await
-        .unwrap();
+    let (got, _sub) = common::collect::<WrenchBatch>(&client, cell.stream(Stream::Ft)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let cfg = NetFtConfig {
         cell: cell.clone(),

@@ -3,16 +3,17 @@
 //! vanished device reported and retried.
 
 use std::io::Write;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pour_edge::scale::ScaleFormat;
 use pour_edge::scale_agent::{self, ScaleConfig};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::ScaleReading;
-use pour_zenoh::decode;
 use serialport::{SerialPort, TTYPort};
+
+mod common;
 
 #[tokio::test(flavor = "multi_thread")]
 async fn readings_garbage_and_unplugging() {
@@ -20,17 +21,7 @@ async fn readings_garbage_and_unplugging() {
     let device = slave.name().expect("the pty has a name");
     let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "s1").unwrap();
-    let got: Arc<Mutex<Vec<ScaleReading>>> = Arc::default();
-    let g2 = got.clone();
-    let _sub = client
-        .declare_subscriber(cell.stream(Stream::Scale))
-        .callback(move |s| {
-            g2.lock()
-                .unwrap()
-                .push(decode("scale", s.payload()).unwrap())
-        })
-        .await
-        .unwrap();
+    let (got, _sub) = common::collect::<ScaleReading>(&client, cell.stream(Stream::Scale)).await;
     let cfg = ScaleConfig {
         cell: cell.clone(),
         device: device.clone(),

@@ -4,8 +4,8 @@
 //! pours on START, survives garbage on its command key, and its robot stops
 //! by itself within 300 ms of the last heartbeat.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pour_edge::bridge::{BridgeConfig, Motion, Reason};
@@ -17,6 +17,8 @@ use pour_proto::v1::{
     AudioFrame, CellInfo, CommandKind, GroundTruth, PourCommand, PourState, PourStatus, WrenchBatch,
 };
 use pour_zenoh::{decode, encode};
+
+mod common;
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
@@ -38,35 +40,11 @@ async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
         std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
     };
 
-    let audio: Arc<Mutex<Vec<AudioFrame>>> = Arc::default();
-    let ft: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();
-    let truth: Arc<Mutex<Vec<GroundTruth>>> = Arc::default();
-    let (a2, f2, t2) = (audio.clone(), ft.clone(), truth.clone());
-    let _subs = (
-        client
-            .declare_subscriber(id.stream(Stream::Audio))
-            .callback(move |s| {
-                a2.lock()
-                    .unwrap()
-                    .push(decode("audio", s.payload()).unwrap())
-            })
-            .await
-            .unwrap(),
-        client
-            .declare_subscriber(id.stream(Stream::Ft))
-            .callback(move |s| f2.lock().unwrap().push(decode("ft", s.payload()).unwrap()))
-            .await
-            .unwrap(),
-        client
-            .declare_subscriber(id.stream(Stream::Truth))
-            .callback(move |s| {
-                t2.lock()
-                    .unwrap()
-                    .push(decode("truth", s.payload()).unwrap())
-            })
-            .await
-            .unwrap(),
-    );
+    let (audio, _audio_sub) =
+        common::collect::<AudioFrame>(&client, id.stream(Stream::Audio)).await;
+    let (ft, _ft_sub) = common::collect::<WrenchBatch>(&client, id.stream(Stream::Ft)).await;
+    let (truth, _truth_sub) =
+        common::collect::<GroundTruth>(&client, id.stream(Stream::Truth)).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
 
     // It describes itself.

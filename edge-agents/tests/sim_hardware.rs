@@ -18,8 +18,9 @@ use pour_edge::sim_agent::{self, Hardware};
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{GroundTruth, ScaleReading, WrenchBatch};
-use pour_zenoh::decode;
 use serialport::{SerialPort, TTYPort};
+
+mod common;
 
 /// The serial line, keeping a copy of what the simulated scale printed.
 struct Tee(TTYPort, Arc<Mutex<String>>);
@@ -46,35 +47,11 @@ async fn real_agents_read_the_simulated_cell_through_emulators() {
     let (hub, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "hw1").unwrap();
 
-    let ft: Arc<Mutex<Vec<WrenchBatch>>> = Arc::default();
-    let scale: Arc<Mutex<Vec<ScaleReading>>> = Arc::default();
-    let truth: Arc<Mutex<Vec<GroundTruth>>> = Arc::default();
-    let (f2, s2, t2) = (ft.clone(), scale.clone(), truth.clone());
-    let _subs = (
-        client
-            .declare_subscriber(cell.stream(Stream::Ft))
-            .callback(move |s| f2.lock().unwrap().push(decode("ft", s.payload()).unwrap()))
-            .await
-            .unwrap(),
-        client
-            .declare_subscriber(cell.stream(Stream::Scale))
-            .callback(move |s| {
-                s2.lock()
-                    .unwrap()
-                    .push(decode("scale", s.payload()).unwrap())
-            })
-            .await
-            .unwrap(),
-        client
-            .declare_subscriber(cell.stream(Stream::Truth))
-            .callback(move |s| {
-                t2.lock()
-                    .unwrap()
-                    .push(decode("truth", s.payload()).unwrap())
-            })
-            .await
-            .unwrap(),
-    );
+    let (ft, _ft_sub) = common::collect::<WrenchBatch>(&client, cell.stream(Stream::Ft)).await;
+    let (scale, _scale_sub) =
+        common::collect::<ScaleReading>(&client, cell.stream(Stream::Scale)).await;
+    let (truth, _truth_sub) =
+        common::collect::<GroundTruth>(&client, cell.stream(Stream::Truth)).await;
 
     // The simulated cell, its F/T and scale going to the emulators.
     let sim = SimCell::new(
