@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
-use pour_proto::v1::{GroundTruth, PourStatus, Target, TargetReply, TargetRequest, target};
+use pour_proto::v1::{GroundTruth, PourStatus, TargetReply, TargetRequest};
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::{decode, encode};
 use tokio::sync::mpsc::UnboundedSender;
@@ -89,12 +89,7 @@ pub async fn start(
 }
 
 async fn set_target(session: Session, cell: CellId, h_air_mm: f32) {
-    let req = TargetRequest {
-        target: Some(Target {
-            value: Some(target::Value::HAirMm(h_air_mm)),
-        }),
-        start: true,
-    };
+    let req = TargetRequest::start_at_h_air_mm(h_air_mm);
     let replies = session
         .get(cell.queryable(Queryable::Target))
         .payload(encode(&req))

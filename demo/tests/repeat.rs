@@ -11,7 +11,7 @@ use pour_edge::simcell::{SimCell, SimCellConfig, container, noise_config};
 use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
 use pour_inference::runner::OnnxModel;
 use pour_proto::keys::CellId;
-use pour_proto::v1::{CellInfo, Target, TargetRequest, target};
+use pour_proto::v1::{CellInfo, TargetRequest};
 use pour_sim::wire::WireMessage;
 use prost::Message;
 
@@ -71,12 +71,7 @@ fn run(container_spec: &str, seed: u64, seconds: i64) -> Vec<FinishedPour> {
         }
         for (cell, h) in pilot.due(t) {
             let (tx, _rx) = tokio::sync::oneshot::channel();
-            let req = TargetRequest {
-                target: Some(Target {
-                    value: Some(target::Value::HAirMm(h)),
-                }),
-                start: true,
-            };
+            let req = TargetRequest::start_at_h_air_mm(h);
             engine.handle(&cell, Inbound::Target(req, tx), arrival, &mut out);
         }
     }

@@ -11,7 +11,7 @@ use pour_edge::simcell::{SimCell, SimCellConfig};
 use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
 use pour_inference::runner::OnnxModel;
 use pour_proto::keys::CellId;
-use pour_proto::v1::{ContainerProfile, PourState, PourStatus, Target, TargetRequest, target};
+use pour_proto::v1::{ContainerProfile, PourState, PourStatus, TargetRequest};
 use pour_sim::cell::Scenario;
 use pour_sim::container::Container;
 use pour_sim::material::Liquid;
@@ -200,12 +200,7 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
         if !started && t >= T0 + START_AFTER_NS {
             started = true;
             let (tx, _rx) = tokio::sync::oneshot::channel();
-            let req = TargetRequest {
-                target: Some(Target {
-                    value: Some(target::Value::HAirMm(target_mm)),
-                }),
-                start: true,
-            };
+            let req = TargetRequest::start_at_h_air_mm(target_mm);
             engine.handle(&id, Inbound::Target(req, tx), arrival, &mut out);
         }
     }

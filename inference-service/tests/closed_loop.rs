@@ -8,7 +8,7 @@ use pour_inference::cell::{CellConfig, CellPipeline, Mode};
 use pour_inference::controller::Action;
 use pour_inference::runner::OnnxModel;
 use pour_inference::shape::ContainerShape;
-use pour_proto::v1::{CommandKind, PourState, Target, target};
+use pour_proto::v1::{CommandKind, PourState, Target};
 use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
 use pour_sim::robot::RobotCommand;
@@ -67,9 +67,7 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
             }
         }
         if !started && cell.time_s() > 1.0 {
-            let t = Target {
-                value: Some(target::Value::HAirMm(target_mm)),
-            };
+            let t = Target::h_air_mm(target_mm);
             pipe.set_target(t, now, &mut actions).unwrap();
             pipe.command(CommandKind::Start, now, &mut actions).unwrap();
             started = true;

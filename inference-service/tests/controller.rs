@@ -13,9 +13,7 @@ const MS: i64 = 1_000_000;
 const HOP: i64 = 16 * MS;
 
 fn mm(v: f32) -> Target {
-    Target {
-        value: Some(target::Value::HAirMm(v)),
-    }
+    Target::h_air_mm(v)
 }
 
 fn ml(v: f32) -> Target {

@@ -114,7 +114,7 @@ fn status_container(out: &[(CellId, Outbound)]) -> Option<String> {
 
 #[test]
 fn an_operators_container_outranks_the_info_and_outlives_silence() {
-    use pour_proto::v1::{CellInfo, Target, TargetRequest, target};
+    use pour_proto::v1::{CellInfo, Target, TargetRequest};
     let mut e = engine();
     let cell = CellId::new("lab", "c1").unwrap();
     let mut out = Vec::new();
@@ -135,9 +135,7 @@ fn an_operators_container_outranks_the_info_and_outlives_silence() {
     // Armed: the container stays until the pour is over.
     let (tx, mut rx) = tokio::sync::oneshot::channel();
     let req = TargetRequest {
-        target: Some(Target {
-            value: Some(target::Value::HAirMm(40.0)),
-        }),
+        target: Some(Target::h_air_mm(40.0)),
         start: false,
     };
     e.handle(&cell, Inbound::Target(req, tx), T0, &mut out);

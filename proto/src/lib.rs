@@ -51,6 +51,26 @@ impl v1::PourStatus {
     }
 }
 
+impl v1::Target {
+    /// A fill to an air column of `mm` (the paper's H_a) above the liquid.
+    pub fn h_air_mm(mm: f32) -> Self {
+        Self {
+            value: Some(v1::target::Value::HAirMm(mm)),
+        }
+    }
+}
+
+impl v1::TargetRequest {
+    /// Sets the target air column and starts the pour in one request, as the
+    /// operator's "pour to" and the autopilot do.
+    pub fn start_at_h_air_mm(mm: f32) -> Self {
+        Self {
+            target: Some(v1::Target::h_air_mm(mm)),
+            start: true,
+        }
+    }
+}
+
 /// Encoded `google.protobuf.FileDescriptorSet` of every `pour.v1` file.
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/pour_v1_descriptor.bin"));

@@ -70,9 +70,7 @@ fn container() -> ContainerSpec {
 }
 
 fn target_mm() -> Target {
-    Target {
-        value: Some(target::Value::HAirMm(60.0)),
-    }
+    Target::h_air_mm(60.0)
 }
 
 #[test]

@@ -12,7 +12,7 @@ use pour_edge::load::now_ns;
 use pour_edge::simcell::{SimCell, SimCellConfig, container, noise_config};
 use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{CellId, Queryable, Stream};
-use pour_proto::v1::{PourCommand, PourState, Target, TargetReply, TargetRequest, target};
+use pour_proto::v1::{PourCommand, PourState, TargetReply, TargetRequest};
 use pour_sim::wire::WireMessage;
 use pour_zenoh::zenoh::Wait;
 use pour_zenoh::{decode, encode};
@@ -93,12 +93,7 @@ async fn a_microphone_that_stalls_mid_pour_stops_the_pour() {
     tokio::time::sleep(Duration::from_secs(1)).await;
 
     // Pour to 40 mm (far off), and cut the microphone once liquid flows.
-    let req = TargetRequest {
-        target: Some(Target {
-            value: Some(target::Value::HAirMm(40.0)),
-        }),
-        start: true,
-    };
+    let req = TargetRequest::start_at_h_air_mm(40.0);
     let replies = cell_session
         .get(id.queryable(Queryable::Target))
         .payload(encode(&req))

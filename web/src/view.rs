@@ -311,7 +311,7 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pour_proto::v1::{Target, target};
+    use pour_proto::v1::Target;
 
     fn cell() -> CellId {
         CellId::new("lab", "c1").unwrap()
@@ -361,9 +361,7 @@ mod tests {
             &id,
             Update::Status(PourStatus {
                 state: PourState::Pouring as i32,
-                target: Some(Target {
-                    value: Some(target::Value::HAirMm(30.0)),
-                }),
+                target: Some(Target::h_air_mm(30.0)),
                 target_h_air_mm: 30.0,
                 ..PourStatus::default()
             }),
