@@ -17,11 +17,12 @@ use pour_edge::load::now_ns;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Stream};
-use pour_proto::v1::{AudioFrame, CommandKind, HeightEstimate, PourCommand};
+use pour_proto::v1::{AudioFrame, HeightEstimate};
 use pour_recording::Recording;
 use pour_zenoh::ZenohArgs;
-use pour_zenoh::encode;
 use prost_reflect::{DescriptorPool, DynamicMessage};
+
+mod common;
 
 fn recorder(endpoint: &str, out: &std::path::Path) -> std::process::Child {
     Command::new(env!("CARGO_BIN_EXE_pour-edge"))
@@ -93,21 +94,9 @@ async fn a_recorder_killed_loses_at_most_a_second_and_a_stopped_one_writes_a_com
         let (s, id) = (session.clone(), id.clone());
         tokio::spawn(async move {
             for seq in 1.. {
-                let now = now_ns();
-                let kind = if seq == 1 {
-                    CommandKind::Start
-                } else {
-                    CommandKind::Heartbeat
-                };
-                let cmd = PourCommand {
-                    kind: kind as i32,
-                    pour_id: 1,
-                    issued_time_ns: now,
-                    deadline_ns: now + 250_000_000,
-                    sequence: seq,
-                    issuer: "test".into(),
-                };
-                let _ = s.put(id.stream(Stream::Cmd), encode(&cmd)).await;
+                let _ = s
+                    .put(id.stream(Stream::Cmd), common::start_then_heartbeat(seq))
+                    .await;
                 tokio::time::sleep(Duration::from_millis(40)).await;
             }
         })

@@ -19,9 +19,11 @@ use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container, noise_config};
 use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{CellId, Stream};
-use pour_proto::v1::{CommandKind, HeightEstimate, PourCommand};
+use pour_proto::v1::HeightEstimate;
 use pour_recording::Recording;
-use pour_zenoh::{decode, encode};
+use pour_zenoh::decode;
+
+mod common;
 
 fn model() -> std::path::PathBuf {
     concat!(env!("CARGO_MANIFEST_DIR"), "/../models/mpnet.onnx").into()
@@ -74,22 +76,8 @@ async fn replay_through_the_service_gives_the_live_estimates() {
     };
     tokio::time::sleep(Duration::from_millis(500)).await;
     for seq in 1..150u64 {
-        let now = now_ns();
-        let kind = if seq == 1 {
-            CommandKind::Start
-        } else {
-            CommandKind::Heartbeat
-        };
-        let cmd = PourCommand {
-            kind: kind as i32,
-            pour_id: 1,
-            issued_time_ns: now,
-            deadline_ns: now + 250_000_000,
-            sequence: seq,
-            issuer: "test".into(),
-        };
         session
-            .put(id.stream(Stream::Cmd), encode(&cmd))
+            .put(id.stream(Stream::Cmd), common::start_then_heartbeat(seq))
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(40)).await;

@@ -11,20 +11,10 @@ use pour_edge::load::now_ns;
 use pour_edge::robot_agent::{self, RobotConfig};
 use pour_edge::ur::UrMotion;
 use pour_proto::keys::{CellId, Stream};
-use pour_proto::v1::{CommandKind, PourCommand};
-use pour_zenoh::encode;
+use pour_proto::v1::CommandKind;
 
-fn command(kind: CommandKind, sequence: u64) -> Vec<u8> {
-    let now = now_ns();
-    encode(&PourCommand {
-        kind: kind as i32,
-        pour_id: 1,
-        issued_time_ns: now,
-        deadline_ns: now + 250_000_000,
-        sequence,
-        issuer: "test".into(),
-    })
-}
+mod common;
+use common::command;
 
 fn config(cell: &CellId, addr: String) -> RobotConfig {
     RobotConfig {

@@ -14,7 +14,7 @@ use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, GroundTruth, PourCommand, PourState, PourStatus, WrenchBatch,
+    AudioFrame, CellInfo, CommandKind, GroundTruth, PourState, PourStatus, WrenchBatch,
 };
 use pour_zenoh::{decode, encode};
 
@@ -89,21 +89,10 @@ async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
         .unwrap();
 
     // Start, heartbeats every 40 ms for 2.5 s, then silence.
-    let command = |kind: CommandKind, sequence: u64| {
-        let now = now_ns();
-        PourCommand {
-            kind: kind as i32,
-            pour_id: 1,
-            issued_time_ns: now,
-            deadline_ns: now + 250_000_000,
-            sequence,
-            issuer: "test".into(),
-        }
-    };
     client
         .put(
             id.stream(Stream::Cmd),
-            encode(&command(CommandKind::Start, 1)),
+            common::command(CommandKind::Start, 1),
         )
         .await
         .unwrap();
@@ -114,7 +103,7 @@ async fn a_simulated_cell_pours_on_command_and_its_deadman_stops_it() {
         client
             .put(
                 id.stream(Stream::Cmd),
-                encode(&command(CommandKind::Heartbeat, seq)),
+                common::command(CommandKind::Heartbeat, seq),
             )
             .await
             .unwrap();
