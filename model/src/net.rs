@@ -342,6 +342,15 @@ pub fn mpnet_loss(pred: &Tensor, target: &Tensor, alpha: f64, warmup: Warmup) ->
     mse + (mono * alpha)?
 }
 
+/// The largest |a - b| over two tensors of one shape: how the tests compare
+/// two computations that should agree.
+#[cfg(test)]
+pub(crate) fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .and_then(|d| d.abs()?.max_all()?.to_scalar())
+        .unwrap_or_else(|e| panic!("tensors do not compare: {e}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,14 +400,7 @@ mod tests {
             )
             .unwrap();
         let pieces = Tensor::cat(&[a, b], 1).unwrap();
-        let diff: f32 = (whole - pieces)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let diff = max_abs_diff(&whole, &pieces);
         assert!(diff < 1e-4, "{diff}");
     }
 

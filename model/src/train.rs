@@ -691,14 +691,7 @@ mod tests {
         };
         let fast_mm = predict_mm(&net, &b.audio, &b.ft).unwrap();
         let (candle_mm, _) = net.forward_mm(&b.audio, &b.ft, None).unwrap();
-        let diff: f32 = (fast_mm - candle_mm)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let diff = crate::net::max_abs_diff(&fast_mm, &candle_mm);
         assert!(diff < 1e-3, "inference differs by {diff} mm");
         let (fast_loss, fast) = loss_and_grads(&net, &b, 0.01, warmup).unwrap();
         let (pred, _) = net.forward_unit(&b.audio, &b.ft, None, true).unwrap();
@@ -715,14 +708,7 @@ mod tests {
             };
             let a = fast.get(t).expect("every trained parameter has a gradient");
             let scale: f32 = r.abs().unwrap().max_all().unwrap().to_scalar().unwrap();
-            let diff: f32 = (a - r)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar()
-                .unwrap();
+            let diff = crate::net::max_abs_diff(a, r);
             assert!(
                 // A bias before batch norm has a zero gradient up to rounding.
                 diff <= 1e-4 * scale + 1e-6,
