@@ -114,7 +114,7 @@ fn sim_cells(cfg: &DemoConfig) -> Result<Vec<(CellId, SimCell)>> {
                 repeat_after_s: Some(cfg.repeat_after_s),
                 bridge: BridgeConfig::default(),
             },
-            crate::now_ns(),
+            pour_zenoh::now_ns(),
         )?;
         cells.push((id, sim));
     }

@@ -14,10 +14,3 @@
 pub mod autopilot;
 pub mod embedded;
 pub mod pilot;
-
-/// Wall-clock time, ns since the Unix epoch.
-pub fn now_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64)
-}

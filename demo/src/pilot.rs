@@ -78,7 +78,7 @@ pub async fn start(
             every.tick().await;
             let due = pilot
                 .lock()
-                .map(|mut a| a.due(crate::now_ns()))
+                .map(|mut a| a.due(pour_zenoh::now_ns()))
                 .unwrap_or_default();
             for (cell, h) in due {
                 tokio::spawn(set_target(session.clone(), cell, h));

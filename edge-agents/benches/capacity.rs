@@ -95,7 +95,7 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     let _sub = session
         .declare_subscriber(&est_key)
         .callback(move |sample| {
-            let now = pour_edge::load::now_ns();
+            let now = pour_zenoh::now_ns();
             let key = sample.key_expr().as_str();
             let Ok(e) = decode::<HeightEstimate>(key, sample.payload()) else {
                 return;

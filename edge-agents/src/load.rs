@@ -10,24 +10,17 @@ use std::io::Cursor;
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use pour_proto::keys::{self, CellId, Queryable, Stream};
 use pour_recording::{PourRecording, PourWriter, Recording};
 use pour_sim::dataset::{self, record_pour};
 use pour_sim::wire::WireMessage;
-use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
+use pour_zenoh::{encode, now_ns};
 
 use crate::replay::{Player, Timeline};
-
-/// Wall-clock now, ns since the epoch (the time base of every acquisition time).
-pub fn now_ns() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64)
-}
 
 /// `n` held-out simulated pours (containers 1-3), recorded in memory and read
 /// back, so they replay exactly as a dataset file would.

@@ -415,7 +415,7 @@ async fn main() -> Result<()> {
                     repeat_after_s: repeat_after,
                     bridge: BridgeConfig::default(),
                 };
-                sims.push((id, SimCell::new(cfg, load::now_ns())?));
+                sims.push((id, SimCell::new(cfg, pour_zenoh::now_ns())?));
             }
             let mut cells: Vec<_> = sims
                 .into_iter()
@@ -448,7 +448,7 @@ async fn main() -> Result<()> {
                     .name("pour-sim".into())
                     .spawn(move || {
                         let pace = sim_agent::Pace {
-                            start_ns: load::now_ns(),
+                            start_ns: pour_zenoh::now_ns(),
                             speed,
                         };
                         sim_agent::run_with_hardware(&session, cells, pace, &stop)

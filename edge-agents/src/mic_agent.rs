@@ -13,9 +13,9 @@ use pour_proto::keys::{CellId, Stream};
 use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
 
-use crate::load::now_ns;
 use crate::mic::{MicFramer, MicStats};
 use crate::sim_agent::declared_publisher;
+use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "mic";
 const RETRY: Duration = Duration::from_secs(1);

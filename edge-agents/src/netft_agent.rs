@@ -14,9 +14,9 @@ use pour_zenoh::zenoh::Session;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpStream, UdpSocket};
 
-use crate::load::now_ns;
 use crate::netft::{Batcher, Calibration, RdtCommand, RdtStats, request};
 use crate::sim_agent::declared_publisher;
+use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "netft";
 /// Samples per published batch (one 16 ms hop at 500 Hz).

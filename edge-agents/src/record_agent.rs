@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use pour_recording::live::{LiveRecorder, LiveStats, Rotation};
 use pour_zenoh::zenoh::{Session, Wait};
 
-use crate::load::now_ns;
+use pour_zenoh::now_ns;
 
 /// Samples waiting for the writer at most (about 10 s of one busy cell).
 const QUEUE: usize = 8192;

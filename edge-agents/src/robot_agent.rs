@@ -13,8 +13,8 @@ use pour_zenoh::decode;
 use pour_zenoh::zenoh::Session;
 
 use crate::bridge::{Bridge, BridgeConfig, BridgeStats, Motion};
-use crate::load::now_ns;
 use crate::ur::{UrLink, UrMotion};
+use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "robot";
 const TICK: Duration = Duration::from_millis(5);

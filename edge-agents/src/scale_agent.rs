@@ -12,9 +12,9 @@ use pour_proto::v1::ScaleReading;
 use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
 
-use crate::load::now_ns;
 use crate::scale::{LineAssembler, ScaleFormat, parse_line};
 use crate::sim_agent::declared_publisher;
+use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "scale";
 const RETRY: Duration = Duration::from_secs(1);

@@ -22,8 +22,8 @@ use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{decode, encode};
 
 use crate::emulators::netft::Feed;
-use crate::load::now_ns;
 use crate::simcell::SimCell;
+use pour_zenoh::now_ns;
 
 /// Agent name in liveliness tokens and `CellInfo.agents`.
 pub const AGENT: &str = "sim";

@@ -7,7 +7,7 @@ use pour_proto::keys::CellId;
 use pour_zenoh::zenoh::{Session, Wait};
 use serde::Serialize;
 
-use crate::load::now_ns;
+use pour_zenoh::now_ns;
 
 const PERIOD_NS: i64 = 1_000_000_000;
 

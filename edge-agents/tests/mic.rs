@@ -40,7 +40,7 @@ async fn captures_from_alsa_and_survives_a_missing_device() {
             std::thread::spawn(move || mic_agent::run(&s, &cfg, &stop2)),
         )
     };
-    let started = pour_edge::load::now_ns();
+    let started = pour_zenoh::now_ns();
     let (stop, agent) = run("Discard all samples");
     tokio::time::sleep(Duration::from_millis(2500)).await;
     stop.store(true, Ordering::Relaxed);

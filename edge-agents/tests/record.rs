@@ -13,13 +13,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use pour_edge::bridge::BridgeConfig;
-use pour_edge::load::now_ns;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{AudioFrame, HeightEstimate};
 use pour_recording::Recording;
 use pour_zenoh::ZenohArgs;
+use pour_zenoh::now_ns;
 use prost_reflect::{DescriptorPool, DynamicMessage};
 
 mod common;

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use pour_edge::bridge::BridgeConfig;
-use pour_edge::load::{self, now_ns};
+use pour_edge::load;
 use pour_edge::record_agent::{self, RecordConfig};
 use pour_edge::replay::Timeline;
 use pour_edge::sim_agent;
@@ -22,6 +22,7 @@ use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::HeightEstimate;
 use pour_recording::Recording;
 use pour_zenoh::decode;
+use pour_zenoh::now_ns;
 
 mod common;
 

@@ -7,11 +7,11 @@ use std::time::Duration;
 
 use pour_edge::bridge::BridgeConfig;
 use pour_edge::emulators::ur::UrEmulator;
-use pour_edge::load::now_ns;
 use pour_edge::robot_agent::{self, RobotConfig};
 use pour_edge::ur::UrMotion;
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::CommandKind;
+use pour_zenoh::now_ns;
 
 mod common;
 use common::command;

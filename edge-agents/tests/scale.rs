@@ -35,7 +35,7 @@ async fn readings_garbage_and_unplugging() {
         std::thread::spawn(move || scale_agent::run(&s, &cfg, &stop))
     };
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let before = pour_edge::load::now_ns();
+    let before = pour_zenoh::now_ns();
     for chunk in [
         &b"ST,GS,+  123.4 g\r\n"[..],
         b"\x00\xff\xfe##garbage\r\n",
@@ -67,7 +67,7 @@ async fn readings_garbage_and_unplugging() {
         ]
     );
     assert!(got.windows(2).all(|w| w[1].sequence == w[0].sequence + 1));
-    assert!(got[0].time_ns < pour_edge::load::now_ns() && got[0].time_ns > before - 60_000_000);
+    assert!(got[0].time_ns < pour_zenoh::now_ns() && got[0].time_ns > before - 60_000_000);
     assert_eq!(report.readings, 3);
     assert_eq!(report.bad_lines, 2, "{report:?}");
     assert!(report.disconnects >= 1, "{report:?}");

@@ -9,13 +9,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use pour_edge::bridge::{BridgeConfig, Motion, Reason};
-use pour_edge::load::now_ns;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{
     AudioFrame, CellInfo, CommandKind, GroundTruth, PourState, PourStatus, WrenchBatch,
 };
+use pour_zenoh::now_ns;
 use pour_zenoh::{decode, encode};
 
 mod common;

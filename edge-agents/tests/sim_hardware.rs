@@ -9,7 +9,6 @@ use std::time::Duration;
 
 use pour_edge::bridge::BridgeConfig;
 use pour_edge::emulators::netft::NetFtEmulator;
-use pour_edge::load::now_ns;
 use pour_edge::netft::Calibration;
 use pour_edge::netft_agent::{self, NetFtConfig};
 use pour_edge::scale::ScaleFormat;
@@ -18,6 +17,7 @@ use pour_edge::sim_agent::{self, Hardware};
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{GroundTruth, ScaleReading, WrenchBatch};
+use pour_zenoh::now_ns;
 use serialport::{SerialPort, TTYPort};
 
 mod common;

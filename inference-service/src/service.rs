@@ -12,12 +12,12 @@ use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
 use pour_proto::v1::CellInfo;
 use pour_zenoh::zenoh::Session;
-use pour_zenoh::{decode, encode};
+use pour_zenoh::{decode, encode, now_ns};
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::declared::{Pinned, Publishers, pin_routes};
@@ -82,13 +82,6 @@ pub enum ServiceError {
 
 fn zerr(e: impl std::fmt::Display) -> ServiceError {
     ServiceError::Zenoh(e.to_string())
-}
-
-/// Wall-clock now, ns since the epoch.
-pub fn now_ns() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64)
 }
 
 /// A running service; dropping it stops the workers.

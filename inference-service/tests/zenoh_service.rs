@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use pour_inference::service::{self, ServiceConfig, now_ns};
+use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{
     CellInfo, CommandKind, HeightEstimate, PourCommand, PourState, Target, TargetReply,
@@ -16,6 +16,7 @@ use pour_proto::v1::{
 use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
 use pour_sim::wire::{WireEncoder, WireMessage};
+use pour_zenoh::now_ns;
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::{decode, encode};
 use prost::Message;

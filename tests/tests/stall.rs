@@ -8,12 +8,12 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use pour_edge::bridge::{BridgeConfig, Motion, Reason};
-use pour_edge::load::now_ns;
 use pour_edge::simcell::{SimCell, SimCellConfig, container, noise_config};
 use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{PourCommand, PourState, TargetReply, TargetRequest};
 use pour_sim::wire::WireMessage;
+use pour_zenoh::now_ns;
 use pour_zenoh::zenoh::Wait;
 use pour_zenoh::{decode, encode};
 

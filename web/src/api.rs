@@ -24,9 +24,10 @@ use utoipa::{IntoParams, OpenApi, ToSchema};
 use crate::auth::{Auth, Denied, RateLimiter, Role};
 use crate::catalogue::{ContainerView, catalogue};
 use crate::error::{ApiError, ErrorBody};
-use crate::link::{Link, LinkError, now_ns};
+use crate::link::{Link, LinkError};
 use crate::sse;
 use crate::view::{CellDetail, CellSummary};
+use pour_zenoh::now_ns;
 
 /// Largest accepted request body.
 pub const BODY_LIMIT: usize = 16 * 1024;

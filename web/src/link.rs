@@ -11,19 +11,13 @@ use pour_proto::v1::{
     PourStatus, TargetReply, TargetRequest,
 };
 use pour_zenoh::zenoh::Session;
-use pour_zenoh::{decode, encode};
+use pour_zenoh::{decode, encode, now_ns};
 use prost::Message;
 
 use crate::signals::Signals;
 use crate::view::{Update, View};
 
 const QUERY_TIMEOUT: Duration = Duration::from_secs(2);
-
-pub fn now_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64)
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {

@@ -14,8 +14,8 @@ use futures_util::stream::{self, Stream};
 use crate::api::Shared;
 use crate::auth::Role;
 use crate::error::ApiError;
-use crate::link::now_ns;
 use crate::signals::Signals;
+use pour_zenoh::now_ns;
 
 const PERIOD: Duration = Duration::from_millis(100);
 

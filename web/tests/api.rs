@@ -17,8 +17,9 @@ use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{CellInfo, HeightEstimate};
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter, Role, TokenEntry, TokensFile, hash_token};
-use pour_web::link::{Link, now_ns};
+use pour_web::link::Link;
 use pour_zenoh::encode;
+use pour_zenoh::now_ns;
 use tower::ServiceExt;
 
 struct Site {

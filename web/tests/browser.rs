@@ -20,7 +20,8 @@ use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::CellId;
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter};
-use pour_web::link::{Link, now_ns};
+use pour_web::link::Link;
+use pour_zenoh::now_ns;
 
 struct Driver(Child);
 

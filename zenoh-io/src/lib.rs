@@ -7,13 +7,23 @@
 //! - [`decode`] / [`encode`]: protobuf payloads, with errors that say what
 //!   arrived on which key.
 //! - [`init_logging`]: the structured logs every binary writes to stderr.
+//! - [`now_ns`]: the wall clock every acquisition time and deadline is read from.
 //!
 //! Key expressions are built only in `pour_proto::keys`.
 
 use std::path::PathBuf;
+use std::time::{SystemTime, UNIX_EPOCH};
 
 pub use zenoh;
 use zenoh::{Config, Session};
+
+/// Wall-clock now, ns since the Unix epoch: the time base of every
+/// acquisition time, deadline and pour record on the wire.
+pub fn now_ns() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64)
+}
 
 /// Zenoh options common to every binary.
 #[derive(clap::Args, Debug, Clone, Default)]

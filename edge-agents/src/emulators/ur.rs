@@ -42,7 +42,7 @@ impl UrEmulator {
                     while let Ok(Some(line)) = lines.next_line().await {
                         if let Ok(mut r) = rec.lock() {
                             r.push(Received {
-                                time_ns: crate::load::now_ns(),
+                                time_ns: pour_zenoh::now_ns(),
                                 line,
                             });
                         }

@@ -4,8 +4,8 @@
 
 use std::sync::{Arc, Mutex};
 
-use pour_edge::load::now_ns;
 use pour_proto::v1::{CommandKind, PourCommand};
+use pour_zenoh::now_ns;
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::zenoh::pubsub::Subscriber;
 use pour_zenoh::{decode, encode};
