@@ -8,20 +8,10 @@ use std::time::Duration;
 
 use crate::{Child, repo, wait_for};
 
-/// zenohd 1.10.2: `POUR_ZENOHD`, or where `scripts/setup-zenohd.sh` puts it.
-pub fn zenohd() -> PathBuf {
-    let path = std::env::var_os("POUR_ZENOHD")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var("HOME").unwrap_or_default())
-                .join(".cache/mpnet-pour/zenohd-1.10.2/bin/zenohd")
-        });
-    assert!(
-        path.is_file(),
-        "{} is missing: run scripts/setup-zenohd.sh (make test does)",
-        path.display()
-    );
-    path
+/// The site's Zenoh router: `pour-router`, the workspace's own zenoh in
+/// router mode, started from the shipped config files as zenohd would be.
+pub fn router() -> PathBuf {
+    crate::binary("pour-router")
 }
 
 /// Zenoh client flags that reach the router at `addr`.
@@ -165,13 +155,13 @@ pub async fn operator_session(link: &Link) -> pour_zenoh::zenoh::Session {
 }
 
 impl Lab {
-    /// Starts zenohd with deploy/zenoh/site-router.json5 in the hub and waits
+    /// Starts the router with deploy/zenoh/site-router.json5 in the hub and waits
     /// until it listens, probing through `probe` (a link of this test's own
     /// namespace): clients that find no router give up.
     pub async fn start_router(&self, probe: &Link) -> Child {
         let config = repo().join("deploy/zenoh/site-router.json5");
         let config = config.to_string_lossy();
-        let router = Child::spawn_program(&zenohd(), &["-c", &config], Some(&self.hub));
+        let router = Child::spawn_program(&router(), &["-c", &config], Some(&self.hub));
         let addr: std::net::SocketAddr = format!("{}:7447", probe.hub_addr)
             .parse()
             .expect("an IPv4 address");
@@ -179,7 +169,7 @@ impl Lab {
             std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()
         })
         .await
-        .expect("zenohd listens in the hub namespace");
+        .expect("the router listens in the hub namespace");
         router
     }
 }

@@ -1,4 +1,5 @@
-//! The router ACL example enforced by a real zenohd over mutual TLS: the
+//! The router ACL example enforced by a real Zenoh router (`pour-router`, the
+//! workspace's zenoh in router mode, from the same files zenohd reads) over mutual TLS: the
 //! configs of deploy/zenoh/acl and deploy/zenoh/tls with certificates from
 //! deploy/zenoh/tls/make-certs.sh, on loopback. Only an inference worker's
 //! robot commands reach a cell; a cell's agents publish their own cell's
@@ -8,7 +9,7 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use pour_e2e::netns::zenohd;
+use pour_e2e::netns::router;
 use pour_e2e::{Child, repo, wait_for};
 use pour_zenoh::ZenohArgs;
 use pour_zenoh::zenoh::Session;
@@ -76,12 +77,12 @@ async fn the_router_acl_lets_only_workers_command_and_cells_publish_their_own_ke
         "router",
         dir.path(),
     );
-    let _router = Child::spawn_program(&zenohd(), &["-c", router_config.to_str().unwrap()], None);
+    let _router = Child::spawn_program(&router(), &["-c", router_config.to_str().unwrap()], None);
     wait_for(Duration::from_secs(20), || {
         std::net::TcpStream::connect(("127.0.0.1", port)).ok()
     })
     .await
-    .expect("zenohd listens");
+    .expect("the router listens");
     let client = |name: &str| {
         adapted(
             "deploy/zenoh/tls/client-tls.json5",

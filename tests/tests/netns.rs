@@ -1,5 +1,5 @@
 //! A site on separate machines, as network namespaces made by this test:
-//! the site machine (zenohd with deploy/zenoh/site-router.json5 and the
+//! the site machine (the Zenoh router with deploy/zenoh/site-router.json5 and the
 //! inference worker), two cells (a simulated cell agent each, as Zenoh
 //! clients of the router) and the gateway, each with its own address on a
 //! veth link to the site; this test joins as an operator on a link of its
@@ -7,8 +7,8 @@
 //! bridge's deadman, the other cell goes on unaffected, and the cell rejoins
 //! when the link returns. And a worker's machine cut off: its cells move to
 //! the other worker soon after the lease of deploy/zenoh/worker.json5. Needs
-//! root, iproute2 and zenohd (`scripts/setup-zenohd.sh`, which `make test`
-//! runs).
+//! root and iproute2; the router is `pour-router`, the workspace's zenoh in
+//! router mode.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
