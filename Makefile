@@ -1,15 +1,19 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: demo test lint setup setup-debian bench experiments cluster figures
+.PHONY: demo test lint setup setup-debian setup-debian-test bench experiments cluster figures
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
-	@scripts/setup-debian.sh
+	@scripts/setup-debian.sh build
+
+# ...and what the tests need besides (Chromium, its WebDriver, iproute2).
+setup-debian-test:
+	@scripts/setup-debian.sh test
 
 # ONNX Runtime's library (from the PyPI wheel) for the tests that run models,
 # the Python clients of the interop tests, the dashboard's uPlot, and the
-# Zenoh router (zenohd 1.10.2 from crates.io) of the deployment tests.
-setup: setup-debian
+# Zenoh router (zenohd 1.10.2 from crates.io) of `make cluster`.
+setup: setup-debian-test
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
 	@scripts/setup-ui.sh
@@ -26,9 +30,10 @@ demo: setup-debian
 	@scripts/setup-ui.sh
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) run --locked -p pour-demo --bin pour-demo -- $(ARGS)
 
-test: setup-debian
+test: setup-debian-test
+	@scripts/setup-ui.sh
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \
-		POUR_ZENOHD="$$(scripts/setup-zenohd.sh)" $(CARGO) test --workspace --locked
+		$(CARGO) test --workspace --locked --no-fail-fast
 
 lint: setup-debian
 	$(CARGO) fmt --all -- --check
