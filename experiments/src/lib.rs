@@ -9,6 +9,8 @@
 //! - [`shape`]: a reconstructed profile against the true one.
 //! - [`report`]: tables shaped like the paper's, and figures.
 //! - [`suite`]: the whole report, with the targets checked.
+//! - [`sweep`]: a validation sweep on seeds of its own, where settings are
+//!   chosen (the studies then check the choice).
 //!
 //! `pour-experiments run` runs them all and writes `docs/results/experiments.md`.
 
@@ -17,4 +19,5 @@ pub mod shape;
 pub mod studies;
 pub mod study;
 pub mod suite;
+pub mod sweep;
 pub mod trial;

@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use pour_experiments::studies::{self, Study};
 use pour_experiments::study::{self, ModelRef};
 use pour_experiments::suite::{self, RunInfo};
+use pour_experiments::sweep::{self, Sweep};
 use pour_experiments::trial::{self, Condition, Trial};
 
 #[derive(Parser, Debug)]
@@ -56,6 +57,22 @@ enum Command {
     },
     /// Lists the studies and their conditions.
     List,
+    /// A validation sweep with the first model: pours over containers and
+    /// targets on seeds no study or test uses; a table per container of the
+    /// bias, mean and worst |error| on stdout. Choose settings here.
+    Sweep {
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        containers: Vec<usize>,
+        #[arg(long, value_delimiter = ',', default_value = "30,40,60")]
+        targets: Vec<f32>,
+        /// Pours per container and target.
+        #[arg(long, default_value_t = 10)]
+        seeds: usize,
+        #[arg(long, default_value = "ego")]
+        noise: String,
+        #[arg(long, default_value_t = 5.0)]
+        snr: f64,
+    },
     /// One pour with the first model: its course as CSV on stdout
     /// (time, estimate, truth) and as a PNG.
     Trace {
@@ -104,6 +121,10 @@ fn models(specs: &[String]) -> Result<Vec<ModelRef>> {
         .collect()
 }
 
+fn threads(asked: Option<usize>) -> usize {
+    asked.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
 fn chosen(names: &[String]) -> Result<Vec<Study>> {
     if names.is_empty() {
         return Ok(studies::all());
@@ -136,6 +157,31 @@ fn main() -> Result<()> {
             return Ok(());
         }
         Command::Run { studies } => studies,
+        Command::Sweep {
+            containers,
+            targets,
+            seeds,
+            noise,
+            snr,
+        } => {
+            let sweep = Sweep {
+                containers: containers.clone(),
+                targets_mm: targets.clone(),
+                seeds: *seeds,
+                noise: noise.clone(),
+                snr_db: *snr,
+            };
+            let model = models(&cli.models)?
+                .into_iter()
+                .next()
+                .context("--models: none")?;
+            let jobs = sweep::jobs(&sweep, &model.path);
+            let bar = ProgressBar::new(jobs.len() as u64);
+            let outcomes = study::run_all(jobs, threads(cli.threads), || bar.inc(1));
+            bar.finish_and_clear();
+            print!("{}", sweep::summary(&outcomes));
+            return Ok(());
+        }
         Command::Trace {
             container,
             target,
@@ -181,9 +227,7 @@ fn main() -> Result<()> {
         .iter()
         .flat_map(|s| study::jobs(s, &models, cli.trials))
         .collect();
-    let threads = cli
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = threads(cli.threads);
     let bar = ProgressBar::new(jobs.len() as u64).with_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} pours, {elapsed} (eta {eta})")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),

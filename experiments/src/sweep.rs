@@ -1,0 +1,94 @@
+//! A validation sweep: many pours over containers and targets on seeds that
+//! no study and no test uses, summarised per container. Estimator and
+//! controller settings are chosen on it, so that the studies (and the
+//! closed-loop tests) stay a held-out check of the choice.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::study::{self, Job, Outcome};
+use crate::trial::{Condition, Trial};
+
+/// Seeds of the sweep start here: the studies' seeds are below 10^9
+/// (`studies::seed_base`), the tests' below 10^7.
+pub const SEED_BASE: u64 = 5_000_000_000;
+
+/// What to sweep.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    pub containers: Vec<usize>,
+    pub targets_mm: Vec<f32>,
+    /// Pours per (container, target).
+    pub seeds: usize,
+    pub noise: String,
+    pub snr_db: f64,
+}
+
+/// The jobs of a sweep with the model at `model`.
+pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
+    let mut jobs = Vec::new();
+    for (ci, &container) in sweep.containers.iter().enumerate() {
+        for (ti, &target) in sweep.targets_mm.iter().enumerate() {
+            for k in 0..sweep.seeds {
+                let seed = SEED_BASE + 1_000_000 * ci as u64 + 1000 * ti as u64 + k as u64;
+                let condition = Condition {
+                    container,
+                    target_h_air_mm: target,
+                    noise: sweep.noise.clone(),
+                    snr_db: sweep.snr_db,
+                    ..Condition::default()
+                };
+                jobs.push(Job {
+                    study: "sweep",
+                    label: format!("container {container}, {target} mm"),
+                    model: "model".into(),
+                    model_path: model.to_owned(),
+                    trial: Trial { condition, seed },
+                    trace: false,
+                });
+            }
+        }
+    }
+    jobs
+}
+
+/// Per container (and over all): pours, bias (reached - target), mean and
+/// worst |error|, the share within 5 mm, as a Markdown table.
+pub fn summary(outcomes: &[Outcome]) -> String {
+    let mut rows: Vec<(String, Vec<f32>)> = Vec::new();
+    let mut all = Vec::new();
+    let mut failed = 0;
+    for o in outcomes {
+        let Ok(r) = &o.result else {
+            failed += 1;
+            continue;
+        };
+        let name = format!("container {}", o.job.trial.condition.container);
+        match rows.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, e)) => e.push(r.h_error_mm),
+            None => rows.push((name, vec![r.h_error_mm])),
+        }
+        all.push(r.h_error_mm);
+    }
+    rows.push(("all".into(), all));
+    let mut out = String::from(
+        "| | pours | bias mm | mean abs mm | worst abs mm | within 5 mm |\n|---|---|---|---|---|---|\n",
+    );
+    for (name, e) in &rows {
+        let (bias, _) = study::mean_std(e);
+        let abs: Vec<f32> = e.iter().map(|x| x.abs()).collect();
+        let (mean_abs, _) = study::mean_std(&abs);
+        let worst = abs.iter().copied().fold(0.0f32, f32::max);
+        let within = abs.iter().filter(|a| **a <= 5.0).count();
+        let _ = writeln!(
+            out,
+            "| {name} | {} | {bias:+.2} | {mean_abs:.2} | {worst:.2} | {within} of {} |",
+            e.len(),
+            e.len()
+        );
+    }
+    if failed > 0 {
+        let _ = writeln!(out, "\n{failed} pours failed to run.");
+    }
+    out
+}
