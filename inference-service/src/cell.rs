@@ -14,6 +14,7 @@ use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
 use crate::controller::{
     Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
 };
+use crate::height::{HeightConfig, HeightFilter};
 use crate::profile::{ProfileBuilder, ProfileConfig};
 use crate::runner::LstmState;
 use crate::shape::ContainerShape;
@@ -38,17 +39,13 @@ pub struct CellConfig {
     pub align: AlignConfig,
     pub controller: ControllerConfig,
     pub profile: ProfileConfig,
-    /// Time constant of the smoothed estimate.
-    pub smoothing_s: f32,
+    /// The filter between the model's raw estimates and the stop rule.
+    pub height: HeightConfig,
     /// The smoothed estimate may only fall once this much liquid has left
     /// the source (F/T): before the flow, estimates are guesses.
     pub flow_onset_g: f64,
-    /// How long the onset must hold before the estimate is held monotone.
+    /// How long the onset must hold before the flow counts as established.
     pub onset_hold_ns: i64,
-    /// The model above the held estimate by this much (mm) for
-    /// `reanchor_ns` restarts the held estimate from the model.
-    pub reanchor_mm: f32,
-    pub reanchor_ns: i64,
     /// Span of the dH/dt regression.
     pub rate_span_ns: i64,
     /// Liquid density for profiles, g/ml.
@@ -62,11 +59,9 @@ impl Default for CellConfig {
             align: AlignConfig::default(),
             controller: ControllerConfig::default(),
             profile: ProfileConfig::default(),
-            smoothing_s: 0.15,
+            height: HeightConfig::default(),
             flow_onset_g: 15.0,
             onset_hold_ns: 250_000_000,
-            reanchor_mm: 10.0,
-            reanchor_ns: 500_000_000,
             rate_span_ns: 500_000_000,
             density_g_ml: 1.0,
         }
@@ -91,13 +86,13 @@ pub struct CellPipeline {
     frames: VecDeque<Frame>,
     window: VecDeque<Frame>,
     hops_since_window: u32,
-    smoothed: Option<f32>,
+    height: HeightFilter,
+    /// What the container held when the flow was established (ml, by the
+    /// filter) and the scale's reading then (g): the scale's gains since
+    /// become air columns for the filter.
+    scale_ref: Option<(f64, f64)>,
     /// Since when the F/T has shown the flow onset without a break (ns).
     onset_since_ns: Option<i64>,
-    /// The smoothed estimate is held monotone (the flow is established).
-    monotone: bool,
-    /// Since when the model has been well above the held estimate (ns).
-    above_since_ns: Option<i64>,
     recent: VecDeque<(i64, f32)>,
     /// Mean |F| (N) of the newest F/T batch, and at the start of the pour.
     force_now: Option<f64>,
@@ -132,10 +127,9 @@ impl CellPipeline {
             frames: VecDeque::new(),
             window: VecDeque::with_capacity(WINDOW_FRAMES + 1),
             hops_since_window: 0,
-            smoothed: None,
+            height: HeightFilter::new(cfg.height),
+            scale_ref: None,
             onset_since_ns: None,
-            monotone: false,
-            above_since_ns: None,
             recent: VecDeque::new(),
             force_now: None,
             force_at_start: None,
@@ -221,6 +215,11 @@ impl CellPipeline {
         if msg.mass_g.is_finite() {
             self.last_seen_ns = now_ns;
             self.last_scale = Some(*msg);
+            if let (Some((ml, g)), Some(shape)) = (self.scale_ref, self.controller.shape()) {
+                let held = ml + (msg.mass_g - g) / self.cfg.density_g_ml;
+                let air = shape.air_column_at_volume(held) as f32;
+                self.height.scale_air_mm(msg.time_ns, air);
+            }
         }
     }
 
@@ -281,7 +280,7 @@ impl CellPipeline {
         let h_raw = if h_raw_mm.is_finite() {
             h_raw_mm
         } else {
-            self.smoothed.unwrap_or(0.0)
+            self.height.value().unwrap_or(0.0)
         };
         // The flow counts as established once the F/T has shown the onset
         // for `onset_hold_ns` without a break: the fast approach tilt alone
@@ -302,36 +301,24 @@ impl CellPipeline {
         let established = self
             .onset_since_ns
             .is_some_and(|t| frame.t_ns - t >= self.cfg.onset_hold_ns);
-        let alpha = 1.0 - (-0.016 / self.cfg.smoothing_s).exp();
-        let ema = self.smoothed.map_or(h_raw, |s| s + alpha * (h_raw - s));
-        // The air column only shrinks while liquid flows in. What came
-        // before the flow were guesses (no sound to hear), so the monotone
-        // estimate starts from the current model output, not from them.
-        // A held value the model disagrees with, upwards, by more than
-        // `reanchor_mm` for `reanchor_ns` was itself a guess (the air column
-        // cannot grow while pouring): start again from the model.
-        let above = self
-            .smoothed
-            .is_some_and(|prev| h_raw - prev > self.cfg.reanchor_mm);
-        self.above_since_ns = match (above && self.monotone, self.above_since_ns) {
-            (true, Some(t)) => Some(t),
-            (true, None) => Some(frame.t_ns),
+        let smoothed = self
+            .height
+            .update(frame.t_ns, h_raw_mm, established)
+            .unwrap_or(h_raw);
+        self.scale_ref = match (established, self.scale_ref) {
             (false, _) => None,
+            (true, Some(r)) => Some(r),
+            (true, None) => self
+                .controller
+                .shape()
+                .zip(self.last_scale)
+                .map(|(shape, s)| {
+                    (
+                        shape.volume_at(shape.liquid_height(f64::from(smoothed))),
+                        s.mass_g,
+                    )
+                }),
         };
-        let reanchor = self
-            .above_since_ns
-            .is_some_and(|t| frame.t_ns - t >= self.cfg.reanchor_ns);
-        let smoothed = match (established, self.monotone, self.smoothed) {
-            (true, true, Some(_)) if reanchor => {
-                self.above_since_ns = None;
-                h_raw
-            }
-            (true, true, Some(prev)) => ema.min(prev),
-            (true, false, _) => h_raw,
-            _ => ema,
-        };
-        self.monotone = established;
-        self.smoothed = Some(smoothed);
         self.recent.push_back((frame.t_ns, h_raw));
         while self
             .recent
@@ -340,7 +327,12 @@ impl CellPipeline {
         {
             self.recent.pop_front();
         }
-        let rate = slope_per_s(&self.recent);
+        // The filter's rate once the flow is established; a regression over
+        // the raw estimates before it (or without the filter).
+        let rate = self
+            .height
+            .rate_mm_s()
+            .unwrap_or_else(|| slope_per_s(&self.recent));
         self.controller.observe(
             Observation {
                 t_ns: frame.t_ns,
@@ -456,7 +448,7 @@ impl CellPipeline {
             // pour did: what the model remembers is an earlier container.
             self.state.h.fill(0.0);
             self.state.c.fill(0.0);
-            self.smoothed = None;
+            self.height.reset();
             self.profile.clear();
             self.profiled_reading = None;
             self.profile_pending.clear();

@@ -9,7 +9,9 @@
 //!   heartbeats, target validation). Sans-IO.
 //! - [`profile`]: container profile reconstruction from mass and height
 //!   (robust quadratic fit). Sans-IO.
-//! - [`cell`]: one cell's pipeline (aligner, smoothing, controller, profile).
+//! - [`height`]: the model's raw estimates filtered for the stop rule (a
+//!   Kalman filter on H_a and its rate once the flow is established). Sans-IO.
+//! - [`cell`]: one cell's pipeline (aligner, height filter, controller, profile).
 //! - [`shard`]: which worker of a site serves which cell (rendezvous
 //!   hashing over the live workers). Sans-IO.
 //! - [`handover`]: when a worker takes or lets go of a cell, and what
@@ -29,6 +31,7 @@ pub mod controller;
 mod declared;
 pub mod engine;
 pub mod handover;
+pub mod height;
 pub mod membership;
 pub mod metrics;
 pub mod pourlog;
