@@ -6,6 +6,7 @@
 //! pour/v1/{site}/{cell}/{queryable}     queryable: target info
 //! pour/v1/{site}/{cell}/alive/{agent}   liveliness tokens
 //! pour/v1/{site}/_inference/workers/{worker}   inference worker tokens
+//! pour/v1/{site}/**  pour/v1/{site}/{cell}/**  everything of a site or cell
 //! ```
 //!
 //! Ids are validated before they reach a key: a `*` in a command key would
@@ -248,6 +249,11 @@ impl CellId {
     pub fn liveliness_any(&self) -> String {
         format!("{ROOT}/{}/{}/{ALIVE}/*", self.site, self.cell)
     }
+
+    /// Matches every key of the cell (what a recorder of one cell takes).
+    pub fn everything(&self) -> String {
+        format!("{ROOT}/{}/{}/**", self.site, self.cell)
+    }
 }
 
 impl fmt::Display for CellId {
@@ -263,6 +269,13 @@ pub fn stream_of_all_cells(site: Option<&str>, stream: Stream) -> Result<String,
         site_chunk(site)?,
         stream.suffix()
     ))
+}
+
+/// Matches every key of a site, its service keys included (what a recorder
+/// of the whole site takes).
+pub fn everything_of_site(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/**"))
 }
 
 /// Matches one queryable of every cell of a site (`None`: of every site).
@@ -328,6 +341,14 @@ pub fn cell_of_pour_record(key: &str) -> Option<CellId> {
 /// Matches every liveliness token of a site (`None`: of every site).
 pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))
+}
+
+/// The cell and agent a liveliness token's key names, if it is one.
+pub fn alive_of_key(key: &str) -> Option<(CellId, String)> {
+    match parse(key) {
+        Ok(Key::Alive { cell, agent }) => Some((cell, agent)),
+        _ => None,
+    }
 }
 
 fn site_chunk(site: Option<&str>) -> Result<&str, KeyError> {
@@ -469,5 +490,71 @@ mod tests {
                 agent: "robot".into()
             }
         );
+    }
+
+    #[test]
+    fn wildcards_of_a_site_and_a_cell() {
+        assert_eq!(everything_of_site("lab").unwrap(), "pour/v1/lab/**");
+        assert_eq!(cell().everything(), "pour/v1/lab/cell-1/**");
+        assert_eq!(
+            cell().liveliness_any(),
+            format!("{}/{ALIVE}/*", cell().everything().trim_end_matches("/**"))
+        );
+        for bad in ["", "*", "**", "a/b", "_inference", "a b", "$x"] {
+            assert!(everything_of_site(bad).is_err(), "{bad:?}");
+            assert!(
+                stream_of_all_cells(Some(bad), Stream::Audio).is_err(),
+                "{bad:?}"
+            );
+            assert!(queryable_of_all_cells(Some(bad), Queryable::Info).is_err());
+            assert!(liveliness_of_all_cells(Some(bad)).is_err(), "{bad:?}");
+            assert!(workers_of_site(bad).is_err(), "{bad:?}");
+            assert!(pour_records_of_site(bad).is_err(), "{bad:?}");
+        }
+        assert_eq!(
+            queryable_of_all_cells(None, Queryable::Target).unwrap(),
+            "pour/v1/*/*/target"
+        );
+        assert_eq!(
+            liveliness_of_all_cells(None).unwrap(),
+            "pour/v1/*/*/alive/*"
+        );
+    }
+
+    #[test]
+    fn liveliness_keys_name_cell_and_agent() {
+        let (c, a) = alive_of_key("pour/v1/lab/c1/alive/sim").unwrap();
+        assert_eq!((c.to_string(), a.as_str()), ("lab/c1".into(), "sim"));
+        assert!(alive_of_key("pour/v1/lab/c1/status").is_none());
+    }
+
+    #[test]
+    fn alive_keys_round_trip_and_refuse_bad_agents() {
+        let c = cell();
+        for agent in ["sim", "robot", "mic-0", "net.ft"] {
+            let key = c.liveliness(agent).unwrap();
+            assert_eq!(alive_of_key(&key), Some((c.clone(), agent.to_owned())));
+        }
+        for bad in ["", "*", "**", "a/b", "_x", "a b", "a?b", "a#b", "a@b"] {
+            assert!(c.liveliness(bad).is_err(), "{bad:?}");
+            assert!(c.agent_status(bad).is_err(), "{bad:?}");
+            let key = format!("{}/{ALIVE}/{bad}", c.everything().trim_end_matches("/**"));
+            assert_eq!(alive_of_key(&key), None, "{key}");
+        }
+        assert_eq!(alive_of_key(&c.liveliness_any()), None);
+        assert_eq!(alive_of_key("pour/v1/lab/*/alive/sim"), None);
+        assert_eq!(alive_of_key("pour/v2/lab/cell-1/alive/sim"), None);
+        assert_eq!(
+            alive_of_key(&worker_liveliness("lab", "w-1").unwrap()),
+            None
+        );
+        let too_long = "a".repeat(MAX_ID_LEN + 1);
+        assert!(matches!(
+            c.liveliness(&too_long),
+            Err(KeyError::TooLong {
+                kind: IdKind::Agent,
+                ..
+            })
+        ));
     }
 }
