@@ -22,11 +22,11 @@ pub async fn record(
         "--rotate-s must be at least 1 and --rotate-mb at least 1"
     );
     let keys = if cells.is_empty() {
-        vec![format!("pour/v1/{}/**", site.site)]
+        vec![pour_proto::keys::everything_of_site(&site.site)?]
     } else {
         cells
             .iter()
-            .map(|c| Ok(format!("pour/v1/{}/**", site.cell(c)?)))
+            .map(|c| Ok(site.cell(c)?.everything()))
             .collect::<Result<Vec<_>>>()?
     };
     let cfg = pour_edge::record_agent::RecordConfig {

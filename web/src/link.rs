@@ -102,7 +102,7 @@ impl Link {
             .history(true)
             .callback(move |sample| {
                 let key = sample.key_expr().as_str();
-                let Some((cell, agent)) = parse_alive(key) else {
+                let Some((cell, agent)) = keys::alive_of_key(key) else {
                     return;
                 };
                 let present = sample.kind() == pour_zenoh::zenoh::sample::SampleKind::Put;
@@ -281,27 +281,4 @@ impl Link {
 pub struct SignalWatch {
     _audio: pour_zenoh::zenoh::pubsub::Subscriber<()>,
     _ft: pour_zenoh::zenoh::pubsub::Subscriber<()>,
-}
-
-/// `pour/v1/{site}/{cell}/alive/{agent}` -> (cell, agent).
-fn parse_alive(key: &str) -> Option<(CellId, String)> {
-    let parts: Vec<&str> = key.split('/').collect();
-    match parts.as_slice() {
-        ["pour", "v1", site, cell, "alive", agent] => {
-            Some((CellId::new(site, cell).ok()?, (*agent).to_owned()))
-        }
-        _ => None,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn liveliness_keys_name_cell_and_agent() {
-        let (c, a) = parse_alive("pour/v1/lab/c1/alive/sim").unwrap();
-        assert_eq!((c.to_string(), a.as_str()), ("lab/c1".into(), "sim"));
-        assert!(parse_alive("pour/v1/lab/c1/status").is_none());
-    }
 }
