@@ -18,7 +18,7 @@ use pour_edge::replay::Timeline;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container, noise_config};
 use pour_inference::service::{self, ServiceConfig};
-use pour_proto::keys::{CellId, Stream};
+use pour_proto::keys::{self, CellId, Stream};
 use pour_proto::v1::HeightEstimate;
 use pour_recording::Recording;
 use pour_zenoh::decode;
@@ -48,7 +48,7 @@ async fn replay_through_the_service_gives_the_live_estimates() {
     let recorder = {
         let (s, stop) = (session.clone(), stop_rec.clone());
         let cfg = RecordConfig {
-            keys: vec!["pour/v1/lab/**".into()],
+            keys: vec![keys::everything_of_site("lab").unwrap()],
             dir: dir.path().to_owned(),
             prefix: "lab".into(),
             rotation: Default::default(),

@@ -164,7 +164,7 @@ mod live {
             rec.push(&key, &truth(i), i as i64 * S).unwrap();
         }
         rec.push(&key, &[0xff, 0xff, 0x01], 30 * S).unwrap();
-        rec.push("pour/v1/lab/c1/agents/sim", b"{}", 30 * S)
+        rec.push(&id.agent_status("sim").unwrap(), b"{}", 30 * S)
             .unwrap();
         rec.push(
             &id.stream(Stream::Ft),

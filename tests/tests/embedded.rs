@@ -10,6 +10,7 @@ use std::time::Duration;
 use pour_demo::autopilot::AutopilotConfig;
 use pour_demo::embedded::{self, DemoConfig};
 use pour_e2e::repo;
+use pour_proto::keys::{self, Key, Stream};
 use pour_zenoh::ZenohArgs;
 
 #[tokio::test(flavor = "multi_thread")]
@@ -75,7 +76,8 @@ async fn demo_pours_reach_their_targets_and_python_reads_the_estimates() {
     for l in &lines {
         let key = l["key"].as_str().unwrap();
         assert!(
-            key.starts_with("pour/v1/demo/c") && key.ends_with("/est/height"),
+            matches!(keys::parse(key), Ok(Key::Stream { cell, stream: Stream::EstHeight })
+                if cell.site() == "demo" && cell.cell().starts_with('c')),
             "{key}"
         );
         let h = l["h_air_mm"].as_f64().unwrap();
