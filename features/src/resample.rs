@@ -6,8 +6,9 @@
 use audioadapter_buffers::direct::InterleavedSlice;
 use rubato::{Fft, FixedSync, Resampler as _};
 
-/// The rate every model input is computed at.
-pub const MODEL_RATE_HZ: u32 = 16_000;
+/// The rate every model input is computed at: the contract's, under the
+/// name the resampler's callers read it by.
+pub use crate::contract::SAMPLE_RATE_HZ as MODEL_RATE_HZ;
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ResampleError {

@@ -19,8 +19,8 @@ pub struct StftConfig {
 impl StftConfig {
     /// MP-Net at 16 kHz: 32 ms window, 16 ms hop, 257 bins of 31.25 Hz.
     pub const MPNET: StftConfig = StftConfig {
-        n_fft: 512,
-        hop: 256,
+        n_fft: crate::contract::N_FFT,
+        hop: crate::contract::HOP,
     };
 
     pub const fn bins(&self) -> usize {
