@@ -119,7 +119,7 @@ enum Command {
         #[arg(long, requires = "counts_per_force")]
         counts_per_torque: Option<f64>,
         /// The box's streaming rate, Hz.
-        #[arg(long, default_value_t = 500.0)]
+        #[arg(long, default_value_t = f64::from(pour_features::contract::FT_RATE_HZ))]
         rate: f64,
         /// Tare the sensor when streaming starts.
         #[arg(long)]
@@ -424,7 +424,11 @@ async fn main() -> Result<()> {
             // Kept alive while the simulation runs.
             let mut _devices = None;
             if emulate_hardware && let Some(first) = cells.first_mut() {
-                let emulator = NetFtEmulator::start(Calibration::default(), 500.0).await?;
+                let emulator = NetFtEmulator::start(
+                    Calibration::default(),
+                    f64::from(pour_features::contract::FT_RATE_HZ),
+                )
+                .await?;
                 let (master, slave) = serialport::TTYPort::pair()
                     .map_err(|e| anyhow::anyhow!("opening a pseudo-terminal: {e}"))?;
                 println!(

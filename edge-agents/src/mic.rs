@@ -10,7 +10,7 @@ use pour_proto::pcm::encode_s16le;
 use pour_proto::v1::AudioFrame;
 
 /// Samples per published frame (one 16 ms hop at 16 kHz).
-pub const HOP: usize = 256;
+pub const HOP: usize = pour_features::contract::HOP;
 /// Host-clock lead over the sample clock that counts as lost samples, ns.
 const SLIP_NS: i64 = 60_000_000;
 

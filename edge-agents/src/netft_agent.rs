@@ -20,7 +20,7 @@ use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "netft";
 /// Samples per published batch (one 16 ms hop at 500 Hz).
-pub const BATCH: usize = 8;
+pub const BATCH: usize = pour_features::contract::FT_PER_FRAME;
 /// Silence after which the stream is requested again.
 const QUIET: Duration = Duration::from_millis(500);
 

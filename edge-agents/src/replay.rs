@@ -141,7 +141,7 @@ impl Timeline {
             container: meta.container,
             liquid: meta.liquid,
             pour_height_mm: meta.pour_height_mm,
-            audio_sample_rate_hz: 16_000,
+            audio_sample_rate_hz: pour_features::contract::SAMPLE_RATE_HZ,
             ft_sample_rate_hz: pour_sim::cell::FT_RATE_HZ as f32,
             has_scale: self.counts[2] > 0,
             simulated: meta.simulated,
@@ -250,7 +250,7 @@ mod tests {
             let t = T0 + k as i64 * 16_000_000;
             rec.audio.push(AudioFrame {
                 pcm_s16le: vec![0; 512],
-                sample_rate_hz: 16_000,
+                sample_rate_hz: pour_features::contract::SAMPLE_RATE_HZ,
                 first_sample_time_ns: t,
                 sequence: k,
                 first_sample_index: k * 256,
@@ -258,7 +258,7 @@ mod tests {
             });
             rec.ft.push(WrenchBatch {
                 samples: vec![Wrench::default(); 8],
-                sample_rate_hz: 500.0,
+                sample_rate_hz: pour_features::contract::FT_RATE_HZ as f32,
                 first_sample_time_ns: t,
                 sequence: k,
                 first_sample_index: k * 8,

@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
+use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization, SAMPLE_RATE_HZ};
 use pour_proto::v1::{
     CommandKind, ContainerProfile, HeightEstimate, PourState, ProfilePoint, ScaleReading, Target,
     WrenchBatch,
@@ -179,8 +179,9 @@ impl CellPipeline {
         if r.is_ok() {
             self.last_seen_ns = now_ns;
             let n = (msg.pcm_s16le.len() / 2) as i64;
-            self.controller
-                .saw_audio(msg.first_sample_time_ns + n * 1_000_000_000 / 16_000);
+            self.controller.saw_audio(
+                msg.first_sample_time_ns + n * 1_000_000_000 / i64::from(SAMPLE_RATE_HZ),
+            );
         }
         self.degraded |= self.aligner.stats().audio_gaps > gaps;
         self.frames.extend(out);

@@ -622,7 +622,10 @@ mod tests {
         Pour {
             name: format!("ramp {from_mm}-{to_mm}"),
             metadata: None,
-            audio: vec![0.0; (frames - 1) * pour_features::contract::HOP + 512],
+            audio: vec![
+                0.0;
+                (frames - 1) * pour_features::contract::HOP + pour_features::contract::N_FFT
+            ],
             ft: vec![[0.0; FT_CHANNELS]; (frames + 1) * pour_features::contract::FT_PER_FRAME],
             h_air_mm: (0..frames).map(|k| from_mm + step * k as f32).collect(),
             flowing: vec![true; frames],

@@ -20,7 +20,7 @@ use crate::source::{G, LipTable, SourceBottle, SourceKind, weir_flow_ml_s};
 /// Physics tick, s.
 pub const TICK_S: f64 = 0.001;
 /// F/T streaming rate, Hz.
-pub const FT_RATE_HZ: f64 = 500.0;
+pub const FT_RATE_HZ: f64 = pour_features::contract::FT_RATE_HZ as f64;
 
 /// What the user chooses about a pour; everything else is drawn from the seed.
 #[derive(Debug, Clone)]

@@ -16,9 +16,9 @@ use crate::container::Container;
 use crate::params::PourParams;
 
 /// Samples per published audio frame (one 16 ms hop at 16 kHz).
-pub const AUDIO_HOP: usize = 256;
+pub const AUDIO_HOP: usize = pour_features::contract::HOP;
 /// F/T samples per published batch (one 16 ms hop at 500 Hz).
-pub const FT_BATCH: usize = 8;
+pub const FT_BATCH: usize = pour_features::contract::FT_PER_FRAME;
 
 /// One message for one of the cell's streams.
 #[derive(Debug, Clone, PartialEq)]

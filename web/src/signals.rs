@@ -4,6 +4,7 @@
 
 use std::collections::VecDeque;
 
+use pour_features::contract::SAMPLE_RATE_HZ;
 use pour_features::frames::mpnet_stft;
 use pour_features::stft::{StreamingStft, to_db};
 use pour_proto::pcm::decode_s16le_into;
@@ -63,7 +64,7 @@ impl Default for Signals {
 impl Signals {
     /// An audio hop (16 kHz s16le); others are ignored.
     pub fn push_audio(&mut self, frame: &AudioFrame) {
-        if frame.sample_rate_hz != 16_000
+        if frame.sample_rate_hz != SAMPLE_RATE_HZ
             || decode_s16le_into(&frame.pcm_s16le, &mut self.pcm).is_err()
         {
             return;
@@ -155,7 +156,7 @@ mod tests {
                 .collect();
             s.push_audio(&AudioFrame {
                 pcm_s16le: encode_s16le(&hop),
-                sample_rate_hz: 16_000,
+                sample_rate_hz: SAMPLE_RATE_HZ,
                 ..AudioFrame::default()
             });
         }
