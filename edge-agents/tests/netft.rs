@@ -12,6 +12,7 @@ use std::time::Duration;
 use pour_edge::emulators::netft::NetFtEmulator;
 use pour_edge::netft::Calibration;
 use pour_edge::netft_agent::{self, NetFtConfig, fetch_calibration};
+use pour_features::contract::FT_RATE_HZ;
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::WrenchBatch;
 use pour_sim::cell::{Cell, Scenario, StepOutput};
@@ -40,7 +41,9 @@ fn simulated_wrenches() -> Vec<[f32; 6]> {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn the_agent_publishes_what_the_box_streams() {
-    let emulator = NetFtEmulator::start(calibration(), 500.0).await.unwrap();
+    let emulator = NetFtEmulator::start(calibration(), f64::from(FT_RATE_HZ))
+        .await
+        .unwrap();
     let fed = simulated_wrenches();
     emulator.feed(fed.iter().copied());
     if let Ok(mut f) = emulator.feed.lock() {
@@ -71,7 +74,7 @@ async fn the_agent_publishes_what_the_box_streams() {
         box_addr: emulator.rdt_addr,
         calibration: None,
         http_addr: http,
-        rate_hz: 500.0,
+        rate_hz: f64::from(FT_RATE_HZ),
         bias: false,
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -125,7 +128,9 @@ async fn the_agent_publishes_what_the_box_streams() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn the_pypi_netft_client_reads_the_emulator() {
-    let emulator = NetFtEmulator::start(calibration(), 500.0).await.unwrap();
+    let emulator = NetFtEmulator::start(calibration(), f64::from(FT_RATE_HZ))
+        .await
+        .unwrap();
     emulator.feed([[1.5, -2.0, 9.81, 0.1, 0.2, -0.3]]);
     let pythonpath = match std::env::var("POUR_PYTHONPATH") {
         Ok(p) => p,

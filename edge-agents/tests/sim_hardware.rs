@@ -15,6 +15,7 @@ use pour_edge::scale::ScaleFormat;
 use pour_edge::scale_agent::{self, ScaleConfig};
 use pour_edge::sim_agent::{self, Hardware};
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
+use pour_features::contract::FT_RATE_HZ;
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{GroundTruth, ScaleReading, WrenchBatch};
 use pour_zenoh::now_ns;
@@ -40,7 +41,7 @@ impl std::io::Write for Tee {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn real_agents_read_the_simulated_cell_through_emulators() {
-    let emulator = NetFtEmulator::start(Calibration::default(), 500.0)
+    let emulator = NetFtEmulator::start(Calibration::default(), f64::from(FT_RATE_HZ))
         .await
         .unwrap();
     let (master, slave) = TTYPort::pair().unwrap();
@@ -99,7 +100,7 @@ async fn real_agents_read_the_simulated_cell_through_emulators() {
             box_addr: emulator.rdt_addr,
             calibration: None,
             http_addr: emulator.http_addr.to_string(),
-            rate_hz: 500.0,
+            rate_hz: f64::from(FT_RATE_HZ),
             bias: false,
         },
         async {

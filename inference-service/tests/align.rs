@@ -3,7 +3,9 @@
 //! the arrival order within the window; holes, stalls and bad input are
 //! counted, never fatal.
 
-use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
+use pour_features::contract::{
+    AUDIO_BINS, FT_PER_FRAME, FT_RATE_HZ, FT_VALUES, Normalization, SAMPLE_RATE_HZ,
+};
 use pour_features::frames::clip_features;
 use pour_inference::align::{AlignConfig, Aligner, Frame, Reject};
 use pour_proto::v1::{AudioFrame, WrenchBatch};
@@ -172,24 +174,28 @@ fn bad_messages_are_refused_with_a_reason() {
         Err(Reject::AudioRate(44_100))
     );
     assert_eq!(
-        al.push_audio(&audio(16_000, 511, T0), T0, &mut out),
+        al.push_audio(&audio(SAMPLE_RATE_HZ, 511, T0), T0, &mut out),
         Err(Reject::OddPcm(511))
     );
     assert_eq!(
-        al.push_audio(&audio(16_000, 0, T0), T0, &mut out),
+        al.push_audio(&audio(SAMPLE_RATE_HZ, 0, T0), T0, &mut out),
         Err(Reject::Empty)
     );
     assert!(matches!(
-        al.push_audio(&audio(16_000, 1 << 20, T0), T0, &mut out),
+        al.push_audio(&audio(SAMPLE_RATE_HZ, 1 << 20, T0), T0, &mut out),
         Err(Reject::Oversized { .. })
     ));
     assert!(matches!(
-        al.push_audio(&audio(16_000, 512, T0 + 3_600_000_000_000), T0, &mut out),
+        al.push_audio(
+            &audio(SAMPLE_RATE_HZ, 512, T0 + 3_600_000_000_000),
+            T0,
+            &mut out
+        ),
         Err(Reject::FarFromNow { .. })
     ));
     let mut ft = WrenchBatch {
-        samples: vec![Default::default(); 8],
-        sample_rate_hz: 500.0,
+        samples: vec![Default::default(); FT_PER_FRAME],
+        sample_rate_hz: FT_RATE_HZ as f32,
         first_sample_time_ns: T0,
         ..WrenchBatch::default()
     };
@@ -201,9 +207,12 @@ fn bad_messages_are_refused_with_a_reason() {
     ft.sample_rate_hz = 1000.0;
     assert_eq!(al.push_ft(&ft, T0, &mut out), Err(Reject::FtRate(1000.0)));
     // A duplicate is late, and the aligner still works afterwards.
-    assert_eq!(al.push_audio(&audio(16_000, 512, T0), T0, &mut out), Ok(()));
     assert_eq!(
-        al.push_audio(&audio(16_000, 512, T0), T0, &mut out),
+        al.push_audio(&audio(SAMPLE_RATE_HZ, 512, T0), T0, &mut out),
+        Ok(())
+    );
+    assert_eq!(
+        al.push_audio(&audio(SAMPLE_RATE_HZ, 512, T0), T0, &mut out),
         Err(Reject::Late { index: 0 })
     );
     assert!(out.is_empty());
