@@ -4,7 +4,7 @@
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 data="${POUR_DATA:-$HOME/.cache/mpnet-pour/data}"
 cargo=${CARGO:-cargo}
-$cargo build --release --locked -p pour-sim -p pour-model
+$cargo build --release --locked -p pour-sim-io -p pour-model
 target=$($cargo metadata --format-version 1 --no-deps |
     python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
 bin="$target/release"

@@ -15,8 +15,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use pour_proto::keys::{self, CellId, Queryable, Stream};
 use pour_recording::{PourRecording, PourWriter, Recording};
-use pour_sim::dataset::{self, record_pour};
+use pour_sim::dataset;
 use pour_sim::wire::WireMessage;
+use pour_sim_io::record::record_pour;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 

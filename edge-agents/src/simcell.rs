@@ -15,6 +15,8 @@ use pour_sim::container::Container;
 use pour_sim::noise::NoiseConfig;
 use pour_sim::robot::{RobotCommand, RobotPhase};
 use pour_sim::wire::{WireEncoder, WireMessage};
+use pour_sim_io::container_file::read_container;
+use pour_sim_io::noise_file::parse_noise;
 
 use crate::bridge::{Bridge, BridgeConfig, Motion, Reason};
 
@@ -46,7 +48,7 @@ pub enum SimCellError {
 pub fn container(spec: &str) -> Result<Container, pour_sim::container::ContainerError> {
     match spec.parse::<usize>() {
         Ok(n) => Container::builtin(n),
-        Err(_) if spec.ends_with(".json") => Container::from_json_file(std::path::Path::new(spec)),
+        Err(_) if spec.ends_with(".json") => read_container(std::path::Path::new(spec)),
         Err(_) => Container::builtin_by_name(spec),
     }
 }
@@ -60,7 +62,7 @@ pub fn noise_config(
         return Ok(None);
     }
     Ok(Some(NoiseConfig {
-        kind: pour_sim::noise::NoiseKind::parse(kind)?,
+        kind: parse_noise(kind)?,
         snr_db,
         speaker_distances_m: vec![1.0],
     }))

@@ -15,9 +15,10 @@ use pour_proto::v1::{ContainerProfile, PourState, PourStatus, TargetRequest};
 use pour_sim::cell::Scenario;
 use pour_sim::container::Container;
 use pour_sim::material::Liquid;
-use pour_sim::noise::{NoiseConfig, NoiseKind};
+use pour_sim::noise::NoiseConfig;
 use pour_sim::source::SourceKind;
 use pour_sim::wire::WireMessage;
+use pour_sim_io::noise_file::parse_noise;
 use prost::Message;
 
 const T0: i64 = 1_700_000_000_000_000_000;
@@ -116,7 +117,7 @@ impl Trial {
             None
         } else {
             Some(NoiseConfig {
-                kind: NoiseKind::parse(&c.noise)?,
+                kind: parse_noise(&c.noise)?,
                 snr_db: c.snr_db,
                 speaker_distances_m: c.speakers_m.clone(),
             })

@@ -7,7 +7,8 @@ use pour_model::eval;
 use pour_model::net::NetConfig;
 use pour_model::train::{self, Progress, TrainConfig};
 use pour_recording::PourWriter;
-use pour_sim::dataset::{recipe, record_pour};
+use pour_sim::dataset::recipe;
+use pour_sim_io::record::record_pour;
 
 fn write_pours(dir: &std::path::Path, n: usize) {
     for spec in recipe("heldout", 11, None).unwrap().into_iter().take(n) {

@@ -1,9 +1,16 @@
 //! Measuring what the simulator makes: where the dominant spectral peak is.
 //! Used by the quality tests and by `pour-sim render` to report realism.
 
-use pour_features::stft::Stft;
+use pour_features::stft::{Stft, StftConfig};
 
-use crate::export::stft_for_rate;
+/// Spectrogram geometry for a sample rate: 32 ms windows, 16 ms hops.
+pub fn stft_for_rate(sample_rate: u32) -> StftConfig {
+    let n_fft = (sample_rate as usize * 32 / 1000) & !1;
+    StftConfig {
+        n_fft,
+        hop: n_fft / 2,
+    }
+}
 
 /// Frequency (Hz) of the dominant peak of a power spectrum between `lo_hz`
 /// and `hi_hz`: the centroid of the peak's lobe above half its height, so a

@@ -6,10 +6,6 @@
 //! of the piecewise-linear profile equals the table value exactly (see
 //! `docs/sim.md`).
 
-use std::path::Path;
-
-use serde::Deserialize;
-
 use crate::material::Material;
 
 /// Volume table resolution, mm.
@@ -223,40 +219,6 @@ impl Container {
         self.height_mm() - self.height_at_volume(v_ml)
     }
 
-    /// Reads a user-defined container from a JSON file; see [`ContainerFile`].
-    pub fn from_json_file(path: &Path) -> Result<Self, ContainerError> {
-        let err = |message: String| ContainerError::File {
-            path: path.display().to_string(),
-            message,
-        };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-        Self::from_json(&text).map_err(|e| match e {
-            ContainerError::File { message, .. } => err(message),
-            other => other,
-        })
-    }
-
-    /// Parses a [`ContainerFile`] document.
-    pub fn from_json(text: &str) -> Result<Self, ContainerError> {
-        let file: ContainerFile = serde_json::from_str(text).map_err(|e| ContainerError::File {
-            path: "<json>".into(),
-            message: e.to_string(),
-        })?;
-        let material: Material = file.material.parse()?;
-        let mut c = Container::new(
-            &file.id,
-            file.name.as_deref().unwrap_or(&file.id),
-            material,
-            file.mass_g,
-            file.profile.iter().map(|p| (p[0], p[1])).collect(),
-            file.volume_ml,
-        )?;
-        if let Some(b) = file.bottom_mm {
-            c.bottom_mm = b.clamp(0.0, 50.0);
-        }
-        Ok(c)
-    }
-
     /// Container `n` (1-9) of the MP-Net table.
     pub fn builtin(n: usize) -> Result<Self, ContainerError> {
         let b = BUILTINS
@@ -302,22 +264,6 @@ impl Container {
             .filter_map(|n| Container::builtin(n).ok())
             .collect()
     }
-}
-
-/// JSON form of a user-defined container:
-/// `{"id": "mug", "material": "ceramic", "mass_g": 300,
-///   "profile": [[0, 30], [90, 36]], "volume_ml": 320}`
-/// (heights and radii in mm; `name`, `volume_ml` and `bottom_mm` optional).
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ContainerFile {
-    pub id: String,
-    pub name: Option<String>,
-    pub material: String,
-    pub mass_g: f64,
-    pub profile: Vec<[f64; 2]>,
-    pub volume_ml: Option<f64>,
-    pub bottom_mm: Option<f64>,
 }
 
 const PROFILE_POINTS: usize = 32;
@@ -492,25 +438,5 @@ mod tests {
         assert!(Container::builtin(0).is_err() && Container::builtin(10).is_err());
         assert!(Container::builtin_by_name("c10").is_err());
         assert_eq!(Container::builtin_by_name("c4").unwrap().id, "c4");
-    }
-
-    #[test]
-    fn json_containers_are_validated() {
-        let ok = r#"{"id":"mug","material":"ceramic","mass_g":300,
-                     "profile":[[0,30],[90,30]],"volume_ml":254}"#;
-        let c = Container::from_json(ok).unwrap();
-        assert_eq!(c.material, Material::Ceramic);
-        let bad_mat = ok.replace("ceramic", "wood");
-        assert!(matches!(
-            Container::from_json(&bad_mat),
-            Err(ContainerError::UnknownMaterial(_))
-        ));
-        let unknown_field = ok.replace("\"mass_g\"", "\"weight\":1,\"mass_g\"");
-        assert!(matches!(
-            Container::from_json(&unknown_field),
-            Err(ContainerError::File { .. })
-        ));
-        let missing = Container::from_json_file(Path::new("/nonexistent/c.json")).unwrap_err();
-        assert!(missing.to_string().contains("/nonexistent/c.json"));
     }
 }

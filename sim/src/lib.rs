@@ -1,6 +1,8 @@
 //! A simulated MP-Net pouring cell: the project's data source, closed-loop
 //! test bench and the demo's default cell. Pure and deterministic from a
-//! seed: no I/O, no clock (time advances only through [`Cell::step`]).
+//! seed: no I/O, no clock (time advances only through [`Cell::step`]). Files
+//! (datasets, renders, container JSON, noise WAVs) and the `pour-sim` command
+//! live in the shell crate, `pour-sim-io`.
 //!
 //! Layout, from the physics up:
 //! - [`container`], [`material`]: target containers (the paper's nine and
@@ -14,7 +16,7 @@
 //! - [`cell`]: ties it together behind the step API.
 //! - [`wire`]: a cell's output as the `pour.v1` messages a real cell publishes.
 //! - [`dataset`]: recipes of the training and held-out sets.
-//! - [`analysis`], [`export`]: measuring and showing what the simulator makes.
+//! - [`analysis`]: measuring what the simulator makes.
 //!
 //! `docs/sim.md` documents every parameter and its range.
 
@@ -24,7 +26,6 @@ pub mod cell;
 pub mod container;
 pub mod dataset;
 pub mod dsp;
-pub mod export;
 pub mod material;
 pub mod noise;
 pub mod params;

@@ -8,7 +8,6 @@
 //! for a loudspeaker 1 m from the microphone; others scale with 1 / distance.
 
 use std::f64::consts::TAU;
-use std::path::Path;
 
 use crate::dsp::{Biquad, OnePole, white};
 use crate::rng::Rng;
@@ -39,52 +38,16 @@ impl NoiseKind {
         }
     }
 
-    /// Parses "ego", "pr2", "babble", "music" or "wav:PATH".
+    /// Parses "ego", "pr2", "babble" or "music". "wav:PATH" names a file,
+    /// which the shell reads (`pour_sim_io::noise_file::parse_noise`).
     pub fn parse(s: &str) -> Result<NoiseKind, NoiseError> {
         match s {
             "ego" | "ego-noise" => Ok(NoiseKind::EgoNoise),
             "pr2" => Ok(NoiseKind::Pr2),
             "babble" | "voice" => Ok(NoiseKind::Babble),
             "music" | "piano" => Ok(NoiseKind::Music),
-            _ => match s.strip_prefix("wav:") {
-                Some(path) => NoiseKind::from_wav(Path::new(path)),
-                None => Err(NoiseError::UnknownKind(s.to_owned())),
-            },
+            _ => Err(NoiseError::UnknownKind(s.to_owned())),
         }
-    }
-
-    /// Loads a WAV file as a noise source.
-    pub fn from_wav(path: &Path) -> Result<NoiseKind, NoiseError> {
-        let err = |e: hound::Error| NoiseError::Wav(path.display().to_string(), e.to_string());
-        let mut reader = hound::WavReader::open(path).map_err(err)?;
-        let spec = reader.spec();
-        let channels = usize::from(spec.channels.max(1));
-        let raw: Vec<f32> = match spec.sample_format {
-            hound::SampleFormat::Float => reader
-                .samples::<f32>()
-                .collect::<Result<_, _>>()
-                .map_err(err)?,
-            hound::SampleFormat::Int => {
-                let scale = (1u64 << (spec.bits_per_sample.clamp(1, 32) - 1)) as f32;
-                reader
-                    .samples::<i32>()
-                    .map(|s| s.map(|v| v as f32 / scale))
-                    .collect::<Result<_, _>>()
-                    .map_err(err)?
-            }
-        };
-        let mono: Vec<f32> = raw
-            .chunks(channels)
-            .map(|c| c.iter().sum::<f32>() / channels as f32)
-            .filter(|x| x.is_finite())
-            .collect();
-        if mono.is_empty() || mono.iter().all(|&x| x == 0.0) {
-            return Err(NoiseError::Wav(
-                path.display().to_string(),
-                "no non-silent samples".into(),
-            ));
-        }
-        Ok(NoiseKind::Wav(mono, spec.sample_rate))
     }
 }
 
@@ -300,31 +263,6 @@ mod tests {
     }
 
     #[test]
-    fn a_wav_file_plays_looped_at_the_microphone_rate() {
-        let dir = std::env::temp_dir().join(format!("pour-sim-noise-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("tone.wav");
-        let tone: Vec<f32> = (0..8000)
-            .map(|i| (TAU * 440.0 * i as f64 / 8000.0).sin() as f32 * 0.5)
-            .collect();
-        crate::export::write_wav(&path, &tone, 8000).unwrap();
-        let kind = NoiseKind::parse(&format!("wav:{}", path.display())).unwrap();
-        let mut src = NoiseSource::new(kind, 48_000.0, Rng::new(1));
-        // Three seconds from a one-second file: it loops, at the right pitch.
-        let out: Vec<f64> = (0..144_000).map(|_| src.next_sample(0.0)).collect();
-        let crossings = out.windows(2).filter(|w| w[0] <= 0.0 && w[1] > 0.0).count();
-        assert!(
-            (crossings as f64 - 1320.0).abs() < 10.0,
-            "{crossings} upward crossings"
-        );
-        let rms = (out.iter().map(|x| x * x).sum::<f64>() / out.len() as f64).sqrt();
-        assert!((rms - 0.5 / 2f64.sqrt()).abs() < 0.01, "{rms}");
-        std::fs::write(dir.join("silent.wav"), b"RIFF").unwrap();
-        assert!(NoiseKind::from_wav(&dir.join("silent.wav")).is_err());
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    #[test]
     fn every_kind_makes_finite_nonsilent_sound() {
         for kind in [
             NoiseKind::EgoNoise,
@@ -339,10 +277,6 @@ mod tests {
         assert!(matches!(
             NoiseKind::parse("fan"),
             Err(NoiseError::UnknownKind(_))
-        ));
-        assert!(matches!(
-            NoiseKind::parse("wav:/nonexistent.wav"),
-            Err(NoiseError::Wav(..))
         ));
     }
 }

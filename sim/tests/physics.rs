@@ -5,8 +5,7 @@ mod common;
 
 use common::{STEP_S, record};
 use pour_features::stft::Stft;
-use pour_sim::analysis::Spectrogram;
-use pour_sim::export::stft_for_rate;
+use pour_sim::analysis::{Spectrogram, stft_for_rate};
 use pour_sim::{Cell, Container, NoiseConfig, NoiseKind, Scenario, ScenarioError, StepOutput};
 
 fn scenario(n: usize, seed: u64) -> Scenario {

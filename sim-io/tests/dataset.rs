@@ -4,7 +4,8 @@ use std::io::Cursor;
 
 use pour_proto::pcm::decode_s16le;
 use pour_recording::{PourWriter, Recording};
-use pour_sim::dataset::{dataset_cell, recipe, record_pour};
+use pour_sim::dataset::recipe;
+use pour_sim_io::record::{dataset_cell, record_pour};
 
 #[test]
 fn a_recorded_pour_has_every_stream_contiguous_and_consistent() {

@@ -8,7 +8,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use pour_recording::PourWriter;
-use pour_sim::dataset::{Custom, PourSpec, RECIPES, Recorded, recipe, record_pour};
+use pour_sim::dataset::{Custom, PourSpec, RECIPES, recipe};
+use pour_sim_io::record::{Recorded, record_pour};
 
 use crate::render::container;
 

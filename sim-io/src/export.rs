@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use plotters::prelude::*;
-use pour_features::stft::{Stft, StftConfig, to_db};
+use pour_features::stft::{Stft, to_db};
+use pour_sim::analysis::stft_for_rate;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
@@ -34,15 +35,6 @@ pub fn write_wav(path: &Path, samples: &[f32], sample_rate: u32) -> Result<(), E
         w.write_sample(code).map_err(err)?;
     }
     w.finalize().map_err(err)
-}
-
-/// Spectrogram geometry for a sample rate: 32 ms windows, 16 ms hops.
-pub fn stft_for_rate(sample_rate: u32) -> StftConfig {
-    let n_fft = (sample_rate as usize * 32 / 1000) & !1;
-    StftConfig {
-        n_fft,
-        hop: n_fft / 2,
-    }
 }
 
 /// Draws a dB spectrogram (0 to `max_hz`) of `samples` with `curve`, a list of

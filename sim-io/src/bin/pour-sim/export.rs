@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use pour_proto::pcm::decode_s16le_into;
 use pour_recording::PourRecording;
-use pour_sim::export::{write_spectrogram_png, write_wav};
+use pour_sim_io::export::{write_spectrogram_png, write_wav};
 
 #[derive(clap::Args, Debug)]
 pub struct ExportArgs {

@@ -4,10 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use pour_sim::export::{write_spectrogram_png, write_wav};
-use pour_sim::{
-    Cell, Container, Liquid, NoiseConfig, NoiseKind, OpenLoop, Scenario, SourceKind, StepOutput,
-};
+use pour_sim::{Cell, Container, Liquid, NoiseConfig, OpenLoop, Scenario, SourceKind, StepOutput};
+use pour_sim_io::container_file::read_container;
+use pour_sim_io::export::{write_spectrogram_png, write_wav};
+use pour_sim_io::noise_file::parse_noise;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -72,7 +72,7 @@ pub struct RenderArgs {
 pub fn container(spec: &str) -> Result<Container> {
     match Container::builtin_by_name(spec) {
         Ok(c) => Ok(c),
-        Err(_) => Ok(Container::from_json_file(std::path::Path::new(spec))?),
+        Err(_) => Ok(read_container(std::path::Path::new(spec))?),
     }
 }
 
@@ -86,7 +86,7 @@ pub fn render(a: RenderArgs) -> Result<()> {
     s.mic_rate_hz = a.rate;
     if let Some(kind) = &a.noise {
         s.noise = Some(NoiseConfig {
-            kind: NoiseKind::parse(kind)?,
+            kind: parse_noise(kind)?,
             snr_db: a.snr,
             speaker_distances_m: vec![1.0],
         });

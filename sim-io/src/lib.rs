@@ -1,0 +1,14 @@
+//! The simulator's shell: everything of `pour-sim` that touches files, and
+//! the `pour-sim` command. The physics stays pure in `pour_sim`.
+//!
+//! Layout:
+//! - [`record`]: a dataset pour run and written to MCAP.
+//! - [`export`]: a pour as a WAV file and a spectrogram PNG.
+//! - [`container_file`]: user-defined containers in JSON files.
+//! - [`noise_file`]: recorded noise from WAV files (`wav:PATH`).
+//! - `src/bin/pour-sim`: the command (`render`, `generate`, `export`).
+
+pub mod container_file;
+pub mod export;
+pub mod noise_file;
+pub mod record;
