@@ -5,6 +5,7 @@
 use std::collections::VecDeque;
 
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
+use pour_geometry::ContainerShape;
 use pour_proto::v1::{
     CommandKind, ContainerProfile, HeightEstimate, PourState, ProfilePoint, ScaleReading, Target,
     WrenchBatch,
@@ -16,7 +17,6 @@ use crate::controller::{
 };
 use crate::profile::{ProfileBuilder, ProfileConfig};
 use crate::runner::LstmState;
-use crate::shape::ContainerShape;
 
 const GRAVITY: f64 = 9.80665;
 /// Frames in a 4 s window (window mode).

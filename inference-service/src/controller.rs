@@ -16,9 +16,8 @@
 //! its target whatever the container held at the start, and it is stopped
 //! however late the estimate is. Time is always an argument.
 
+use pour_geometry::ContainerShape;
 use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
-
-use crate::shape::ContainerShape;
 
 const MS: i64 = 1_000_000;
 

@@ -7,6 +7,7 @@
 
 use std::collections::HashMap;
 
+use pour_geometry::ContainerShape;
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
     AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
@@ -17,7 +18,6 @@ use prost::Message;
 use crate::cell::{CellConfig, CellPipeline, Mode};
 use crate::controller::Action;
 use crate::runner::{ModelError, OnnxModel};
-use crate::shape::ContainerShape;
 use crate::stats::{CellStats, Drop, EngineStats};
 
 const STATUS_PERIOD_NS: i64 = 500_000_000;

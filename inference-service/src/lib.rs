@@ -3,8 +3,9 @@
 //!
 //! - [`align`]: one cell's audio and F/T become model frames by acquisition
 //!   time (reordering, gaps, held F/T). Sans-IO.
-//! - [`shape`]: container geometry from a `ContainerSpec` (volume, height,
-//!   air-column conversions).
+//! - container geometry from a `ContainerSpec` (volume, height, air-column
+//!   conversions) is `pour_geometry::ContainerShape`, shared with the
+//!   simulator and the gateway.
 //! - [`controller`]: the pour state machine (stop rule, outliers, stalls,
 //!   heartbeats, target validation). Sans-IO.
 //! - [`profile`]: container profile reconstruction from mass and height
@@ -36,6 +37,5 @@ pub mod profile;
 pub mod queries;
 pub mod runner;
 pub mod service;
-pub mod shape;
 pub mod shard;
 pub mod stats;

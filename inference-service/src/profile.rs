@@ -9,8 +9,7 @@
 //! is known, otherwise heights above the liquid level at the start of the pour.
 
 use nalgebra::{Matrix3, Vector3};
-
-use crate::shape::ContainerShape;
+use pour_geometry::ContainerShape;
 
 /// Tunables of the reconstruction.
 #[derive(Debug, Clone, Copy)]

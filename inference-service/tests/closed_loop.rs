@@ -4,10 +4,10 @@
 
 use std::path::PathBuf;
 
+use pour_geometry::ContainerShape;
 use pour_inference::cell::{CellConfig, CellPipeline, Mode};
 use pour_inference::controller::Action;
 use pour_inference::runner::OnnxModel;
-use pour_inference::shape::ContainerShape;
 use pour_proto::v1::{CommandKind, PourState, Target};
 use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;

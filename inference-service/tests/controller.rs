@@ -1,10 +1,10 @@
 //! The pour controller driven through whole pours with synthetic estimates
 //! and clocks: the stop rule, outliers, stalls, heartbeats, targets.
 
+use pour_geometry::ContainerShape;
 use pour_inference::controller::{
     Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
 };
-use pour_inference::shape::ContainerShape;
 use pour_proto::v1::{
     CommandKind, ContainerSpec, PourState, ProfilePoint, StopCause, Target, target,
 };

@@ -12,7 +12,7 @@
 
 use crate::container::Container;
 use crate::dsp::{Biquad, Grain, OnePole, Tube, white};
-use crate::material::{Liquid, WallAcoustics};
+use crate::material::{Liquid, WallAcoustics, wall_acoustics};
 use crate::params::{AcousticParams, speed_of_sound};
 use crate::rng::Rng;
 
@@ -83,7 +83,7 @@ impl PourSound {
             fs,
             p: p.clone(),
             liquid,
-            wall: container.material.acoustics(),
+            wall: wall_acoustics(container.material),
             rim_radius_m: container.rim_radius_mm() / 1000.0,
             speed_of_sound: speed_of_sound(p.air_temp_c),
             tube: Tube::default(),

@@ -5,8 +5,8 @@
 //! live in the shell crate, `pour-sim-io`.
 //!
 //! Layout, from the physics up:
-//! - [`container`], [`material`]: target containers (the paper's nine and
-//!   user files), wall materials and liquids.
+//! - [`container`]: target containers (the paper's nine), from the shared
+//!   `pour_geometry` crate; [`material`]: how wall materials sound, liquids.
 //! - [`source`]: the source bottle, its lip volume against tilt, weir flow.
 //! - [`robot`]: the tilt trajectory and the stop motion.
 //! - [`acoustics`] (with [`dsp`]): bubbles and jet noise through the
@@ -23,7 +23,6 @@
 pub mod acoustics;
 pub mod analysis;
 pub mod cell;
-pub mod container;
 pub mod dataset;
 pub mod dsp;
 pub mod material;
@@ -36,8 +35,9 @@ pub mod source;
 pub mod wire;
 
 pub use cell::{Cell, OpenLoop, Scenario, ScenarioError, StepOutput, Truth};
-pub use container::{Container, ContainerError};
 pub use material::{Liquid, Material};
 pub use noise::{NoiseConfig, NoiseKind};
+pub use pour_geometry::container;
+pub use pour_geometry::{Container, ContainerError};
 pub use robot::{RobotCommand, RobotPhase};
 pub use source::SourceKind;

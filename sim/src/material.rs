@@ -1,18 +1,8 @@
 //! Wall materials and liquids: the properties that colour sound and flow.
+//! The materials themselves are `pour_geometry`'s (a container's data); how
+//! each sounds is the simulator's.
 
-use std::str::FromStr;
-
-use crate::container::ContainerError;
-
-/// Wall material of a target container.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Material {
-    Glass,
-    Ceramic,
-    Steel,
-    Plastic,
-    Enamel,
-}
+pub use pour_geometry::material::Material;
 
 /// Acoustic character of a wall material.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,61 +19,20 @@ pub struct WallAcoustics {
     pub wall_mode_gain: f64,
 }
 
-impl Material {
-    pub const ALL: [Material; 5] = [
-        Material::Glass,
-        Material::Ceramic,
-        Material::Steel,
-        Material::Plastic,
-        Material::Enamel,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Material::Glass => "glass",
-            Material::Ceramic => "ceramic",
-            Material::Steel => "steel",
-            Material::Plastic => "plastic",
-            Material::Enamel => "enamel",
-        }
-    }
-
-    pub fn acoustics(self) -> WallAcoustics {
-        let (wall_q, wall_mode_hz, wall_mode_q, wall_mode_gain) = match self {
-            Material::Steel => (400.0, 1900.0, 120.0, 0.10),
-            Material::Glass => (300.0, 2600.0, 90.0, 0.08),
-            Material::Enamel => (250.0, 1600.0, 60.0, 0.07),
-            Material::Ceramic => (250.0, 2200.0, 40.0, 0.05),
-            Material::Plastic => (60.0, 900.0, 8.0, 0.02),
-        };
-        WallAcoustics {
-            wall_q,
-            wall_mode_hz,
-            wall_mode_q,
-            wall_mode_gain,
-        }
-    }
-
-    /// The wire enum of `pour.v1.Material`.
-    pub fn to_proto(self) -> pour_proto::v1::Material {
-        use pour_proto::v1::Material as P;
-        match self {
-            Material::Glass => P::Glass,
-            Material::Ceramic => P::Ceramic,
-            Material::Steel => P::Steel,
-            Material::Plastic => P::Plastic,
-            Material::Enamel => P::Enamel,
-        }
-    }
-}
-
-impl FromStr for Material {
-    type Err = ContainerError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Material::ALL
-            .into_iter()
-            .find(|m| m.name().eq_ignore_ascii_case(s))
-            .ok_or_else(|| ContainerError::UnknownMaterial(s.to_owned()))
+/// The acoustic character of a wall material.
+pub fn wall_acoustics(material: Material) -> WallAcoustics {
+    let (wall_q, wall_mode_hz, wall_mode_q, wall_mode_gain) = match material {
+        Material::Steel => (400.0, 1900.0, 120.0, 0.10),
+        Material::Glass => (300.0, 2600.0, 90.0, 0.08),
+        Material::Enamel => (250.0, 1600.0, 60.0, 0.07),
+        Material::Ceramic => (250.0, 2200.0, 40.0, 0.05),
+        Material::Plastic => (60.0, 900.0, 8.0, 0.02),
+    };
+    WallAcoustics {
+        wall_q,
+        wall_mode_hz,
+        wall_mode_q,
+        wall_mode_gain,
     }
 }
 
@@ -152,10 +101,7 @@ mod tests {
 
     #[test]
     fn names_round_trip_and_unknowns_are_refused() {
-        for m in Material::ALL {
-            assert_eq!(m.name().parse::<Material>().unwrap(), m);
-        }
-        assert!("wood".parse::<Material>().is_err());
+        // Material names: pour_geometry::material's test of the same name.
         assert_eq!(
             Liquid::by_name("Orange-Juice").unwrap(),
             Liquid::ORANGE_JUICE

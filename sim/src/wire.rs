@@ -6,13 +6,9 @@
 use pour_features::resample::{MODEL_RATE_HZ, ResampleError, StreamingResampler};
 use pour_proto::keys::Stream;
 use pour_proto::pcm::encode_s16le;
-use pour_proto::v1::{
-    AudioFrame, ContainerSpec, GroundTruth, PourMetadata, ProfilePoint, ScaleReading, Wrench,
-    WrenchBatch,
-};
+use pour_proto::v1::{AudioFrame, GroundTruth, PourMetadata, ScaleReading, Wrench, WrenchBatch};
 
 use crate::cell::{Cell, FT_RATE_HZ, StepOutput, Truth};
-use crate::container::Container;
 use crate::params::PourParams;
 
 /// Samples per published audio frame (one 16 ms hop at 16 kHz).
@@ -190,28 +186,6 @@ pub fn truth_message(t: &Truth, t0_ns: i64, sequence: u64) -> GroundTruth {
         source_liquid_mass_g: t.source_liquid_mass_g as f32,
         f1_hz: t.f1_hz as f32,
         sequence,
-    }
-}
-
-impl Container {
-    /// The wire description of this container.
-    pub fn to_spec(&self) -> ContainerSpec {
-        ContainerSpec {
-            id: self.id.clone(),
-            name: self.name.clone(),
-            material: self.material.to_proto() as i32,
-            height_mm: self.height_mm() as f32,
-            volume_ml: self.volume_ml() as f32,
-            profile: self
-                .profile()
-                .iter()
-                .map(|&(h, r)| ProfilePoint {
-                    height_mm: h as f32,
-                    radius_mm: r as f32,
-                })
-                .collect(),
-            mass_g: self.mass_g as f32,
-        }
     }
 }
 

@@ -1,6 +1,7 @@
-//! The container catalogue: the nine containers of the MP-Net paper, as the
-//! simulator models them (their documented shapes), for the operator to
-//! pick from and for profiles to be compared against.
+//! The container catalogue: the nine containers of the MP-Net paper, as
+//! `pour_geometry` defines them (their documented shapes, the ones the
+//! simulator pours into), for the operator to pick from and for profiles to
+//! be compared against.
 
 use serde::Serialize;
 use utoipa::ToSchema;
@@ -19,14 +20,14 @@ pub struct ContainerView {
 /// to the service; `None` for ids outside the catalogue.
 pub fn spec(id: &str) -> Option<pour_proto::v1::ContainerSpec> {
     id.strip_prefix('c')?;
-    pour_sim::container::Container::builtin_by_name(id)
+    pour_geometry::Container::builtin_by_name(id)
         .ok()
         .map(|c| c.to_spec())
 }
 
 pub fn catalogue() -> Vec<ContainerView> {
     (1..=9)
-        .filter_map(|n| pour_sim::container::Container::builtin(n).ok())
+        .filter_map(|n| pour_geometry::Container::builtin(n).ok())
         .map(|c| {
             let spec = c.to_spec();
             ContainerView {

@@ -1,6 +1,13 @@
-//! A container's shape from its spec: radius against height, volume below a
-//! liquid height, and the conversions between air column, liquid height and
-//! volume that targets in ml and published volumes need.
+//! A container's shape: radius against height from the inner bottom, the
+//! volume below a liquid height, and the conversions between air column,
+//! liquid height and volume that targets in ml and published volumes need.
+//!
+//! The profile is piecewise linear, so each segment is a cone frustum and
+//! both directions are exact: volume from height by the frustum formula,
+//! height from volume by the frustum's closed-form inverse (no tables, no
+//! iteration).
+
+use std::f64::consts::PI;
 
 use pour_proto::v1::ContainerSpec;
 
@@ -20,13 +27,21 @@ pub enum ShapeError {
 pub struct ContainerShape {
     pub id: String,
     pub height_mm: f64,
-    /// (height, radius), increasing height, first at 0, last at `height_mm`.
+    /// (height, radius), non-decreasing height, first at 0, last at `height_mm`.
     points: Vec<(f64, f64)>,
     /// Volume (ml) below each point.
     cumulative_ml: Vec<f64>,
 }
 
+/// Volume of a frustum `dh` mm tall between radii `r0` and `r1` mm, ml.
+fn frustum_ml(dh: f64, r0: f64, r1: f64) -> f64 {
+    PI * dh * (r0 * r0 + r0 * r1 + r1 * r1) / 3.0 / 1000.0
+}
+
 impl ContainerShape {
+    /// A shape from a wire spec, as a cell describes it: points outside the
+    /// height are clamped to it, and a profile that starts above the bottom
+    /// or ends below the rim is extended straight down or up.
     pub fn from_spec(spec: &ContainerSpec) -> Result<Self, ShapeError> {
         let height = f64::from(spec.height_mm);
         if !(height.is_finite() && height > 0.0) {
@@ -54,33 +69,49 @@ impl ContainerShape {
         {
             points.push((height, r));
         }
-        let mut cumulative_ml = vec![0.0];
+        Ok(Self::from_points(&spec.id, height, points))
+    }
+
+    /// A shape from points already known good: at least two, the first at
+    /// height 0, heights non-decreasing up to `height_mm`, radii >= 0.
+    pub(crate) fn from_points(id: &str, height_mm: f64, points: Vec<(f64, f64)>) -> Self {
+        let mut cumulative_ml = Vec::with_capacity(points.len());
+        cumulative_ml.push(0.0);
+        let mut total = 0.0;
         for w in points.windows(2) {
             let ((h0, r0), (h1, r1)) = (w[0], w[1]);
-            // Frustum volume, mm^3 -> ml.
-            let v = std::f64::consts::PI * (h1 - h0) * (r0 * r0 + r0 * r1 + r1 * r1) / 3.0 / 1000.0;
-            cumulative_ml.push(cumulative_ml.last().copied().unwrap_or(0.0) + v);
+            total += frustum_ml(h1 - h0, r0, r1);
+            cumulative_ml.push(total);
         }
-        Ok(Self {
-            id: spec.id.clone(),
-            height_mm: height,
+        Self {
+            id: id.to_owned(),
+            height_mm,
             points,
             cumulative_ml,
-        })
+        }
+    }
+
+    /// Index `i` of the segment `points[i - 1]..points[i]` holding height `h`.
+    fn segment_at(&self, h: f64) -> usize {
+        self.points
+            .partition_point(|p| p.0 <= h)
+            .clamp(1, self.points.len() - 1)
     }
 
     /// Inner radius at liquid height `h` (clamped to the container).
     pub fn radius_at(&self, h: f64) -> f64 {
         let h = h.clamp(0.0, self.height_mm);
-        let i = self
-            .points
-            .partition_point(|p| p.0 <= h)
-            .clamp(1, self.points.len() - 1);
+        let i = self.segment_at(h);
         let ((h0, r0), (h1, r1)) = (self.points[i - 1], self.points[i]);
         if h1 <= h0 {
             return r1;
         }
         r0 + (r1 - r0) * (h - h0) / (h1 - h0)
+    }
+
+    /// Radius at the rim, mm (sets the open-end correction).
+    pub fn rim_radius_mm(&self) -> f64 {
+        self.points.last().map_or(0.0, |p| p.1)
     }
 
     /// Brim-full volume, ml.
@@ -91,28 +122,36 @@ impl ContainerShape {
     /// Volume (ml) below liquid height `h` mm.
     pub fn volume_at(&self, h: f64) -> f64 {
         let h = h.clamp(0.0, self.height_mm);
-        let i = self
-            .points
-            .partition_point(|p| p.0 <= h)
-            .clamp(1, self.points.len() - 1);
+        let i = self.segment_at(h);
         let (h0, r0) = self.points[i - 1];
-        let r = self.radius_at(h);
-        let partial = std::f64::consts::PI * (h - h0) * (r0 * r0 + r0 * r + r * r) / 3.0 / 1000.0;
-        self.cumulative_ml[i - 1] + partial
+        self.cumulative_ml[i - 1] + frustum_ml(h - h0, r0, self.radius_at(h))
     }
 
-    /// Liquid height (mm) holding `v` ml (bisection; volume is monotone).
+    /// Liquid height (mm) holding `v` ml (clamped to the container): the
+    /// exact inverse of [`Self::volume_at`].
     pub fn height_at_volume(&self, v: f64) -> f64 {
-        let (mut lo, mut hi) = (0.0, self.height_mm);
-        for _ in 0..50 {
-            let mid = 0.5 * (lo + hi);
-            if self.volume_at(mid) < v {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
+        if v.is_nan() || v <= 0.0 {
+            return 0.0;
         }
-        0.5 * (lo + hi)
+        let v = v.min(self.volume_ml());
+        // The segment whose volume reaches v; segments holding nothing
+        // (steps, a zero radius) are passed over.
+        let i = self
+            .cumulative_ml
+            .partition_point(|&c| c < v)
+            .clamp(1, self.points.len() - 1);
+        let ((h0, r0), (h1, r1)) = (self.points[i - 1], self.points[i]);
+        if h1 <= h0 {
+            return h0;
+        }
+        // Within the segment r(x) = r0 + s x and the volume is
+        // pi/1000 * integral of r^2 = (r^3 - r0^3) / 3s; solved for r, then
+        // x = 3 w / (r^2 + r r0 + r0^2), which has no cancellation as s -> 0.
+        let w = (v - self.cumulative_ml[i - 1]) * 1000.0 / PI;
+        let s = (r1 - r0) / (h1 - h0);
+        let r = (r0 * r0 * r0 + 3.0 * s * w).max(0.0).cbrt();
+        let x = 3.0 * w / (r * r + r * r0 + r0 * r0);
+        (h0 + x).clamp(h0, h1)
     }
 
     /// Liquid height for an air column of `h_air` mm.
@@ -172,6 +211,25 @@ mod tests {
         assert!((s.radius_at(45.0) - 37.5).abs() < 1e-9);
         let v = std::f64::consts::PI * 90.0 * (900.0 + 1350.0 + 2025.0) / 3.0 / 1000.0;
         assert!((s.volume_ml() - v).abs() < 1e-9);
+    }
+
+    #[test]
+    fn height_at_volume_inverts_volume_at_on_tapers_and_steps() {
+        let points = vec![
+            (0.0, 0.0),
+            (20.0, 25.0),
+            (20.0, 30.0),
+            (70.0, 30.0),
+            (90.0, 42.0),
+        ];
+        let s = ContainerShape::from_points("steps", 90.0, points);
+        for k in 0..=180 {
+            let h = f64::from(k) * 0.5;
+            let back = s.height_at_volume(s.volume_at(h));
+            assert!((back - h).abs() < 1e-9, "{h} -> {back}");
+        }
+        assert_eq!(s.height_at_volume(0.0), 0.0);
+        assert_eq!(s.height_at_volume(1e9), 90.0);
     }
 
     #[test]
