@@ -1,10 +1,12 @@
 //! A simulated MP-Net pouring cell: the project's data source, closed-loop
 //! test bench and the demo's default cell. Pure and deterministic from a
-//! seed: no I/O, no clock (time advances only through [`Cell::step`]).
+//! seed: no I/O, no clock (time advances only through [`Cell::step`]). Files
+//! (datasets, renders, container JSON, noise WAVs) and the `pour-sim` command
+//! live in the shell crate, `pour-sim-io`.
 //!
 //! Layout, from the physics up:
-//! - [`container`], [`material`]: target containers (the paper's nine and
-//!   user files), wall materials and liquids.
+//! - [`container`]: target containers (the paper's nine), from the shared
+//!   `pour_geometry` crate; [`material`]: how wall materials sound, liquids.
 //! - [`source`]: the source bottle, its lip volume against tilt, weir flow.
 //! - [`robot`]: the tilt trajectory and the stop motion.
 //! - [`acoustics`] (with [`dsp`]): bubbles and jet noise through the
@@ -14,17 +16,15 @@
 //! - [`cell`]: ties it together behind the step API.
 //! - [`wire`]: a cell's output as the `pour.v1` messages a real cell publishes.
 //! - [`dataset`]: recipes of the training and held-out sets.
-//! - [`analysis`], [`export`]: measuring and showing what the simulator makes.
+//! - [`analysis`]: measuring what the simulator makes.
 //!
 //! `docs/sim.md` documents every parameter and its range.
 
 pub mod acoustics;
 pub mod analysis;
 pub mod cell;
-pub mod container;
 pub mod dataset;
 pub mod dsp;
-pub mod export;
 pub mod material;
 pub mod noise;
 pub mod params;
@@ -35,8 +35,9 @@ pub mod source;
 pub mod wire;
 
 pub use cell::{Cell, OpenLoop, Scenario, ScenarioError, StepOutput, Truth};
-pub use container::{Container, ContainerError};
 pub use material::{Liquid, Material};
 pub use noise::{NoiseConfig, NoiseKind};
+pub use pour_geometry::container;
+pub use pour_geometry::{Container, ContainerError};
 pub use robot::{RobotCommand, RobotPhase};
 pub use source::SourceKind;
