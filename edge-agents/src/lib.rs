@@ -13,6 +13,7 @@
 //!   [`mic_agent`]: capture through cpal (ALSA) with a reconnect loop.
 //! - [`netft`] and [`netft_agent`]: ATI Net F/T over RDT/UDP.
 //! - [`scale`] and [`scale_agent`]: serial bench scales (configurable lines).
+//! - [`publisher`]: declared publishers, the way every agent publishes.
 //! - [`status`]: every agent's counters on `pour/v1/{site}/{cell}/agents/{agent}`.
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
 //!   Net F/T box).
@@ -30,6 +31,7 @@ pub mod mic;
 pub mod mic_agent;
 pub mod netft;
 pub mod netft_agent;
+pub mod publisher;
 pub mod record_agent;
 pub mod replay;
 pub mod robot_agent;

@@ -20,6 +20,7 @@ use pour_sim::wire::WireMessage;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 
+use crate::publisher::declared_publisher;
 use crate::replay::{Player, Timeline};
 
 /// `n` held-out simulated pours (containers 1-3), recorded in memory and read
@@ -182,19 +183,7 @@ fn play(
             0
         };
         let player = Player::new(tl, start, phase);
-        // A declared key expression travels as a number and lets receivers
-        // cache its routes: without it every message's key is parsed and
-        // matched against every subscription.
-        let publisher = |s: Stream| {
-            let key = session
-                .declare_keyexpr(cell.stream(s))
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring a key expression: {e}"))?;
-            session
-                .declare_publisher(key)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
-        };
+        let publisher = |s: Stream| declared_publisher(session, cell.stream(s));
         outs.push(CellOut {
             player,
             publishers: [

@@ -14,7 +14,7 @@ use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
 
 use crate::mic::{MicFramer, MicStats};
-use crate::sim_agent::declared_publisher;
+use crate::publisher::declared_publisher;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "mic";

@@ -15,7 +15,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpStream, UdpSocket};
 
 use crate::netft::{Batcher, Calibration, RdtCommand, RdtStats, request};
-use crate::sim_agent::declared_publisher;
+use crate::publisher::declared_publisher;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "netft";

@@ -13,7 +13,7 @@ use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
 
 use crate::scale::{LineAssembler, ScaleFormat, parse_line};
-use crate::sim_agent::declared_publisher;
+use crate::publisher::declared_publisher;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "scale";

@@ -22,6 +22,7 @@ use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{decode, encode};
 
 use crate::emulators::netft::Feed;
+use crate::publisher::declared_publisher;
 use crate::simcell::SimCell;
 use pour_zenoh::now_ns;
 
@@ -32,18 +33,6 @@ const PERIOD: Duration = Duration::from_millis(2);
 
 fn zerr(what: &'static str) -> impl Fn(pour_zenoh::zenoh::Error) -> anyhow::Error {
     move |e| anyhow::anyhow!("{what}: {e}")
-}
-
-/// A publisher on a declared key expression (receivers cache its routes).
-pub fn declared_publisher(session: &Session, key: String) -> Result<Publisher<'static>> {
-    let ke = session
-        .declare_keyexpr(key)
-        .wait()
-        .map_err(zerr("declaring a key expression"))?;
-    session
-        .declare_publisher(ke)
-        .wait()
-        .map_err(zerr("declaring a publisher"))
 }
 
 /// Where a cell's F/T and scale go instead of Zenoh, so the real agents can
