@@ -13,6 +13,7 @@
 //!   [`mic_agent`]: capture through cpal (ALSA) with a reconnect loop.
 //! - [`netft`] and [`netft_agent`]: ATI Net F/T over RDT/UDP.
 //! - [`scale`] and [`scale_agent`]: serial bench scales (configurable lines).
+//! - [`wire`]: a cell's four streams in one order, and their encoding. Sans-IO.
 //! - [`publisher`]: declared publishers, the way every agent publishes.
 //! - [`status`]: every agent's counters on `pour/v1/{site}/{cell}/agents/{agent}`.
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
@@ -41,3 +42,4 @@ pub mod sim_agent;
 pub mod simcell;
 pub mod status;
 pub mod ur;
+pub mod wire;

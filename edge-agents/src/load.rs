@@ -16,11 +16,10 @@ use anyhow::{Context, Result};
 use pour_proto::keys::{self, CellId, Queryable, Stream};
 use pour_recording::{PourRecording, PourWriter, Recording};
 use pour_sim::dataset::{self, record_pour};
-use pour_sim::wire::WireMessage;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 
-use crate::publisher::declared_publisher;
+use crate::publisher::StreamPublishers;
 use crate::replay::{Player, Timeline};
 
 /// `n` held-out simulated pours (containers 1-3), recorded in memory and read
@@ -83,25 +82,7 @@ pub struct LoadReport {
 
 struct CellOut {
     player: Player,
-    publishers: [pour_zenoh::zenoh::pubsub::Publisher<'static>; 4],
-}
-
-fn slot(m: &WireMessage) -> usize {
-    match m {
-        WireMessage::Audio(_) => 0,
-        WireMessage::Ft(_) => 1,
-        WireMessage::Scale(_) => 2,
-        WireMessage::Truth(_) => 3,
-    }
-}
-
-fn payload(m: &WireMessage) -> Vec<u8> {
-    match m {
-        WireMessage::Audio(x) => encode(x),
-        WireMessage::Ft(x) => encode(x),
-        WireMessage::Scale(x) => encode(x),
-        WireMessage::Truth(x) => encode(x),
-    }
+    publishers: StreamPublishers,
 }
 
 fn percentile(sorted: &[i64], p: f64) -> f64 {
@@ -183,15 +164,9 @@ fn play(
             0
         };
         let player = Player::new(tl, start, phase);
-        let publisher = |s: Stream| declared_publisher(session, cell.stream(s));
         outs.push(CellOut {
             player,
-            publishers: [
-                publisher(Stream::Audio)?,
-                publisher(Stream::Ft)?,
-                publisher(Stream::Scale)?,
-                publisher(Stream::Truth)?,
-            ],
+            publishers: StreamPublishers::declare(session, cell)?,
         });
         tokens.push(
             session
@@ -244,9 +219,8 @@ fn play(
         heap.pop();
         let out = &mut outs[i];
         let msg = out.player.pop();
-        let s = slot(&msg);
-        if s < 3 || with_truth {
-            match out.publishers[s].put(payload(&msg)).wait() {
+        if msg.stream() != Stream::Truth || with_truth {
+            match out.publishers.put(&msg) {
                 Ok(()) => report.messages += 1,
                 Err(_) => report.failed += 1,
             }

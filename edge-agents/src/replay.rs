@@ -13,6 +13,8 @@ use pour_proto::v1::{CellInfo, PourMetadata};
 use pour_recording::PourRecording;
 use pour_sim::wire::WireMessage;
 
+use crate::wire;
+
 const NS_PER_S: f64 = 1e9;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -103,7 +105,7 @@ impl Timeline {
         entries.sort_by_key(|e| e.due_ns);
         let mut counts = [0u64; 4];
         for e in &entries {
-            counts[stream_slot(&e.msg)] += 1;
+            counts[wire::slot(&e.msg)] += 1;
         }
         Ok(Self {
             entries,
@@ -148,15 +150,6 @@ impl Timeline {
             description: format!("replay of {} pour {}", meta.recipe, meta.pour_index),
             agents: vec![agent.to_owned()],
         }
-    }
-}
-
-fn stream_slot(m: &WireMessage) -> usize {
-    match m {
-        WireMessage::Audio(_) => 0,
-        WireMessage::Ft(_) => 1,
-        WireMessage::Scale(_) => 2,
-        WireMessage::Truth(_) => 3,
     }
 }
 

@@ -17,12 +17,11 @@ use anyhow::Result;
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{PourCommand, PourStatus};
 use pour_sim::wire::WireMessage;
-use pour_zenoh::zenoh::pubsub::Publisher;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{decode, encode};
 
 use crate::emulators::netft::Feed;
-use crate::publisher::declared_publisher;
+use crate::publisher::StreamPublishers;
 use crate::simcell::SimCell;
 use pour_zenoh::now_ns;
 
@@ -63,7 +62,7 @@ pub fn scale_line(r: &pour_proto::v1::ScaleReading) -> String {
 struct Running {
     id: CellId,
     sim: SimCell,
-    publishers: [Publisher<'static>; 4],
+    publishers: StreamPublishers,
     hardware: Hardware,
     bad_commands: u64,
     status: crate::status::StatusPublisher,
@@ -210,12 +209,7 @@ pub fn run_with_hardware(
             .wait()
             .map_err(zerr("declaring a liveliness token"))?;
         keep.push((sub, status_sub, q, token));
-        let publishers = [
-            declared_publisher(session, id.stream(Stream::Audio))?,
-            declared_publisher(session, id.stream(Stream::Ft))?,
-            declared_publisher(session, id.stream(Stream::Scale))?,
-            declared_publisher(session, id.stream(Stream::Truth))?,
-        ];
+        let publishers = StreamPublishers::declare(session, &id)?;
         let status = crate::status::StatusPublisher::new(&id, AGENT)?;
         tracing::info!(cell = %id, "simulated cell running");
         running.push(Running {
@@ -272,13 +266,7 @@ pub fn run_with_hardware(
                     }
                     _ => {}
                 }
-                let (slot, bytes) = match &m {
-                    WireMessage::Audio(x) => (0, encode(x)),
-                    WireMessage::Ft(x) => (1, encode(x)),
-                    WireMessage::Scale(x) => (2, encode(x)),
-                    WireMessage::Truth(x) => (3, encode(x)),
-                };
-                if let Err(e) = publishers[slot].put(bytes).wait() {
+                if let Err(e) = publishers.put(&m) {
                     failed = Some(e.to_string());
                 }
             })?;
