@@ -15,6 +15,7 @@
 //! - [`scale`] and [`scale_agent`]: serial bench scales (configurable lines).
 //! - [`wire`]: a cell's four streams in one order, and their encoding. Sans-IO.
 //! - [`publisher`]: declared publishers, the way every agent publishes.
+//! - [`shutdown`]: Ctrl-C, the one way every agent stops.
 //! - [`status`]: every agent's counters on `pour/v1/{site}/{cell}/agents/{agent}`.
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
 //!   Net F/T box).
@@ -38,6 +39,7 @@ pub mod replay;
 pub mod robot_agent;
 pub mod scale;
 pub mod scale_agent;
+pub mod shutdown;
 pub mod sim_agent;
 pub mod simcell;
 pub mod status;

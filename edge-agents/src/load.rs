@@ -94,7 +94,8 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
 }
 
 /// Publishes `cells`, cell `i` playing `timelines[i % len]`, until `stop` is
-/// set or `duration` has passed. Blocking: run it on its own thread.
+/// set or `duration` has passed. Blocking: give it its own thread
+/// ([`crate::shutdown::on_thread`]).
 /// Each cell answers its `info` queryable and holds a liveliness token.
 /// The cells enter their pours at spread-out points, so they do not pour in
 /// lockstep.

@@ -2,10 +2,9 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 mod recording_commands;
 
@@ -21,7 +20,7 @@ use pour_edge::scale_agent::{self, ScaleConfig};
 use pour_edge::sim_agent::Hardware;
 use pour_edge::simcell::{SimCell, SimCellConfig};
 use pour_edge::ur::UrMotion;
-use pour_edge::{load, sim_agent};
+use pour_edge::{load, shutdown, sim_agent};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -264,16 +263,9 @@ async fn main() -> Result<()> {
                 device,
             };
             let session = pour_zenoh::open(&site.zenoh).await?;
-            let stop = Arc::new(AtomicBool::new(false));
-            let worker = {
-                let (stop, session) = (stop.clone(), session.clone());
-                std::thread::spawn(move || mic_agent::run(&session, &cfg, &stop))
-            };
-            tokio::signal::ctrl_c().await?;
-            stop.store(true, Ordering::Relaxed);
-            let report = tokio::task::spawn_blocking(move || worker.join())
-                .await?
-                .map_err(|_| anyhow::anyhow!("the microphone thread panicked"))??;
+            let report =
+                shutdown::on_thread("microphone", move |stop| mic_agent::run(&session, &cfg, stop))
+                    .await?;
             println!("{report:?}");
             Ok(())
         }
@@ -302,16 +294,9 @@ async fn main() -> Result<()> {
                 delay_ns: (delay_ms * 1e6) as i64,
             };
             let session = pour_zenoh::open(&site.zenoh).await?;
-            let stop = Arc::new(AtomicBool::new(false));
-            let worker = {
-                let (stop, session) = (stop.clone(), session.clone());
-                std::thread::spawn(move || scale_agent::run(&session, &cfg, &stop))
-            };
-            tokio::signal::ctrl_c().await?;
-            stop.store(true, Ordering::Relaxed);
-            let report = tokio::task::spawn_blocking(move || worker.join())
-                .await?
-                .map_err(|_| anyhow::anyhow!("the scale thread panicked"))??;
+            let report =
+                shutdown::on_thread("scale", move |stop| scale_agent::run(&session, &cfg, stop))
+                    .await?;
             println!("{report:?}");
             Ok(())
         }
@@ -345,10 +330,7 @@ async fn main() -> Result<()> {
                 bias,
             };
             let session = pour_zenoh::open(&site.zenoh).await?;
-            let report = netft_agent::run(session, cfg, async {
-                let _ = tokio::signal::ctrl_c().await;
-            })
-            .await?;
+            let report = netft_agent::run(session, cfg, shutdown::ctrl_c()).await?;
             println!("{report:?}");
             Ok(())
         }
@@ -377,10 +359,7 @@ async fn main() -> Result<()> {
                 bridge: BridgeConfig::default(),
             };
             let session = pour_zenoh::open(&site.zenoh).await?;
-            let report = robot_agent::run(session, cfg, async {
-                let _ = tokio::signal::ctrl_c().await;
-            })
-            .await?;
+            let report = robot_agent::run(session, cfg, shutdown::ctrl_c()).await?;
             println!("{report:?}");
             Ok(())
         }
@@ -441,24 +420,14 @@ async fn main() -> Result<()> {
                 _devices = Some((emulator, slave));
             }
             let session = pour_zenoh::open(&site.zenoh).await?;
-            let stop = Arc::new(AtomicBool::new(false));
-            let worker = {
-                let (stop, session) = (stop.clone(), session.clone());
-                std::thread::Builder::new()
-                    .name("pour-sim".into())
-                    .spawn(move || {
-                        let pace = sim_agent::Pace {
-                            start_ns: pour_zenoh::now_ns(),
-                            speed,
-                        };
-                        sim_agent::run_with_hardware(&session, cells, pace, &stop)
-                    })?
-            };
-            tokio::signal::ctrl_c().await?;
-            stop.store(true, Ordering::Relaxed);
-            let done = tokio::task::spawn_blocking(move || worker.join())
-                .await?
-                .map_err(|_| anyhow::anyhow!("the simulation thread panicked"))??;
+            let done = shutdown::on_thread("simulation", move |stop| {
+                let pace = sim_agent::Pace {
+                    start_ns: pour_zenoh::now_ns(),
+                    speed,
+                };
+                sim_agent::run_with_hardware(&session, cells, pace, stop)
+            })
+            .await?;
             for f in done {
                 println!("{}: {} pours", f.id, f.sim.pours());
             }
@@ -499,35 +468,11 @@ async fn main() -> Result<()> {
             .collect();
             tracing::info!(cells, pours = timelines.len(), "replaying");
             let session = pour_zenoh::open(&site.zenoh).await?;
-            let stop = Arc::new(AtomicBool::new(false));
-            let worker = {
-                let stop = stop.clone();
-                let session = session.clone();
-                std::thread::Builder::new()
-                    .name("pour-load".into())
-                    .spawn(move || {
-                        load::run(
-                            &session,
-                            &ids,
-                            &timelines,
-                            truth,
-                            seconds.map(Duration::from_secs_f64),
-                            &stop,
-                        )
-                    })?
-            };
-            let waiter = tokio::task::spawn_blocking(move || worker.join());
-            tokio::pin!(waiter);
-            let joined = tokio::select! {
-                j = &mut waiter => j,
-                _ = tokio::signal::ctrl_c() => {
-                    stop.store(true, Ordering::Relaxed);
-                    waiter.await
-                }
-            };
-            let report = joined
-                .context("joining the load thread")?
-                .map_err(|_| anyhow::anyhow!("the load thread panicked"))??;
+            let duration = seconds.map(Duration::from_secs_f64);
+            let report = shutdown::on_thread("load", move |stop| {
+                load::run(&session, &ids, &timelines, truth, duration, stop)
+            })
+            .await?;
             println!(
                 "published {} messages in {:.1} s ({} failed); lateness p50 {:.2} ms, p99 {:.2} ms",
                 report.messages,

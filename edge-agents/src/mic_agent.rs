@@ -120,7 +120,8 @@ fn open_stream(
     Ok((stream, rate, channels))
 }
 
-/// Captures until `stop` is set. Blocking: give it its own thread.
+/// Captures until `stop` is set. Blocking: give it its own thread
+/// ([`crate::shutdown::on_thread`]).
 pub fn run(session: &Session, cfg: &MicConfig, stop: &AtomicBool) -> Result<MicReport> {
     let publisher = declared_publisher(session, cfg.cell.stream(Stream::Audio))?;
     let mut report = MicReport::default();

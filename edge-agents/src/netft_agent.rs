@@ -70,7 +70,8 @@ pub async fn fetch_calibration(addr: &str) -> Result<Calibration> {
     Ok(Calibration::from_xml(&text)?)
 }
 
-/// Runs until `shutdown` resolves, then stops the box's stream.
+/// Runs until `shutdown` resolves (in `pour-edge`: [`crate::shutdown::ctrl_c`]),
+/// then stops the box's stream.
 pub async fn run(
     session: Session,
     cfg: NetFtConfig,

@@ -36,7 +36,8 @@ pub struct RecordReport {
     pub dropped: u64,
 }
 
-/// Records until `stop` is set; blocking (give it its own thread).
+/// Records until `stop` is set. Blocking: give it its own thread
+/// ([`crate::shutdown::on_thread`]).
 pub fn run(session: &Session, cfg: &RecordConfig, stop: &AtomicBool) -> Result<RecordReport> {
     std::fs::create_dir_all(&cfg.dir).with_context(|| format!("creating {}", cfg.dir.display()))?;
     let (tx, rx) = mpsc::sync_channel::<(String, Vec<u8>, i64)>(QUEUE);

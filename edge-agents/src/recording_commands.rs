@@ -3,11 +3,10 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Result;
 use pour_edge::args::SiteArgs;
-use pour_edge::load;
+use pour_edge::{load, shutdown};
 
 pub async fn record(
     site: SiteArgs,
@@ -39,16 +38,10 @@ pub async fn record(
         },
     };
     let session = pour_zenoh::open(&site.zenoh).await?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let worker = {
-        let (stop, session) = (stop.clone(), session.clone());
-        std::thread::spawn(move || pour_edge::record_agent::run(&session, &cfg, &stop))
-    };
-    tokio::signal::ctrl_c().await?;
-    stop.store(true, Ordering::Relaxed);
-    let report = tokio::task::spawn_blocking(move || worker.join())
-        .await?
-        .map_err(|_| anyhow::anyhow!("the recording thread panicked"))??;
+    let report = shutdown::on_thread("recording", move |stop| {
+        pour_edge::record_agent::run(&session, &cfg, stop)
+    })
+    .await?;
     for f in &report.files {
         println!("{}", f.display());
     }
@@ -88,21 +81,10 @@ pub async fn replay(
     }
     anyhow::ensure!(!ids.is_empty(), "no cell with audio in {}", file.display());
     let session = pour_zenoh::open(&site.zenoh).await?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let worker = std::thread::spawn(move || {
-        load::replay(&session, &ids, &timelines, truth, repeat, speed, &s)
-    });
-    let waiter = tokio::task::spawn_blocking(move || worker.join());
-    tokio::pin!(waiter);
-    let joined = tokio::select! {
-        j = &mut waiter => j,
-        _ = tokio::signal::ctrl_c() => {
-            stop.store(true, Ordering::Relaxed);
-            waiter.await
-        }
-    };
-    let report = joined?.map_err(|_| anyhow::anyhow!("the replay thread panicked"))??;
+    let report = shutdown::on_thread("replay", move |stop| {
+        load::replay(&session, &ids, &timelines, truth, repeat, speed, stop)
+    })
+    .await?;
     println!(
         "replayed {} messages in {:.1} s",
         report.messages, report.seconds

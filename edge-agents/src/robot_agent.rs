@@ -45,7 +45,7 @@ async fn act(link: &mut UrLink, script: String, what: &str) {
     }
 }
 
-/// Runs until `shutdown` resolves.
+/// Runs until `shutdown` resolves (in `pour-edge`: [`crate::shutdown::ctrl_c`]).
 pub async fn run(
     session: Session,
     cfg: RobotConfig,

@@ -38,7 +38,8 @@ pub struct ScaleReport {
     pub open_failures: u64,
 }
 
-/// Reads until `stop` is set. Blocking: give it its own thread.
+/// Reads until `stop` is set. Blocking: give it its own thread
+/// ([`crate::shutdown::on_thread`]).
 pub fn run(session: &Session, cfg: &ScaleConfig, stop: &AtomicBool) -> Result<ScaleReport> {
     let publisher = declared_publisher(session, cfg.cell.stream(Stream::Scale))?;
     let _token = session

@@ -147,7 +147,8 @@ impl Pace {
     }
 }
 
-/// Runs `cells` until `stop` is set. Blocking: give it its own thread.
+/// Runs `cells` until `stop` is set. Blocking: give it its own thread
+/// ([`crate::shutdown::on_thread`]).
 pub fn run(
     session: &Session,
     cells: Vec<(CellId, SimCell)>,
