@@ -2,7 +2,9 @@
 //! subcommand per agent.
 //!
 //! - [`args`]: the flags every agent shares (Zenoh options, site).
-//! - [`replay`]: sans-IO playback of recorded streams as live ones.
+//! - [`replay`]: sans-IO playback of recorded streams as live ones;
+//!   [`replay_agent`]: a recording played back onto Zenoh.
+//! - [`record_agent`]: a site's streams into rotating MCAP files.
 //! - [`load`]: many replayed cells at once, to load the inference service.
 //! - [`bridge`]: the robot bridge's core (commands, deadman). Sans-IO.
 //! - [`simcell`]: one simulated cell: physics, wire encoding, bridge. Sans-IO.
@@ -20,6 +22,10 @@
 //! - [`emulators`]: hardware stand-ins on loopback (UR secondary interface,
 //!   Net F/T box).
 //!
+//! Each agent's module owns its subcommand: the flags (`MicArgs`,
+//! `SimArgs`, ...), their conversion into the agent's configuration, and
+//! `execute`, which runs the agent until Ctrl-C; `main.rs` only dispatches.
+//!
 //! Every agent publishes the `pour.v1` messages of `docs/wire.md` on the keys
 //! built by `pour_proto::keys`, stamps each with the acquisition time of its
 //! samples, and holds a liveliness token `pour/v1/{site}/{cell}/alive/{agent}`
@@ -36,6 +42,7 @@ pub mod netft_agent;
 pub mod publisher;
 pub mod record_agent;
 pub mod replay;
+pub mod replay_agent;
 pub mod robot_agent;
 pub mod scale;
 pub mod scale_agent;

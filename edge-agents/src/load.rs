@@ -7,7 +7,7 @@
 
 use std::collections::{BinaryHeap, HashMap};
 use std::io::Cursor;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -19,8 +19,73 @@ use pour_sim::dataset::{self, record_pour};
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 
+use crate::args::{SiteArgs, numbered_cells};
 use crate::publisher::StreamPublishers;
 use crate::replay::{Player, Timeline};
+use crate::shutdown;
+
+/// The flags of `pour-edge load`.
+#[derive(clap::Args, Debug)]
+pub struct LoadArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Number of cells to publish.
+    #[arg(long, default_value_t = 100)]
+    pub cells: usize,
+    /// Cell id prefix.
+    #[arg(long, default_value = "load")]
+    pub prefix: String,
+    /// Distinct pours to replay (simulated at start-up, ~0.3 s each).
+    #[arg(long, default_value_t = 4)]
+    pub pours: usize,
+    /// Replay these recordings (a directory of `.mcap` pours) instead.
+    #[arg(long)]
+    pub from: Option<PathBuf>,
+    /// Also publish the simulator's ground truth.
+    #[arg(long)]
+    pub truth: bool,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Seed of the simulated pours.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+impl LoadArgs {
+    /// The cells and the pours they replay (simulated or read now).
+    pub fn cells(&self) -> Result<(Vec<CellId>, Vec<Arc<Timeline>>)> {
+        self.site.validate()?;
+        let ids = numbered_cells(&self.site.site, &self.prefix, self.cells)?;
+        let timelines = match &self.from {
+            Some(dir) => recorded_timelines(dir, self.pours)?,
+            None => simulated_timelines(self.pours, self.seed)?,
+        };
+        Ok((ids, timelines.into_iter().map(Arc::new).collect()))
+    }
+
+    /// `pour-edge load`: publishes until `--seconds` have passed or Ctrl-C,
+    /// then prints the counts and the lateness.
+    pub async fn execute(self) -> Result<()> {
+        let (ids, timelines) = self.cells()?;
+        tracing::info!(cells = self.cells, pours = timelines.len(), "replaying");
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let (truth, duration) = (self.truth, self.seconds.map(Duration::from_secs_f64));
+        let report = shutdown::on_thread("load", move |stop| {
+            run(&session, &ids, &timelines, truth, duration, stop)
+        })
+        .await?;
+        println!(
+            "published {} messages in {:.1} s ({} failed); lateness p50 {:.2} ms, p99 {:.2} ms",
+            report.messages,
+            report.seconds,
+            report.failed,
+            report.lateness_p50_ms,
+            report.lateness_p99_ms
+        );
+        Ok(())
+    }
+}
 
 /// `n` held-out simulated pours (containers 1-3), recorded in memory and read
 /// back, so they replay exactly as a dataset file would.

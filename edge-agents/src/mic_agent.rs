@@ -13,14 +13,58 @@ use pour_proto::keys::{CellId, Stream};
 use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
 
+use crate::args::SiteArgs;
 use crate::mic::{MicFramer, MicStats};
 use crate::publisher::declared_publisher;
+use crate::shutdown;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "mic";
 const RETRY: Duration = Duration::from_secs(1);
 /// No buffer for this long means the device is gone.
 const SILENT: Duration = Duration::from_secs(1);
+
+/// The flags of `pour-edge mic`.
+#[derive(clap::Args, Debug)]
+pub struct MicArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Cell id.
+    #[arg(long, default_value = "c1")]
+    pub cell: String,
+    /// Part of the input device's name (see --list); default: the default input.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// List input devices and exit.
+    #[arg(long)]
+    pub list: bool,
+}
+
+impl MicArgs {
+    pub fn config(&self) -> Result<MicConfig> {
+        Ok(MicConfig {
+            cell: self.site.cell(&self.cell)?,
+            device: self.device.clone(),
+        })
+    }
+
+    /// `pour-edge mic`: lists the devices, or captures until Ctrl-C and
+    /// prints the report.
+    pub async fn execute(self) -> Result<()> {
+        if self.list {
+            for d in list_devices()? {
+                println!("{d}");
+            }
+            return Ok(());
+        }
+        let cfg = self.config()?;
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let report =
+            shutdown::on_thread("microphone", move |stop| run(&session, &cfg, stop)).await?;
+        println!("{report:?}");
+        Ok(())
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct MicConfig {

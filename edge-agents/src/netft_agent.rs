@@ -14,8 +14,10 @@ use pour_zenoh::zenoh::Session;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpStream, UdpSocket};
 
+use crate::args::SiteArgs;
 use crate::netft::{Batcher, Calibration, RdtCommand, RdtStats, request};
 use crate::publisher::declared_publisher;
+use crate::shutdown;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "netft";
@@ -23,6 +25,71 @@ pub const AGENT: &str = "netft";
 pub const BATCH: usize = 8;
 /// Silence after which the stream is requested again.
 const QUIET: Duration = Duration::from_millis(500);
+
+/// The flags of `pour-edge netft`.
+#[derive(clap::Args, Debug)]
+pub struct NetFtArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Cell id.
+    #[arg(long)]
+    pub cell: String,
+    /// The box's address (RDT on UDP 49152).
+    #[arg(long, default_value = "192.168.1.1:49152")]
+    pub netft: SocketAddr,
+    /// The box's web server for /netftapi2.xml (default: the box's IP, port 80).
+    #[arg(long)]
+    pub http: Option<String>,
+    /// Counts per N (skips reading the calibration XML; give with --counts-per-torque).
+    #[arg(long, requires = "counts_per_torque")]
+    pub counts_per_force: Option<f64>,
+    /// Counts per N·m.
+    #[arg(long, requires = "counts_per_force")]
+    pub counts_per_torque: Option<f64>,
+    /// The box's streaming rate, Hz.
+    #[arg(long, default_value_t = 500.0)]
+    pub rate: f64,
+    /// Tare the sensor when streaming starts.
+    #[arg(long)]
+    pub bias: bool,
+}
+
+impl NetFtArgs {
+    pub fn config(&self) -> Result<NetFtConfig> {
+        let rate = self.rate;
+        anyhow::ensure!(rate.is_finite() && rate > 0.0, "--rate must be positive");
+        let calibration = match (self.counts_per_force, self.counts_per_torque) {
+            (Some(f), Some(t)) => {
+                anyhow::ensure!(f > 0.0 && t > 0.0, "counts per unit must be positive");
+                Some(Calibration {
+                    counts_per_force: f,
+                    counts_per_torque: t,
+                })
+            }
+            _ => None,
+        };
+        Ok(NetFtConfig {
+            cell: self.site.cell(&self.cell)?,
+            box_addr: self.netft,
+            calibration,
+            http_addr: self
+                .http
+                .clone()
+                .unwrap_or_else(|| format!("{}:80", self.netft.ip())),
+            rate_hz: rate,
+            bias: self.bias,
+        })
+    }
+
+    /// `pour-edge netft`: streams until Ctrl-C, then prints the report.
+    pub async fn execute(self) -> Result<()> {
+        let cfg = self.config()?;
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let report = run(session, cfg, shutdown::ctrl_c()).await?;
+        println!("{report:?}");
+        Ok(())
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct NetFtConfig {

@@ -15,8 +15,73 @@ use pour_zenoh::zenoh::{Session, Wait};
 
 use pour_zenoh::now_ns;
 
+use crate::args::SiteArgs;
+use crate::shutdown;
+
 /// Samples waiting for the writer at most (about 10 s of one busy cell).
 const QUEUE: usize = 8192;
+
+/// The flags of `pour-edge record`.
+#[derive(clap::Args, Debug)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Only these cells (comma-separated; default: every cell of the site).
+    #[arg(long, value_delimiter = ',')]
+    pub cells: Vec<String>,
+    /// Directory of the files (`{site}-NNNN.mcap`).
+    #[arg(long, default_value = "recordings")]
+    pub out: PathBuf,
+    /// Start a new file after this many MiB of messages.
+    #[arg(long, default_value_t = 512)]
+    pub rotate_mb: u64,
+    /// Start a new file after this many seconds.
+    #[arg(long, default_value_t = 600.0)]
+    pub rotate_s: f64,
+}
+
+impl RecordArgs {
+    pub fn config(&self) -> Result<RecordConfig> {
+        let site = &self.site;
+        site.validate()?;
+        let (rotate_mb, rotate_s) = (self.rotate_mb, self.rotate_s);
+        anyhow::ensure!(
+            rotate_s.is_finite() && rotate_s >= 1.0 && rotate_mb >= 1,
+            "--rotate-s must be at least 1 and --rotate-mb at least 1"
+        );
+        let keys = if self.cells.is_empty() {
+            vec![format!("pour/v1/{}/**", site.site)]
+        } else {
+            self.cells
+                .iter()
+                .map(|c| Ok(format!("pour/v1/{}/**", site.cell(c)?)))
+                .collect::<Result<Vec<_>>>()?
+        };
+        Ok(RecordConfig {
+            keys,
+            dir: self.out.clone(),
+            prefix: site.site.clone(),
+            rotation: Rotation {
+                max_bytes: rotate_mb << 20,
+                max_ns: (rotate_s * 1e9) as i64,
+            },
+        })
+    }
+
+    /// `pour-edge record`: records until Ctrl-C, then prints the files
+    /// written and the counts.
+    pub async fn execute(self) -> Result<()> {
+        let cfg = self.config()?;
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let report =
+            shutdown::on_thread("recording", move |stop| run(&session, &cfg, stop)).await?;
+        for f in &report.files {
+            println!("{}", f.display());
+        }
+        println!("{:?}, dropped {}", report.stats, report.dropped);
+        Ok(())
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct RecordConfig {

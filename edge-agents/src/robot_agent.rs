@@ -12,12 +12,67 @@ use pour_proto::v1::{CommandKind, PourCommand};
 use pour_zenoh::decode;
 use pour_zenoh::zenoh::Session;
 
+use crate::args::SiteArgs;
 use crate::bridge::{Bridge, BridgeConfig, BridgeStats, Motion};
+use crate::shutdown;
 use crate::ur::{UrLink, UrMotion};
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "robot";
 const TICK: Duration = Duration::from_millis(5);
+
+/// The flags of `pour-edge robot`.
+#[derive(clap::Args, Debug)]
+pub struct RobotArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Cell id.
+    #[arg(long)]
+    pub cell: String,
+    /// The robot's secondary client interface, host:port.
+    #[arg(long, default_value = "192.168.1.10:30002")]
+    pub robot: String,
+    /// Joint that tilts the bottle (0-5; 5 is wrist 3).
+    #[arg(long, default_value_t = 5)]
+    pub joint: usize,
+    /// Tilt speed while pouring, rad/s.
+    #[arg(long, default_value_t = 0.15)]
+    pub tilt_speed: f64,
+    /// Deceleration of stopj, rad/s^2.
+    #[arg(long, default_value_t = 2.0)]
+    pub stop_decel: f64,
+}
+
+impl RobotArgs {
+    pub fn config(&self) -> Result<RobotConfig> {
+        let (joint, tilt_speed) = (self.joint, self.tilt_speed);
+        anyhow::ensure!(joint < 6, "--joint must be 0-5, not {joint}");
+        anyhow::ensure!(
+            tilt_speed.is_finite() && tilt_speed.abs() <= 1.0,
+            "--tilt-speed must be within +-1 rad/s"
+        );
+        Ok(RobotConfig {
+            cell: self.site.cell(&self.cell)?,
+            robot_addr: self.robot.clone(),
+            motion: UrMotion {
+                joint,
+                speed_rad_s: tilt_speed,
+                stop_decel_rad_s2: self.stop_decel,
+                ..UrMotion::default()
+            },
+            bridge: BridgeConfig::default(),
+        })
+    }
+
+    /// `pour-edge robot`: bridges until Ctrl-C, then prints the report.
+    pub async fn execute(self) -> Result<()> {
+        let cfg = self.config()?;
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let report = run(session, cfg, shutdown::ctrl_c()).await?;
+        println!("{report:?}");
+        Ok(())
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct RobotConfig {

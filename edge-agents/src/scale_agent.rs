@@ -12,12 +12,71 @@ use pour_proto::v1::ScaleReading;
 use pour_zenoh::encode;
 use pour_zenoh::zenoh::{Session, Wait};
 
-use crate::scale::{LineAssembler, ScaleFormat, parse_line};
+use crate::args::SiteArgs;
 use crate::publisher::declared_publisher;
+use crate::scale::{LineAssembler, ScaleFormat, parse_line};
+use crate::shutdown;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "scale";
 const RETRY: Duration = Duration::from_secs(1);
+
+/// The flags of `pour-edge scale`.
+#[derive(clap::Args, Debug)]
+pub struct ScaleArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Cell id.
+    #[arg(long)]
+    pub cell: String,
+    /// Serial device.
+    #[arg(long, default_value = "/dev/ttyUSB0")]
+    pub device: String,
+    #[arg(long, default_value_t = 9600)]
+    pub baud: u32,
+    /// Token marking a stable reading.
+    #[arg(long, default_value = "ST")]
+    pub stable_token: String,
+    /// Token marking a reading in motion.
+    #[arg(long, default_value = "US")]
+    pub unstable_token: String,
+    /// Token marking a net (tared) reading.
+    #[arg(long, default_value = "NT")]
+    pub net_token: String,
+    /// Unit when a line has none (g, kg, mg, oz, lb).
+    #[arg(long, default_value = "g")]
+    pub unit: String,
+    /// The scale's display lag, ms (subtracted from arrival times).
+    #[arg(long, default_value_t = 0.0)]
+    pub delay_ms: f64,
+}
+
+impl ScaleArgs {
+    pub fn config(&self) -> Result<ScaleConfig> {
+        Ok(ScaleConfig {
+            cell: self.site.cell(&self.cell)?,
+            device: self.device.clone(),
+            baud: self.baud,
+            format: ScaleFormat {
+                stable_token: self.stable_token.clone(),
+                unstable_token: self.unstable_token.clone(),
+                net_token: self.net_token.clone(),
+                stable_by_default: false,
+                default_unit: self.unit.clone(),
+            },
+            delay_ns: (self.delay_ms * 1e6) as i64,
+        })
+    }
+
+    /// `pour-edge scale`: reads until Ctrl-C, then prints the report.
+    pub async fn execute(self) -> Result<()> {
+        let cfg = self.config()?;
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let report = shutdown::on_thread("scale", move |stop| run(&session, &cfg, stop)).await?;
+        println!("{report:?}");
+        Ok(())
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct ScaleConfig {

@@ -20,9 +20,13 @@ use pour_sim::wire::WireMessage;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{decode, encode};
 
-use crate::emulators::netft::Feed;
+use crate::args::SiteArgs;
+use crate::bridge::BridgeConfig;
+use crate::emulators::netft::{Feed, NetFtEmulator};
+use crate::netft::Calibration;
 use crate::publisher::StreamPublishers;
-use crate::simcell::SimCell;
+use crate::shutdown;
+use crate::simcell::{SimCell, SimCellConfig};
 use pour_zenoh::now_ns;
 
 /// Agent name in liveliness tokens and `CellInfo.agents`.
@@ -32,6 +36,124 @@ const PERIOD: Duration = Duration::from_millis(2);
 
 fn zerr(what: &'static str) -> impl Fn(pour_zenoh::zenoh::Error) -> anyhow::Error {
     move |e| anyhow::anyhow!("{what}: {e}")
+}
+
+/// The flags of `pour-edge sim`.
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Cell ids, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "c1")]
+    pub cells: Vec<String>,
+    /// Target containers, one per cell (cycled): built-in 1-9, a
+    /// built-in name, or a container JSON file (docs/sim.md).
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub containers: Vec<String>,
+    /// Liquid: water, orange_juice or milk.
+    #[arg(long, default_value = "water")]
+    pub liquid: String,
+    /// Interfering noise: none, ego, pr2, babble, music or wav:PATH.
+    #[arg(long, default_value = "none")]
+    pub noise: String,
+    /// Simulated seconds per second. Above 1, timestamps run ahead of the
+    /// clock (for recorders and tests; the inference service refuses data
+    /// more than 10 s ahead).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Signal-to-noise ratio of that noise, dB.
+    #[arg(long, default_value_t = 5.0)]
+    pub snr: f64,
+    /// Empty the target and start over this many seconds after a pour ends.
+    #[arg(long)]
+    pub repeat_after: Option<f64>,
+    /// Seed of the first pour (each cell and each new pour draws its own).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Send the first cell's F/T to an emulated Net F/T box and its scale
+    /// to a pseudo-terminal instead of Zenoh, and print where they are, so
+    /// `pour-edge netft` and `pour-edge scale` can read them.
+    #[arg(long)]
+    pub emulate_hardware: bool,
+}
+
+impl SimArgs {
+    /// The simulated cells, their clocks starting now.
+    pub fn cells(&self) -> Result<Vec<(CellId, SimCell)>> {
+        self.site.validate()?;
+        anyhow::ensure!(
+            self.speed.is_finite() && (0.01..=100.0).contains(&self.speed),
+            "--speed must be within 0.01-100"
+        );
+        let noise = crate::simcell::noise_config(&self.noise, self.snr)?;
+        let liquid = pour_sim::material::Liquid::by_name(&self.liquid)?;
+        let mut sims = Vec::new();
+        for (i, cell) in self.cells.iter().enumerate() {
+            let id = self.site.cell(cell)?;
+            let spec = &self.containers[i % self.containers.len().max(1)];
+            let cfg = SimCellConfig {
+                container: crate::simcell::container(spec)?,
+                liquid,
+                noise: noise.clone(),
+                seed: self.seed.wrapping_add(i as u64 * 1_000_003),
+                repeat_after_s: self.repeat_after,
+                bridge: BridgeConfig::default(),
+            };
+            sims.push((id, SimCell::new(cfg, now_ns())?));
+        }
+        Ok(sims)
+    }
+
+    /// `pour-edge sim`: simulates until Ctrl-C, then prints each cell's pours.
+    pub async fn execute(self) -> Result<()> {
+        let mut cells: Vec<_> = self
+            .cells()?
+            .into_iter()
+            .map(|(id, sim)| (id, sim, Hardware::default()))
+            .collect();
+        // Kept alive while the simulation runs.
+        let _devices = match cells.first_mut() {
+            Some(first) if self.emulate_hardware => Some(emulate_hardware(first).await?),
+            _ => None,
+        };
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let speed = self.speed;
+        let done = shutdown::on_thread("simulation", move |stop| {
+            let pace = Pace {
+                start_ns: now_ns(),
+                speed,
+            };
+            run_with_hardware(&session, cells, pace, stop)
+        })
+        .await?;
+        for f in done {
+            println!("{}: {} pours", f.id, f.sim.pours());
+        }
+        Ok(())
+    }
+}
+
+/// Points `cell`'s F/T at an emulated Net F/T box and its scale at a
+/// pseudo-terminal, and prints where they are. The devices returned must
+/// outlive the simulation.
+async fn emulate_hardware(
+    cell: &mut (CellId, SimCell, Hardware),
+) -> Result<(NetFtEmulator, serialport::TTYPort)> {
+    let emulator = NetFtEmulator::start(Calibration::default(), 500.0).await?;
+    let (master, slave) = serialport::TTYPort::pair()
+        .map_err(|e| anyhow::anyhow!("opening a pseudo-terminal: {e}"))?;
+    println!(
+        "{}: Net F/T box at {} (calibration: http://{}/netftapi2.xml), scale at {}",
+        cell.0,
+        emulator.rdt_addr,
+        emulator.http_addr,
+        serialport::SerialPort::name(&slave).unwrap_or_default()
+    );
+    cell.2 = Hardware {
+        netft: Some(emulator.feed.clone()),
+        scale: Some(Box::new(master)),
+    };
+    Ok((emulator, slave))
 }
 
 /// Where a cell's F/T and scale go instead of Zenoh, so the real agents can
