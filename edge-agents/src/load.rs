@@ -7,7 +7,7 @@
 
 use std::collections::{BinaryHeap, HashMap};
 use std::io::Cursor;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -16,12 +16,77 @@ use anyhow::{Context, Result};
 use pour_proto::keys::{self, CellId, Queryable, Stream};
 use pour_recording::{PourRecording, PourWriter, Recording};
 use pour_sim::dataset;
-use pour_sim::wire::WireMessage;
 use pour_sim_io::record::record_pour;
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 
+use crate::args::{SiteArgs, numbered_cells};
+use crate::publisher::StreamPublishers;
 use crate::replay::{Player, Timeline};
+use crate::shutdown;
+
+/// The flags of `pour-edge load`.
+#[derive(clap::Args, Debug)]
+pub struct LoadArgs {
+    #[command(flatten)]
+    pub site: SiteArgs,
+    /// Number of cells to publish.
+    #[arg(long, default_value_t = 100)]
+    pub cells: usize,
+    /// Cell id prefix.
+    #[arg(long, default_value = "load")]
+    pub prefix: String,
+    /// Distinct pours to replay (simulated at start-up, ~0.3 s each).
+    #[arg(long, default_value_t = 4)]
+    pub pours: usize,
+    /// Replay these recordings (a directory of `.mcap` pours) instead.
+    #[arg(long)]
+    pub from: Option<PathBuf>,
+    /// Also publish the simulator's ground truth.
+    #[arg(long)]
+    pub truth: bool,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Seed of the simulated pours.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+impl LoadArgs {
+    /// The cells and the pours they replay (simulated or read now).
+    pub fn cells(&self) -> Result<(Vec<CellId>, Vec<Arc<Timeline>>)> {
+        self.site.validate()?;
+        let ids = numbered_cells(&self.site.site, &self.prefix, self.cells)?;
+        let timelines = match &self.from {
+            Some(dir) => recorded_timelines(dir, self.pours)?,
+            None => simulated_timelines(self.pours, self.seed)?,
+        };
+        Ok((ids, timelines.into_iter().map(Arc::new).collect()))
+    }
+
+    /// `pour-edge load`: publishes until `--seconds` have passed or Ctrl-C,
+    /// then prints the counts and the lateness.
+    pub async fn execute(self) -> Result<()> {
+        let (ids, timelines) = self.cells()?;
+        tracing::info!(cells = self.cells, pours = timelines.len(), "replaying");
+        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        let (truth, duration) = (self.truth, self.seconds.map(Duration::from_secs_f64));
+        let report = shutdown::on_thread("load", move |stop| {
+            run(&session, &ids, &timelines, truth, duration, stop)
+        })
+        .await?;
+        println!(
+            "published {} messages in {:.1} s ({} failed); lateness p50 {:.2} ms, p99 {:.2} ms",
+            report.messages,
+            report.seconds,
+            report.failed,
+            report.lateness_p50_ms,
+            report.lateness_p99_ms
+        );
+        Ok(())
+    }
+}
 
 /// `n` held-out simulated pours (containers 1-3), recorded in memory and read
 /// back, so they replay exactly as a dataset file would.
@@ -83,25 +148,7 @@ pub struct LoadReport {
 
 struct CellOut {
     player: Player,
-    publishers: [pour_zenoh::zenoh::pubsub::Publisher<'static>; 4],
-}
-
-fn slot(m: &WireMessage) -> usize {
-    match m {
-        WireMessage::Audio(_) => 0,
-        WireMessage::Ft(_) => 1,
-        WireMessage::Scale(_) => 2,
-        WireMessage::Truth(_) => 3,
-    }
-}
-
-fn payload(m: &WireMessage) -> Vec<u8> {
-    match m {
-        WireMessage::Audio(x) => encode(x),
-        WireMessage::Ft(x) => encode(x),
-        WireMessage::Scale(x) => encode(x),
-        WireMessage::Truth(x) => encode(x),
-    }
+    publishers: StreamPublishers,
 }
 
 fn percentile(sorted: &[i64], p: f64) -> f64 {
@@ -113,7 +160,8 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
 }
 
 /// Publishes `cells`, cell `i` playing `timelines[i % len]`, until `stop` is
-/// set or `duration` has passed. Blocking: run it on its own thread.
+/// set or `duration` has passed. Blocking: give it its own thread
+/// ([`crate::shutdown::on_thread`]).
 /// Each cell answers its `info` queryable and holds a liveliness token.
 /// The cells enter their pours at spread-out points, so they do not pour in
 /// lockstep.
@@ -183,27 +231,9 @@ fn play(
             0
         };
         let player = Player::new(tl, start, phase);
-        // A declared key expression travels as a number and lets receivers
-        // cache its routes: without it every message's key is parsed and
-        // matched against every subscription.
-        let publisher = |s: Stream| {
-            let key = session
-                .declare_keyexpr(cell.stream(s))
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring a key expression: {e}"))?;
-            session
-                .declare_publisher(key)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring a publisher: {e}"))
-        };
         outs.push(CellOut {
             player,
-            publishers: [
-                publisher(Stream::Audio)?,
-                publisher(Stream::Ft)?,
-                publisher(Stream::Scale)?,
-                publisher(Stream::Truth)?,
-            ],
+            publishers: StreamPublishers::declare(session, cell)?,
         });
         tokens.push(
             session
@@ -256,9 +286,8 @@ fn play(
         heap.pop();
         let out = &mut outs[i];
         let msg = out.player.pop();
-        let s = slot(&msg);
-        if s < 3 || with_truth {
-            match out.publishers[s].put(payload(&msg)).wait() {
+        if msg.stream() != Stream::Truth || with_truth {
+            match out.publishers.put(&msg) {
                 Ok(()) => report.messages += 1,
                 Err(_) => report.failed += 1,
             }
