@@ -5,7 +5,8 @@
 //! - [`bptt`]: the LSTM's forward and backward pass by hand, for fast training.
 //! - [`data`]: pours from pour.v1 MCAP files, aligned for training.
 //! - [`augment`]: noise mixed at an SNR before the STFT; modality dropout.
-//! - [`train`]: the training loop, normalisation, checkpoints.
+//! - [`train`]: the training loop; in its modules the batch sampler and
+//!   normalisation, the data-parallel backprop, and checkpoints on disk.
 //! - [`eval`]: the paper's accuracy-within-threshold, windowed and stateful.
 //! - [`export`]: ONNX export to the model contract.
 //! - [`figures`]: the paper's Fig. 7 as markdown tables and [`plots`] (PNG).
