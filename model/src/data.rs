@@ -201,3 +201,78 @@ pub fn list_pours(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
     }
     Ok(files)
 }
+
+/// Base seeds [`dataset_name`] tries (the scripts and model cards use 1).
+const DATASET_SEEDS: std::ops::RangeInclusive<u64> = 0..=100;
+
+/// The dataset `pours` came from, by name rather than by where it lies on
+/// this machine (models record it, so their metadata names no local path):
+/// "pour-sim recipe train seed 1" when every pour is of one simulated recipe
+/// whose base seed is found, else "pour-sim recipe NAME", else "directory NAME".
+pub fn dataset_name(pours: &[Pour], dir: &Path) -> String {
+    let recipe = pours
+        .first()
+        .and_then(|p| p.metadata.as_ref())
+        .map(|m| m.recipe.as_str())
+        .filter(|r| !r.is_empty())
+        .filter(|r| {
+            pours
+                .iter()
+                .all(|p| p.metadata.as_ref().is_some_and(|m| m.recipe == *r))
+        });
+    let Some(recipe) = recipe else {
+        let name = dir.file_name().unwrap_or(dir.as_os_str());
+        return format!("directory {}", name.to_string_lossy());
+    };
+    match pours[0].metadata.as_ref().and_then(base_seed) {
+        Some(seed) => format!("pour-sim recipe {recipe} seed {seed}"),
+        None => format!("pour-sim recipe {recipe}"),
+    }
+}
+
+/// The `pour-sim generate --seed` that gives this pour of its recipe.
+fn base_seed(meta: &PourMetadata) -> Option<u64> {
+    DATASET_SEEDS.into_iter().find(|&seed| {
+        pour_sim::dataset::recipe(&meta.recipe, seed, None).is_ok_and(|specs| {
+            specs
+                .iter()
+                .any(|s| s.index == meta.pour_index && s.scenario.seed == meta.seed)
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pour_of(recipe: &str, index: u64, seed: u64) -> Pour {
+        Pour {
+            name: format!("pour-{index:04}.mcap"),
+            metadata: Some(PourMetadata {
+                recipe: recipe.into(),
+                pour_index: index,
+                seed,
+                ..Default::default()
+            }),
+            audio: Vec::new(),
+            ft: Vec::new(),
+            h_air_mm: Vec::new(),
+            flowing: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn dataset_name_is_the_recipe_and_its_seed_not_the_path() {
+        let specs = pour_sim::dataset::recipe("train", 1, None).unwrap();
+        let pours: Vec<Pour> = specs[..3]
+            .iter()
+            .map(|s| pour_of("train", s.index, s.scenario.seed))
+            .collect();
+        let dir = Path::new("/somewhere/data/train");
+        assert_eq!(dataset_name(&pours, dir), "pour-sim recipe train seed 1");
+        let unknown = [pour_of("train", 0, 12345)];
+        assert_eq!(dataset_name(&unknown, dir), "pour-sim recipe train");
+        let mixed = [pours[0].clone(), pour_of("heldout", 0, 1)];
+        assert_eq!(dataset_name(&mixed, dir), "directory train");
+    }
+}

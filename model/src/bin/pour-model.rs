@@ -263,9 +263,9 @@ fn train_cmd(a: TrainArgs) -> Result<()> {
     cfg.snr = snr;
     let norm = train::measure_normalization(&pours);
     let mut recipe = format!(
-        "{} pours from {}, seed {}, {} steps of {}, {}",
+        "{} pours of {}, training seed {}, {} steps of {}, {}",
         pours.len(),
-        a.data.display(),
+        pour_model::data::dataset_name(&pours, &a.data),
         a.seed,
         a.steps,
         a.batch,
