@@ -21,13 +21,14 @@
 //! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
 //!   worker threads); [`membership`]: its worker token, the site's live
 //!   workers and the shared pour records; [`queries`]: what its queryables answer; [`metrics`]:
-//!   the Prometheus endpoint.
+//!   the Prometheus endpoint; [`error`]: why it cannot start.
 
 pub mod align;
 pub mod cell;
 pub mod controller;
 mod declared;
 pub mod engine;
+pub mod error;
 pub mod handover;
 pub mod membership;
 pub mod metrics;

@@ -12,13 +12,9 @@ use pour_zenoh::zenoh::Session;
 use pour_zenoh::zenoh::liveliness::LivelinessToken;
 use pour_zenoh::zenoh::sample::SampleKind;
 
+use crate::error::{ServiceError, zerr};
 use crate::handover::Ownership;
 use crate::pourlog::{PourLog, from_record};
-use crate::service::ServiceError;
-
-fn zerr(e: impl std::fmt::Display) -> ServiceError {
-    ServiceError::Zenoh(e.to_string())
-}
 
 /// What keeps this worker a member of its site; dropping it leaves.
 pub struct Membership {

@@ -22,11 +22,13 @@ use tokio::sync::mpsc::UnboundedSender;
 
 use crate::declared::{Pinned, Publishers, pin_routes};
 use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
+pub use crate::error::ServiceError;
+use crate::error::zerr;
 use crate::handover::{Ownership, Route};
 use crate::membership::Membership;
 use crate::pourlog::{PourLog, to_record};
 use crate::queries::{answer_container, answer_control, answer_pours, answer_target};
-use crate::runner::{ModelError, OnnxModel};
+use crate::runner::OnnxModel;
 use crate::stats::{CellSnapshot, ServiceSnapshot};
 
 /// Service settings.
@@ -66,22 +68,6 @@ impl Default for ServiceConfig {
             worker: None,
         }
     }
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum ServiceError {
-    #[error(transparent)]
-    Model(#[from] ModelError),
-    #[error(transparent)]
-    Log(#[from] crate::pourlog::LogError),
-    #[error(transparent)]
-    Key(#[from] pour_proto::keys::KeyError),
-    #[error("Zenoh: {0}")]
-    Zenoh(String),
-}
-
-fn zerr(e: impl std::fmt::Display) -> ServiceError {
-    ServiceError::Zenoh(e.to_string())
 }
 
 /// A running service; dropping it stops the workers.
