@@ -18,6 +18,8 @@
 //! - [`pourlog`]: the SQLite pour log.
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
 //! - [`engine`]: one worker's cells and their batched model calls. No I/O.
+//! - `router`: which worker thread hears a cell (ownership, then a hash
+//!   of its id).
 //! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
 //!   worker threads); [`membership`]: its worker token, the site's live
 //!   workers and the shared pour records; [`queries`]: what its queryables answer; [`metrics`]:
@@ -35,6 +37,7 @@ pub mod metrics;
 pub mod pourlog;
 pub mod profile;
 pub mod queries;
+mod router;
 pub mod runner;
 pub mod service;
 pub mod shape;

@@ -10,7 +10,7 @@ use pour_zenoh::decode;
 
 use crate::engine::Inbound;
 use crate::pourlog::PourLog;
-use crate::service::Router;
+use crate::router::Router;
 
 /// Parameters of a pour-history query (`cell=lab/c1;from_ns=..;to_ns=..;limit=..`).
 #[derive(Debug, Clone, PartialEq)]

@@ -8,9 +8,8 @@
 //! queueing delay of a batch is bounded by one model call.
 
 use std::collections::HashSet;
-use std::hash::{Hash, Hasher};
 use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -28,6 +27,7 @@ use crate::handover::{Ownership, Route};
 use crate::membership::Membership;
 use crate::pourlog::{PourLog, to_record};
 use crate::queries::{answer_container, answer_control, answer_pours, answer_target};
+use crate::router::{Routed, Router};
 use crate::runner::OnnxModel;
 use crate::stats::{CellSnapshot, ServiceSnapshot};
 
@@ -83,60 +83,6 @@ impl Drop for Service {
     fn drop(&mut self) {
         for t in &self.tasks {
             t.abort();
-        }
-    }
-}
-
-pub(crate) struct Router {
-    workers: Vec<SyncSender<(CellId, Inbound, i64)>>,
-    overflow: std::sync::atomic::AtomicU64,
-    unroutable: std::sync::atomic::AtomicU64,
-    /// Which cells this worker serves; `None`: all of them.
-    shard: Option<Arc<Mutex<Ownership>>>,
-}
-
-impl Router {
-    /// Decides a sensor message of `cell` by ownership.
-    fn route(&self, cell: &CellId) -> Route {
-        match &self.shard {
-            None => Route::Serve,
-            Some(s) => s
-                .lock()
-                .map(|mut s| s.route(cell, now_ns()))
-                .unwrap_or(Route::Drop),
-        }
-    }
-
-    /// Whether this worker answers `cell`'s queries (another worker does
-    /// when it serves the cell; a query no worker answers times out).
-    pub(crate) fn answers(&self, cell: &CellId) -> bool {
-        self.shard
-            .as_ref()
-            .is_none_or(|s| s.lock().is_ok_and(|s| s.serving(cell)))
-    }
-
-    fn own_status(&self, cell: &CellId, status: &pour_proto::v1::PourStatus) {
-        if let Some(s) = &self.shard
-            && let Ok(mut s) = s.lock()
-        {
-            s.own_status(cell, status);
-        }
-    }
-
-    fn worker_of(&self, cell: &CellId) -> usize {
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        cell.hash(&mut h);
-        (h.finish() % self.workers.len() as u64) as usize
-    }
-
-    pub(crate) fn send(&self, cell: CellId, msg: Inbound) {
-        let w = self.worker_of(&cell);
-        match self.workers[w].try_send((cell, msg, now_ns())) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.overflow
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            }
         }
     }
 }
@@ -207,12 +153,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     for r in ready {
         r.recv().map_err(zerr)??;
     }
-    let router = Arc::new(Router {
-        workers: senders,
-        overflow: Default::default(),
-        unroutable: Default::default(),
-        shard: shard.clone(),
-    });
+    let router = Arc::new(Router::new(senders, shard.clone()));
     let membership = match (sharded, &shard) {
         (Some((site, _)), Some(shard)) => {
             Some(crate::membership::join(&session, site, shard.clone(), log.clone()).await?)
@@ -234,9 +175,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
             .callback(move |sample| {
                 let key = sample.key_expr().as_str();
                 let Ok(Key::Stream { cell, stream }) = keys::parse(key) else {
-                    router
-                        .unroutable
-                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    router.count_unroutable();
                     return;
                 };
                 match router.route(&cell) {
@@ -378,13 +317,12 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                     time_ns: now_ns(),
                     model: model_id.clone(),
                     workers,
-                    unroutable: router.unroutable.load(std::sync::atomic::Ordering::Relaxed)
-                        + router.overflow.load(std::sync::atomic::Ordering::Relaxed),
+                    unroutable: router.lost(),
                     ..ServiceSnapshot::default()
                 };
-                if let Some(Ok(s)) = router.shard.as_ref().map(|s| s.lock()) {
-                    total.worker = s.me().to_owned();
-                    total.live_workers = s.live().workers().map(str::to_owned).collect();
+                if let Some((me, live)) = router.membership() {
+                    total.worker = me;
+                    total.live_workers = live;
                 }
                 if let Ok(parts) = per_worker.lock() {
                     let mut frames = 0.0;
@@ -448,7 +386,7 @@ fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
 fn worker_loop(
     index: usize,
     mut engine: Engine,
-    rx: Receiver<(CellId, Inbound, i64)>,
+    rx: Receiver<Routed>,
     out: UnboundedSender<(CellId, Outbound)>,
     tick: Duration,
     batch_window: Duration,
