@@ -325,20 +325,8 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
                     total.live_workers = live;
                 }
                 if let Ok(parts) = per_worker.lock() {
-                    let mut frames = 0.0;
-                    for p in parts.iter() {
-                        total.cells.extend(p.cells.iter().cloned());
-                        total.batches += p.batches;
-                        frames += p.mean_batch * p.batches as f64;
-                        total.largest_batch = total.largest_batch.max(p.largest_batch);
-                    }
-                    total.mean_batch = if total.batches > 0 {
-                        frames / total.batches as f64
-                    } else {
-                        0.0
-                    };
+                    total.merge(&parts);
                 }
-                total.cells.sort_by(|a, b| a.cell.cmp(&b.cell));
                 if let Ok(json) = serde_json::to_vec(&total) {
                     let _ = session.put(&stats_key, json).await;
                 }

@@ -145,6 +145,24 @@ pub struct ServiceSnapshot {
 }
 
 impl ServiceSnapshot {
+    /// Adds the workers' snapshots to this one: their cells (sorted by id),
+    /// batch counts, and the mean and largest batch over all of them.
+    pub fn merge(&mut self, parts: &[ServiceSnapshot]) {
+        let mut frames = self.mean_batch * self.batches as f64;
+        for p in parts {
+            self.cells.extend(p.cells.iter().cloned());
+            self.batches += p.batches;
+            frames += p.mean_batch * p.batches as f64;
+            self.largest_batch = self.largest_batch.max(p.largest_batch);
+        }
+        self.mean_batch = if self.batches > 0 {
+            frames / self.batches as f64
+        } else {
+            0.0
+        };
+        self.cells.sort_by(|a, b| a.cell.cmp(&b.cell));
+    }
+
     /// Prometheus text exposition format.
     pub fn prometheus(&self) -> String {
         let mut s = String::new();
@@ -234,6 +252,40 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("pour_latency_ms{cell=\"lab/c1\",quantile=\"0.99\"} 99.000"));
+    }
+
+    #[test]
+    fn merged_snapshots_weigh_each_workers_mean_by_its_batches() {
+        let part =
+            |cell: &str, batches: u64, mean_batch: f64, largest_batch: usize| ServiceSnapshot {
+                cells: vec![CellSnapshot {
+                    cell: cell.into(),
+                    messages: 1,
+                    malformed: 0,
+                    rejected: 0,
+                    estimates: 0,
+                    latency_p50_ms: None,
+                    latency_p99_ms: None,
+                    state: String::new(),
+                }],
+                batches,
+                mean_batch,
+                largest_batch,
+                ..ServiceSnapshot::default()
+            };
+        let mut total = ServiceSnapshot::default();
+        total.merge(&[part("lab/c2", 10, 1.0, 1), part("lab/c1", 30, 3.0, 4)]);
+        let cells: Vec<&str> = total.cells.iter().map(|c| c.cell.as_str()).collect();
+        assert_eq!(cells, ["lab/c1", "lab/c2"]);
+        assert_eq!((total.batches, total.largest_batch), (40, 4));
+        assert!(
+            (total.mean_batch - 2.5).abs() < 1e-12,
+            "{}",
+            total.mean_batch
+        );
+        let mut empty = ServiceSnapshot::default();
+        empty.merge(&[]);
+        assert_eq!(empty.mean_batch, 0.0);
     }
 
     #[test]
