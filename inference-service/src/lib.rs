@@ -21,7 +21,8 @@
 //! - `router`: which worker thread hears a cell (ownership, then a hash
 //!   of its id).
 //! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
-//!   worker threads); [`membership`]: its worker token, the site's live
+//!   worker threads); `ingest`: its sensor subscribers; `publish`: its
+//!   publications and the pour log's writes; [`membership`]: its worker token, the site's live
 //!   workers and the shared pour records; [`queries`]: what its queryables answer; [`metrics`]:
 //!   the Prometheus endpoint; [`error`]: why it cannot start.
 
@@ -32,10 +33,12 @@ mod declared;
 pub mod engine;
 pub mod error;
 pub mod handover;
+mod ingest;
 pub mod membership;
 pub mod metrics;
 pub mod pourlog;
 pub mod profile;
+mod publish;
 pub mod queries;
 mod router;
 pub mod runner;

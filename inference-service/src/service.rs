@@ -1,5 +1,6 @@
-//! The thin async shell: Zenoh subscribers and queryables in, worker threads
-//! (one [`Engine`] and ONNX session each) in the middle, publications out.
+//! The thin async shell: Zenoh subscribers (`ingest`) and
+//! queryables in, worker threads (one [`Engine`] and ONNX session each) in
+//! the middle, publications out (`publish`).
 //!
 //! Cells are spread over workers by a hash of their id, so one cell's
 //! messages stay in order on one thread. A worker handles what is queued,
@@ -7,29 +8,27 @@
 //! every few ms; it never waits for more input than is already there, so the
 //! queueing delay of a batch is bounded by one model call.
 
-use std::collections::HashSet;
 use std::path::PathBuf;
 use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
-use pour_proto::v1::CellInfo;
+use pour_proto::keys::{self, CellId, Queryable};
 use pour_zenoh::zenoh::Session;
-use pour_zenoh::{decode, encode, now_ns};
+use pour_zenoh::{encode, now_ns};
 use tokio::sync::mpsc::UnboundedSender;
 
-use crate::declared::{Pinned, Publishers, pin_routes};
-use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
+use crate::engine::{Engine, EngineConfig, Outbound};
 pub use crate::error::ServiceError;
 use crate::error::zerr;
-use crate::handover::{Ownership, Route};
+use crate::handover::Ownership;
 use crate::membership::Membership;
-use crate::pourlog::{PourLog, to_record};
+use crate::pourlog::PourLog;
 use crate::queries::{answer_container, answer_control, answer_pours, answer_target};
 use crate::router::{Routed, Router};
 use crate::runner::OnnxModel;
 use crate::stats::{CellSnapshot, ServiceSnapshot};
+use crate::{ingest, publish};
 
 /// Service settings.
 #[derive(Debug, Clone)]
@@ -100,7 +99,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         keys::validate_id(keys::IdKind::Worker, worker)?;
     }
     let shard = sharded.map(|(_, w)| Arc::new(Mutex::new(Ownership::new(w, now_ns()))));
-    let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<(CellId, Outbound)>();
+    let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel::<(CellId, Outbound)>();
     let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
     let per_worker: Arc<Mutex<Vec<ServiceSnapshot>>> = Arc::new(Mutex::new(vec![
             ServiceSnapshot::default();
@@ -160,62 +159,8 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         }
         _ => None,
     };
+    let subscribers = ingest::subscribe(&session, site, router.clone()).await?;
     let mut tasks = Vec::new();
-    let known = Arc::new(Mutex::new(HashSet::<CellId>::new()));
-    let pinned: Pinned = Arc::default();
-
-    // Sensor streams of every cell.
-    let mut subscribers = Vec::new();
-    for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
-        let key = keys::stream_of_all_cells(site, stream)?;
-        let (router, known, session2) = (router.clone(), known.clone(), session.clone());
-        let pinned = pinned.clone();
-        let sub = session
-            .declare_subscriber(&key)
-            .callback(move |sample| {
-                let key = sample.key_expr().as_str();
-                let Ok(Key::Stream { cell, stream }) = keys::parse(key) else {
-                    router.count_unroutable();
-                    return;
-                };
-                match router.route(&cell) {
-                    Route::Drop => return,
-                    Route::Serve => {}
-                    Route::Adopt { previous } => {
-                        // Ask its info again: the engine starts the cell afresh.
-                        if let Ok(mut k) = known.lock() {
-                            k.remove(&cell);
-                        }
-                        router.send(cell.clone(), Inbound::Adopt(previous));
-                    }
-                    Route::Release => {
-                        if let Ok(mut k) = known.lock() {
-                            k.remove(&cell);
-                        }
-                        router.send(cell, Inbound::Release);
-                        return;
-                    }
-                }
-                let bytes = sample.payload().to_bytes().to_vec();
-                let msg = match stream {
-                    Stream::Audio => Inbound::Audio(bytes),
-                    Stream::Ft => Inbound::Ft(bytes),
-                    _ => Inbound::Scale(bytes),
-                };
-                let first = known
-                    .lock()
-                    .map(|mut k| k.insert(cell.clone()))
-                    .unwrap_or(false);
-                if first {
-                    ask_info(session2.clone(), router.clone(), cell.clone());
-                    pin_routes(session2.clone(), cell.clone(), pinned.clone());
-                }
-                router.send(cell, msg);
-            })
-            .await
-            .map_err(zerr)?;
-        subscribers.push(sub);
-    }
 
     // Targets, operator commands and container choices.
     for kind in [Queryable::Target, Queryable::Control, Queryable::Container] {
@@ -267,41 +212,8 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     }
 
     // Publications.
-    {
-        let (session, log, router) = (session.clone(), log.clone(), router.clone());
-        let sharded = sharded.is_some();
-        tasks.push(tokio::spawn(async move {
-            let mut publishers = Publishers::default();
-            while let Some((cell, out)) = out_rx.recv().await {
-                let (stream, bytes) = match out {
-                    Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
-                    Outbound::Status(m) => {
-                        router.own_status(&cell, &m);
-                        (Stream::Status, encode(&m))
-                    }
-                    Outbound::Profile(m) => (Stream::Profile, encode(&m)),
-                    Outbound::Robot(m) => (Stream::Cmd, encode(&m)),
-                    Outbound::PourEnded(summary) => {
-                        let ended_ns = now_ns();
-                        if let Ok(log) = log.lock()
-                            && let Err(e) = log.record(&cell.to_string(), &summary, ended_ns)
-                        {
-                            tracing::error!(%cell, "pour log: {e}");
-                        }
-                        if sharded {
-                            // The other workers' logs keep it too.
-                            let record = encode(&to_record(&summary, ended_ns));
-                            if let Err(e) = session.put(keys::pour_record(&cell), record).await {
-                                tracing::warn!(%cell, "publishing the pour record: {e}");
-                            }
-                        }
-                        continue;
-                    }
-                };
-                publishers.put(&session, &cell, stream, bytes).await;
-            }
-        }));
-    }
+    let (s, l, r) = (session.clone(), log.clone(), router.clone());
+    tasks.push(publish::spawn(s, l, r, sharded.is_some(), out_rx));
 
     // Stats, once a second.
     {
@@ -342,33 +254,6 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         tasks,
         _membership: membership,
     })
-}
-
-/// Asks a new cell's agents for its description (container, liquid).
-fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
-    let Ok(handle) = tokio::runtime::Handle::try_current() else {
-        return;
-    };
-    handle.spawn(async move {
-        for attempt in 0..3u64 {
-            let key = cell.queryable(Queryable::Info);
-            if let Ok(replies) = session.get(&key).timeout(Duration::from_secs(2)).await {
-                while let Ok(reply) = replies.recv_async().await {
-                    if let Ok(sample) = reply.result() {
-                        match decode::<CellInfo>(&key, sample.payload()) {
-                            Ok(info) => {
-                                router.send(cell.clone(), Inbound::Info(info));
-                                return;
-                            }
-                            Err(e) => tracing::warn!(%cell, "{e}"),
-                        }
-                    }
-                }
-            }
-            tokio::time::sleep(Duration::from_secs(2 + 3 * attempt)).await;
-        }
-        tracing::info!(%cell, "no cell info: container unknown (targets in mm only)");
-    });
 }
 
 fn worker_loop(
