@@ -18,16 +18,28 @@
 //! - [`pourlog`]: the SQLite pour log.
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
 //! - [`engine`]: one worker's cells and their batched model calls. No I/O.
-//! - `router`: which worker thread hears a cell (ownership, then a hash
-//!   of its id).
-//! - [`service`]: the Zenoh shell (subscribers, queryables, publishers,
-//!   worker threads); `ingest`: its sensor subscribers; `publish`: its
-//!   publications and the pour log's writes; [`membership`]: its worker token, the site's live
-//!   workers and the shared pour records; [`queries`]: what its queryables answer; [`metrics`]:
-//!   the Prometheus endpoint; [`error`]: why it cannot start.
+//!
+//! The Zenoh shell, one part per file:
+//!
+//! - [`service`]: the composition root ([`service::start`]), and its
+//!   settings (`config`) and errors ([`error`]).
+//! - `ingest`: the sensor subscribers; a new cell is asked for its
+//!   description and has its keys declared (`declared`).
+//! - [`queries`]: the queryables and their answers (targets, commands,
+//!   container choices, pour history).
+//! - `router`: which worker thread hears a cell (ownership, then a hash of
+//!   its id); the only way in to the workers.
+//! - `worker`: the worker threads, each looping over one [`engine::Engine`].
+//! - `publish`: the workers' outputs onto the cells' keys, ended pours into
+//!   the pour log.
+//! - `report`: the stats task (merged snapshots, once a second);
+//!   [`metrics`]: the Prometheus endpoint.
+//! - [`membership`]: with a site and a worker id, this worker's token, the
+//!   site's live workers and the shared pour records.
 
 pub mod align;
 pub mod cell;
+mod config;
 pub mod controller;
 mod declared;
 pub mod engine;
@@ -40,9 +52,11 @@ pub mod pourlog;
 pub mod profile;
 mod publish;
 pub mod queries;
+mod report;
 mod router;
 pub mod runner;
 pub mod service;
 pub mod shape;
 pub mod shard;
 pub mod stats;
+mod worker;

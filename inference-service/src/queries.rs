@@ -1,16 +1,77 @@
-//! What the service's queryables answer: targets, operator commands and the
-//! pour history. Each answer is a reply, never an error the asker cannot see.
+//! The service's queryables and what they answer: targets, operator
+//! commands, container choices and the pour history. Each answer is a
+//! reply, never an error the asker cannot see.
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use pour_proto::keys::{self, CellId, Key};
+use pour_proto::keys::{self, CellId, Key, Queryable};
 use pour_proto::v1::{CommandKind, PourCommand, TargetReply};
-use pour_zenoh::decode;
+use pour_zenoh::zenoh::Session;
+use pour_zenoh::{decode, encode};
+use tokio::task::JoinHandle;
 
 use crate::engine::Inbound;
+use crate::error::{ServiceError, zerr};
 use crate::pourlog::PourLog;
 use crate::router::Router;
+
+/// Declares the per-cell queryables (targets, operator commands, container
+/// choices); each is served by a task of its own.
+pub(crate) async fn serve_cells(
+    session: &Session,
+    site: Option<&str>,
+    router: &Arc<Router>,
+) -> Result<Vec<JoinHandle<()>>, ServiceError> {
+    let mut tasks = Vec::new();
+    for kind in [Queryable::Target, Queryable::Control, Queryable::Container] {
+        let queryable = session
+            .declare_queryable(keys::queryable_of_all_cells(site, kind)?)
+            .await
+            .map_err(zerr)?;
+        let router = router.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                if let Ok(key) = keys::parse(query.key_expr().as_str())
+                    && !router.answers(key.cell())
+                {
+                    // Another worker's cell: dropping the query lets the
+                    // asker's get finish with that worker's reply alone.
+                    continue;
+                }
+                let router = router.clone();
+                tokio::spawn(async move {
+                    let reply = match kind {
+                        Queryable::Control => answer_control(&router, &query).await,
+                        Queryable::Container => answer_container(&router, &query).await,
+                        _ => answer_target(&router, &query).await,
+                    };
+                    let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
+                });
+            }
+        }));
+    }
+    Ok(tasks)
+}
+
+/// Declares the site's pour-history queryable, for the gateway (which
+/// reaches the log only through Zenoh).
+pub(crate) async fn serve_pours(
+    session: &Session,
+    site: &str,
+    log: Arc<Mutex<PourLog>>,
+) -> Result<JoinHandle<()>, ServiceError> {
+    let pours_q = session
+        .declare_queryable(keys::service_pours(site)?)
+        .await
+        .map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = pours_q.recv_async().await {
+            let body = answer_pours(&log, query.parameters().as_str());
+            let _ = query.reply(query.key_expr().clone(), body).await;
+        }
+    }))
+}
 
 /// Parameters of a pour-history query (`cell=lab/c1;from_ns=..;to_ns=..;limit=..`).
 #[derive(Debug, Clone, PartialEq)]
@@ -49,7 +110,7 @@ impl PourQuery {
 }
 
 /// The JSON answer of the pour-history queryable: rows, or `{"error": ..}`.
-pub(crate) fn answer_pours(log: &Mutex<PourLog>, params: &str) -> Vec<u8> {
+fn answer_pours(log: &Mutex<PourLog>, params: &str) -> Vec<u8> {
     let rows = PourQuery::parse(params).and_then(|q| {
         log.lock()
             .map_err(|_| "pour log unavailable".to_owned())?
@@ -101,29 +162,20 @@ where
     }
 }
 
-pub(crate) async fn answer_target(
-    router: &Router,
-    query: &pour_zenoh::zenoh::query::Query,
-) -> TargetReply {
+async fn answer_target(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
     ask_worker(router, query, Inbound::Target)
         .await
         .unwrap_or_else(|r| r)
 }
 
 /// An operator's choice of container (`ContainerSpec`).
-pub(crate) async fn answer_container(
-    router: &Router,
-    query: &pour_zenoh::zenoh::query::Query,
-) -> TargetReply {
+async fn answer_container(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
     ask_worker(router, query, Inbound::Container)
         .await
         .unwrap_or_else(|r| r)
 }
 
-pub(crate) async fn answer_control(
-    router: &Router,
-    query: &pour_zenoh::zenoh::query::Query,
-) -> TargetReply {
+async fn answer_control(router: &Router, query: &pour_zenoh::zenoh::query::Query) -> TargetReply {
     let answer = ask_worker(router, query, |cmd: PourCommand, tx| {
         let kind = CommandKind::try_from(cmd.kind).unwrap_or(CommandKind::Unspecified);
         Inbound::Command(kind, tx)

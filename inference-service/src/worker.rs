@@ -1,0 +1,185 @@
+//! The worker threads: each owns an [`Engine`] with its own ONNX session and
+//! a queue from the [`Router`](crate::router::Router).
+//!
+//! A worker handles what is queued, runs every due frame of its cells as
+//! one batch, and ticks its controllers every few ms; it never waits for
+//! more input than is already there, so the queueing delay of a batch is
+//! bounded by one model call.
+
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use pour_proto::keys::CellId;
+use pour_proto::v1::PourState;
+use pour_zenoh::now_ns;
+use tokio::sync::mpsc::UnboundedSender;
+
+use crate::config::ServiceConfig;
+use crate::engine::{Engine, Outbound};
+use crate::error::{ServiceError, zerr};
+use crate::router::Routed;
+use crate::runner::OnnxModel;
+use crate::stats::{CellSnapshot, ServiceSnapshot};
+
+/// Where the workers' outputs go (the publication task).
+pub(crate) type Outputs = UnboundedSender<(CellId, Outbound)>;
+
+/// Each worker's latest snapshot, for the stats task to merge.
+pub(crate) type Snapshots = Arc<Mutex<Vec<ServiceSnapshot>>>;
+
+/// Starts `snapshots.len()` workers; returns their queues once every one
+/// has loaded its model (or the first loading error).
+pub(crate) fn spawn(
+    cfg: &ServiceConfig,
+    out: &Outputs,
+    snapshots: &Snapshots,
+) -> Result<Vec<SyncSender<Routed>>, ServiceError> {
+    let count = snapshots.lock().map(|s| s.len()).map_err(zerr)?;
+    let mut queues = Vec::new();
+    let mut ready = Vec::new();
+    for index in 0..count {
+        let (tx, rx) = std::sync::mpsc::sync_channel(cfg.queue);
+        queues.push(tx);
+        let (ok_tx, ok_rx) = std::sync::mpsc::channel();
+        ready.push(ok_rx);
+        let (cfg, out, snapshots) = (cfg.clone(), out.clone(), snapshots.clone());
+        std::thread::Builder::new()
+            .name(format!("pour-worker-{index}"))
+            .spawn(move || {
+                // Each worker owns its session (ort sessions are per thread here).
+                let model = match OnnxModel::load(&cfg.model) {
+                    Ok(m) => {
+                        let _ = ok_tx.send(Ok(()));
+                        m
+                    }
+                    Err(e) => {
+                        let _ = ok_tx.send(Err(e));
+                        return;
+                    }
+                };
+                // The worker id names the engine only when sharded.
+                let name = cfg.site.as_ref().and(cfg.worker.as_deref());
+                let engine = Engine::new(cfg.engine, model)
+                    .with_issuer(format!(
+                        "pour-inference/{}-{}/w{index}",
+                        name.unwrap_or("all"),
+                        now_ns() / 1_000_000
+                    ))
+                    .with_worker(name.unwrap_or_default());
+                let timers = Timers {
+                    tick: cfg.tick,
+                    batch_window: cfg.batch_window,
+                };
+                run(index, engine, rx, out, timers, snapshots);
+            })
+            .map_err(zerr)?;
+    }
+    for r in ready {
+        r.recv().map_err(zerr)??;
+    }
+    Ok(queues)
+}
+
+/// A worker's timers.
+#[derive(Debug, Clone, Copy)]
+struct Timers {
+    tick: Duration,
+    batch_window: Duration,
+}
+
+/// The worker loop; returns when its queue or its output closes.
+fn run(
+    index: usize,
+    mut engine: Engine,
+    rx: Receiver<Routed>,
+    out: Outputs,
+    timers: Timers,
+    snaps: Snapshots,
+) {
+    let mut outputs = Vec::new();
+    let mut next_tick = Instant::now() + timers.tick;
+    let mut next_snapshot = Instant::now();
+    loop {
+        let wait = next_tick.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok((cell, msg, _received)) => {
+                engine.handle(&cell, msg, now_ns(), &mut outputs);
+                // Gather what arrives within the batch window, then run every
+                // due frame in one batch: fewer, larger model calls and fewer
+                // wake-ups, for at most `batch_window` of queueing delay.
+                let until = Instant::now() + timers.batch_window;
+                loop {
+                    let left = until.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        break;
+                    }
+                    match rx.recv_timeout(left) {
+                        Ok((cell, msg, _)) => engine.handle(&cell, msg, now_ns(), &mut outputs),
+                        Err(RecvTimeoutError::Timeout) => break,
+                        Err(RecvTimeoutError::Disconnected) => return,
+                    }
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return,
+        }
+        if let Err(e) = engine.run_due(now_ns(), &mut outputs) {
+            tracing::error!(worker = index, "model call failed: {e}");
+        }
+        if Instant::now() >= next_tick {
+            engine.tick(now_ns(), &mut outputs);
+            next_tick = Instant::now() + timers.tick;
+        }
+        for o in outputs.drain(..) {
+            if out.send(o).is_err() {
+                return;
+            }
+        }
+        if Instant::now() >= next_snapshot {
+            next_snapshot = Instant::now() + Duration::from_millis(500);
+            let s = snapshot_of(&engine);
+            if let Ok(mut all) = snaps.lock()
+                && let Some(slot) = all.get_mut(index)
+            {
+                *slot = s;
+            }
+        }
+    }
+}
+
+/// One worker's part of the service snapshot.
+fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
+    let cells = engine
+        .cells()
+        .map(|(id, s)| {
+            let (latency_p50_ms, latency_p99_ms) = s.latency_p50_p99_ms();
+            CellSnapshot {
+                cell: id.to_string(),
+                messages: s.messages,
+                malformed: s.malformed,
+                rejected: s.rejected,
+                estimates: s.estimates,
+                latency_p50_ms,
+                latency_p99_ms,
+                state: engine
+                    .status(id)
+                    .and_then(|st| PourState::try_from(st.state).ok())
+                    .map(|p| format!("{p:?}"))
+                    .unwrap_or_default(),
+            }
+        })
+        .collect();
+    let st = &engine.stats;
+    ServiceSnapshot {
+        cells,
+        batches: st.batches,
+        mean_batch: if st.batches > 0 {
+            st.batched_frames as f64 / st.batches as f64
+        } else {
+            0.0
+        },
+        largest_batch: st.largest_batch,
+        ..ServiceSnapshot::default()
+    }
+}
