@@ -14,8 +14,8 @@ use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
 use crate::controller::{
     Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
 };
+use crate::model::LstmState;
 use crate::profile::{ProfileBuilder, ProfileConfig};
-use crate::runner::LstmState;
 use crate::shape::ContainerShape;
 
 const GRAVITY: f64 = 9.80665;

@@ -1,9 +1,10 @@
-//! The engine of one worker thread: the cells assigned to it, one ONNX
-//! session, and the batching of every cell's due frame into one model call.
+//! The engine of one worker thread: the cells assigned to it, one model
+//! (any [`Model`]; the service's is the ONNX runner), and the batching of
+//! every cell's due frame into one model call.
 //!
 //! Messages come in as decoded-or-not payloads with the time they arrived;
 //! what the world must see goes out as [`Outbound`] values. No Zenoh, no
-//! clock: the worker loop (see [`crate::service`]) moves bytes and time.
+//! clock: the service's worker loop moves bytes and time.
 
 use std::collections::HashMap;
 
@@ -16,7 +17,8 @@ use prost::Message;
 
 use crate::cell::{CellConfig, CellPipeline, Mode};
 use crate::controller::Action;
-use crate::runner::{ModelError, OnnxModel};
+use crate::model::{LstmState, Model};
+use crate::runner::OnnxModel;
 use crate::shape::ContainerShape;
 use crate::stats::{CellStats, Drop, EngineStats};
 
@@ -113,9 +115,9 @@ struct Described {
 }
 
 /// One worker's cells and model.
-pub struct Engine {
+pub struct Engine<M: Model = OnnxModel> {
     cfg: EngineConfig,
-    model: OnnxModel,
+    model: M,
     cells: HashMap<CellId, CellSlot>,
     pub stats: EngineStats,
     /// Names this engine in its robot commands; with the slot number below it
@@ -127,17 +129,17 @@ pub struct Engine {
     worker: String,
 }
 
-impl std::fmt::Debug for Engine {
+impl<M: Model> std::fmt::Debug for Engine<M> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Engine")
-            .field("model", &self.model.id)
+            .field("model", &self.model.id())
             .field("cells", &self.cells.len())
             .finish()
     }
 }
 
-impl Engine {
-    pub fn new(cfg: EngineConfig, model: OnnxModel) -> Self {
+impl<M: Model> Engine<M> {
+    pub fn new(cfg: EngineConfig, model: M) -> Self {
         Self {
             cfg,
             model,
@@ -184,10 +186,10 @@ impl Engine {
             CellSlot {
                 pipe: CellPipeline::new(
                     cfg,
-                    model.info.norm,
+                    model.norm(),
                     shape,
                     model.zero_state(),
-                    model.id.clone(),
+                    model.id().to_owned(),
                 ),
                 stats: CellStats::default(),
                 robot_seq: 0,
@@ -374,7 +376,7 @@ impl Engine {
         &mut self,
         now_ns: i64,
         out: &mut Vec<(CellId, Outbound)>,
-    ) -> Result<(), ModelError> {
+    ) -> Result<(), M::Error> {
         loop {
             let mut ids = Vec::new();
             let mut frames = Vec::new();
@@ -419,7 +421,7 @@ impl Engine {
                 .iter()
                 .map(|&i| (frames[i].audio.as_slice(), frames[i].ft.as_slice()))
                 .collect();
-            let mut refs: Vec<&mut crate::runner::LstmState> = states.iter_mut().collect();
+            let mut refs: Vec<&mut LstmState> = states.iter_mut().collect();
             let y = self.model.step(&inputs, &mut refs)?;
             self.stats.batch(streaming.len());
             for ((&i, state), h) in streaming.iter().zip(states).zip(y) {

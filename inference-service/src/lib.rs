@@ -16,6 +16,8 @@
 //!   happens to a pour whose worker died. Sans-IO.
 //! - [`stats`]: per-cell and per-worker counters, JSON and Prometheus text.
 //! - [`pourlog`]: the SQLite pour log.
+//! - [`model`]: what the engine needs of a model (zero state, a batched
+//!   step, a window): the seam between the engine and the runner.
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
 //! - [`engine`]: one worker's cells and their batched model calls. No I/O.
 //!
@@ -48,6 +50,7 @@ pub mod handover;
 mod ingest;
 pub mod membership;
 pub mod metrics;
+pub mod model;
 pub mod pourlog;
 pub mod profile;
 mod publish;

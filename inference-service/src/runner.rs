@@ -9,8 +9,11 @@ use std::sync::OnceLock;
 use ort::environment::Environment;
 use ort::session::Session;
 use ort::value::Tensor;
-use pour_features::contract::{AUDIO_BINS, FT_VALUES, ModelInfo, tensors};
+use pour_features::contract::{AUDIO_BINS, FT_VALUES, ModelInfo, Normalization, tensors};
 use pour_features::onnx::{ModelFileError, check_model};
+
+pub use crate::model::LstmState;
+use crate::model::Model;
 
 /// Why a model cannot be loaded or run.
 #[derive(Debug, thiserror::Error)]
@@ -62,13 +65,6 @@ pub fn environment() -> Result<&'static Environment, ModelError> {
         .build()
         .map_err(|e| failed(e.to_string()))?;
     Ok(ENV.get_or_init(|| env))
-}
-
-/// One cell's LSTM state, `[layers * hidden]` each.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LstmState {
-    pub h: Vec<f32>,
-    pub c: Vec<f32>,
 }
 
 /// `h_air_mm`, `hn`, `cn` of one call.
@@ -228,5 +224,34 @@ impl OnnxModel {
             frames,
         )?;
         Ok(y)
+    }
+}
+
+/// The engine's seam, through the inherent methods above.
+impl Model for OnnxModel {
+    type Error = ModelError;
+
+    fn id(&self) -> &str {
+        &self.id
+    }
+
+    fn norm(&self) -> Normalization {
+        self.info.norm
+    }
+
+    fn zero_state(&self) -> LstmState {
+        OnnxModel::zero_state(self)
+    }
+
+    fn step(
+        &mut self,
+        frames: &[(&[f32], &[f32])],
+        states: &mut [&mut LstmState],
+    ) -> Result<Vec<f32>, ModelError> {
+        OnnxModel::step(self, frames, states)
+    }
+
+    fn window(&mut self, audio: &[f32], ft: &[f32], frames: usize) -> Result<Vec<f32>, ModelError> {
+        OnnxModel::window(self, audio, ft, frames)
     }
 }
