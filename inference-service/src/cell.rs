@@ -6,8 +6,8 @@ use std::collections::VecDeque;
 
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
 use pour_proto::v1::{
-    CommandKind, ContainerProfile, HeightEstimate, PourState, ProfilePoint, ScaleReading, Target,
-    WrenchBatch,
+    CommandKind, ContainerProfile, HeightEstimate, PourState, PourStatus, ProfilePoint,
+    ScaleReading, Target, WrenchBatch,
 };
 
 use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
@@ -153,6 +153,40 @@ impl CellPipeline {
 
     pub fn mode(&self) -> Mode {
         self.cfg.mode
+    }
+
+    /// The state of the cell's pour (the controller's).
+    pub fn pour_state(&self) -> PourState {
+        self.controller.state()
+    }
+
+    /// The cell's status as the controller keeps it.
+    pub fn status(&self) -> &PourStatus {
+        self.controller.status()
+    }
+
+    /// The container in the cell, if known.
+    pub fn shape(&self) -> Option<&ContainerShape> {
+        self.controller.shape()
+    }
+
+    /// A target is armed or a pour under way: the container may not change
+    /// and the cell is kept however long it is silent.
+    pub fn busy(&self) -> bool {
+        matches!(
+            self.pour_state(),
+            PourState::Armed | PourState::Pouring | PourState::Stopping | PourState::Settling
+        )
+    }
+
+    /// The robot pours, or has been told to stop and the flow has not ended.
+    pub fn pouring(&self) -> bool {
+        matches!(self.pour_state(), PourState::Pouring | PourState::Stopping)
+    }
+
+    /// Takes the cell over from another worker, whose last status was `previous`.
+    pub fn adopt(&mut self, previous: &PourStatus, now_ns: i64, actions: &mut Vec<Action>) {
+        self.controller.adopt(previous, now_ns, actions);
     }
 
     pub fn align_stats(&self) -> AlignStats {

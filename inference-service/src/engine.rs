@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
     AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
-    PourCommand, PourState, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
+    PourCommand, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
 };
 use prost::Message;
 
@@ -173,7 +173,7 @@ impl<M: Model> Engine<M> {
     }
 
     pub fn status(&self, cell: &CellId) -> Option<&PourStatus> {
-        self.cells.get(cell).map(|s| s.pipe.controller.status())
+        self.cells.get(cell).map(|s| s.pipe.status())
     }
 
     fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
@@ -283,7 +283,7 @@ impl<M: Model> Engine<M> {
                         Ok(mm)
                     }
                 });
-                let state = slot.pipe.controller.state() as i32;
+                let state = slot.pipe.pour_state() as i32;
                 let _ = reply.send(match result {
                     Ok(mm) => TargetReply {
                         accepted: true,
@@ -300,14 +300,8 @@ impl<M: Model> Engine<M> {
                 });
             }
             Inbound::Container(spec, reply) => {
-                let state = slot.pipe.controller.state();
-                let busy = matches!(
-                    state,
-                    PourState::Armed
-                        | PourState::Pouring
-                        | PourState::Stopping
-                        | PourState::Settling
-                );
+                let state = slot.pipe.pour_state();
+                let busy = slot.pipe.busy();
                 let result = if busy {
                     Err(format!(
                         "the cell is {}: the container can change only between pours",
@@ -339,13 +333,13 @@ impl<M: Model> Engine<M> {
             }
             Inbound::Command(kind, reply) => {
                 let r = slot.pipe.command(kind, now_ns, &mut actions);
-                let status = slot.pipe.controller.status().clone();
+                let status = slot.pipe.status().clone();
                 let _ = reply.send(r.map(|()| status).map_err(|e| e.to_string()));
             }
             Inbound::Adopt(previous) => {
                 tracing::info!(%cell, from = previous.as_ref().map(|p| p.worker.as_str()), "cell adopted");
                 if let Some(p) = previous {
-                    slot.pipe.controller.adopt(&p, now_ns, &mut actions);
+                    slot.pipe.adopt(&p, now_ns, &mut actions);
                 }
                 actions.push(Action::Status);
             }
@@ -461,10 +455,7 @@ impl<M: Model> Engine<M> {
                 continue;
             };
             slot.pipe.tick(now_ns, &mut actions);
-            let pouring = matches!(
-                slot.pipe.controller.state(),
-                PourState::Pouring | PourState::Stopping
-            );
+            let pouring = slot.pipe.pouring();
             // Status at 2 Hz besides every change, so late joiners see it.
             if now_ns - slot.last_status_ns >= STATUS_PERIOD_NS {
                 actions.push(Action::Status);
@@ -480,11 +471,7 @@ impl<M: Model> Engine<M> {
         let timeout = self.cfg.idle_timeout_ns;
         self.cells.retain(|id, slot| {
             // An armed target waits for its cell however long it is silent.
-            let active = matches!(
-                slot.pipe.controller.state(),
-                PourState::Armed | PourState::Pouring | PourState::Stopping | PourState::Settling
-            );
-            let keep = active || now_ns - slot.pipe.last_seen_ns < timeout;
+            let keep = slot.pipe.busy() || now_ns - slot.pipe.last_seen_ns < timeout;
             if !keep {
                 tracing::info!(%id, "cell idle, dropped");
             }
@@ -510,7 +497,7 @@ impl<M: Model> Engine<M> {
                         id.clone(),
                         Outbound::Robot(PourCommand {
                             kind: kind as i32,
-                            pour_id: slot.pipe.controller.status().pour_id,
+                            pour_id: slot.pipe.status().pour_id,
                             issued_time_ns: now_ns,
                             // The robot stops on its own if nothing newer comes
                             // by then: its deadman time (heartbeats every 40 ms).
@@ -523,7 +510,7 @@ impl<M: Model> Engine<M> {
                 Action::Status => {
                     slot.last_status_ns = now_ns;
                     slot.status_seq += 1;
-                    let mut s = slot.pipe.controller.status().clone();
+                    let mut s = slot.pipe.status().clone();
                     s.sequence = slot.status_seq;
                     s.time_ns = now_ns;
                     s.worker.clone_from(&self.worker);
@@ -534,8 +521,8 @@ impl<M: Model> Engine<M> {
                     if let Some(p) = &profile {
                         out.push((id.clone(), Outbound::Profile(p.clone())));
                     }
-                    let status = slot.pipe.controller.status().clone();
-                    let shape = slot.pipe.controller.shape();
+                    let status = slot.pipe.status().clone();
+                    let shape = slot.pipe.shape();
                     let estimated_volume_ml = shape
                         .map(|s| s.volume_at(s.liquid_height(f64::from(status.final_h_air_mm))));
                     // Water: 1 g per ml (the liquid's density is not known here).
