@@ -10,21 +10,25 @@ use std::collections::HashMap;
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
-    PourCommand, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
+    CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate, PourCommand,
+    PourStatus, TargetReply, TargetRequest,
 };
-use prost::Message;
 
+mod slot;
+
+use self::slot::{CellSlot, Described};
 use crate::cell::{CellConfig, CellPipeline, Mode};
 use crate::controller::Action;
 use crate::model::{LstmState, Model};
 use crate::runner::OnnxModel;
-use crate::shape::ContainerShape;
-use crate::stats::{CellStats, Drop, EngineStats};
+use crate::stats::{CellStats, EngineStats};
 
 const STATUS_PERIOD_NS: i64 = 500_000_000;
 /// Validity of a robot command, ns: the robot bridge's deadman time.
 pub const ROBOT_DEADLINE_NS: i64 = 250_000_000;
+
+/// Where a query's answer goes back.
+pub(crate) type Reply<T> = tokio::sync::oneshot::Sender<T>;
 
 /// An input for one cell.
 #[derive(Debug)]
@@ -93,25 +97,6 @@ impl Default for EngineConfig {
             profile_period_ns: 500_000_000,
         }
     }
-}
-
-struct CellSlot {
-    pipe: CellPipeline,
-    stats: CellStats,
-    robot_seq: u64,
-    issuer: String,
-    status_seq: u64,
-    last_profile_ns: i64,
-    last_status_ns: i64,
-}
-
-/// What the engine knows of a cell's container; it outlives the cell's slot
-/// (a cell silent for a while comes back with it).
-#[derive(Debug, Clone)]
-struct Described {
-    shape: ContainerShape,
-    /// Chosen by an operator: the cell's info no longer counts.
-    chosen: bool,
 }
 
 /// One worker's cells and model.
@@ -210,7 +195,6 @@ impl<M: Model> Engine<M> {
         out: &mut Vec<(CellId, Outbound)>,
     ) {
         let chosen = self.containers.get(cell).is_some_and(|d| d.chosen);
-        let mut described = None;
         let slot = self.slot(cell);
         slot.stats.messages += 1;
         if !matches!(msg, Inbound::Audio(_) | Inbound::Ft(_) | Inbound::Scale(_)) {
@@ -218,138 +202,23 @@ impl<M: Model> Engine<M> {
             slot.pipe.last_seen_ns = slot.pipe.last_seen_ns.max(now_ns);
         }
         let mut actions = Vec::new();
-        match msg {
-            Inbound::Audio(bytes) => match AudioFrame::decode(bytes.as_slice()) {
-                Ok(m) => {
-                    if let Err(e) = slot.pipe.push_audio(&m, now_ns) {
-                        slot.stats
-                            .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
-                    }
-                }
-                Err(e) => slot
-                    .stats
-                    .drop(Drop::Malformed, cell, &format!("audio: {e}"), now_ns),
-            },
-            Inbound::Ft(bytes) => match WrenchBatch::decode(bytes.as_slice()) {
-                Ok(m) => {
-                    if let Err(e) = slot.pipe.push_ft(&m, now_ns) {
-                        slot.stats
-                            .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
-                    }
-                }
-                Err(e) => slot
-                    .stats
-                    .drop(Drop::Malformed, cell, &format!("ft: {e}"), now_ns),
-            },
-            Inbound::Scale(bytes) => match ScaleReading::decode(bytes.as_slice()) {
-                Ok(m) => slot.pipe.push_scale(&m, now_ns),
-                Err(e) => slot
-                    .stats
-                    .drop(Drop::Malformed, cell, &format!("scale: {e}"), now_ns),
-            },
-            Inbound::Info(_) if chosen => {}
-            Inbound::Info(info) => {
-                let shape = info.container.as_ref().map(ContainerShape::from_spec);
-                match shape {
-                    Some(Ok(s)) => {
-                        slot.pipe.set_shape(Some(s.clone()));
-                        described = Some(Described {
-                            shape: s,
-                            chosen: false,
-                        });
-                    }
-                    Some(Err(e)) => {
-                        slot.stats
-                            .drop(Drop::Rejected, cell, &format!("container: {e}"), now_ns)
-                    }
-                    None => slot.pipe.set_shape(None),
-                }
-            }
-            Inbound::Target(req, reply) => {
-                let result = match req.target {
-                    Some(t) => slot
-                        .pipe
-                        .set_target(t, now_ns, &mut actions)
-                        .map_err(|e| e.to_string()),
-                    None => Err("the request has no target".to_owned()),
-                };
-                let result = result.and_then(|mm| {
-                    if req.start {
-                        slot.pipe
-                            .command(CommandKind::Start, now_ns, &mut actions)
-                            .map(|()| mm)
-                            .map_err(|e| e.to_string())
-                    } else {
-                        Ok(mm)
-                    }
-                });
-                let state = slot.pipe.pour_state() as i32;
-                let _ = reply.send(match result {
-                    Ok(mm) => TargetReply {
-                        accepted: true,
-                        target_h_air_mm: mm,
-                        error: String::new(),
-                        state,
-                    },
-                    Err(error) => TargetReply {
-                        accepted: false,
-                        target_h_air_mm: 0.0,
-                        error,
-                        state,
-                    },
-                });
-            }
-            Inbound::Container(spec, reply) => {
-                let state = slot.pipe.pour_state();
-                let busy = slot.pipe.busy();
-                let result = if busy {
-                    Err(format!(
-                        "the cell is {}: the container can change only between pours",
-                        format!("{state:?}").to_lowercase()
-                    ))
-                } else {
-                    ContainerShape::from_spec(&spec).map_err(|e| format!("container: {e}"))
-                };
-                let accepted = result.is_ok();
-                let error = match result {
-                    Ok(shape) => {
-                        tracing::info!(%cell, container = %shape.id, "container chosen");
-                        slot.pipe.set_shape(Some(shape.clone()));
-                        described = Some(Described {
-                            shape,
-                            chosen: true,
-                        });
-                        actions.push(Action::Status);
-                        String::new()
-                    }
-                    Err(e) => e,
-                };
-                let _ = reply.send(TargetReply {
-                    accepted,
-                    target_h_air_mm: 0.0,
-                    error,
-                    state: state as i32,
-                });
-            }
-            Inbound::Command(kind, reply) => {
-                let r = slot.pipe.command(kind, now_ns, &mut actions);
-                let status = slot.pipe.status().clone();
-                let _ = reply.send(r.map(|()| status).map_err(|e| e.to_string()));
-            }
-            Inbound::Adopt(previous) => {
-                tracing::info!(%cell, from = previous.as_ref().map(|p| p.worker.as_str()), "cell adopted");
-                if let Some(p) = previous {
-                    slot.pipe.adopt(&p, now_ns, &mut actions);
-                }
-                actions.push(Action::Status);
-            }
+        let described = match msg {
+            Inbound::Audio(bytes) => slot.audio(cell, &bytes, now_ns),
+            Inbound::Ft(bytes) => slot.ft(cell, &bytes, now_ns),
+            Inbound::Scale(bytes) => slot.scale(cell, &bytes, now_ns),
+            Inbound::Info(_) if chosen => None,
+            Inbound::Info(info) => slot.info(cell, &info, now_ns),
+            Inbound::Target(req, reply) => slot.target(req, reply, now_ns, &mut actions),
+            Inbound::Container(spec, reply) => slot.container(cell, &spec, reply, &mut actions),
+            Inbound::Command(kind, reply) => slot.command(kind, reply, now_ns, &mut actions),
+            Inbound::Adopt(previous) => slot.adopt(cell, previous, now_ns, &mut actions),
             Inbound::Release => {
                 tracing::info!(%cell, "cell released to another worker");
                 self.cells.remove(cell);
                 self.containers.remove(cell);
                 return;
             }
-        }
+        };
         if let Some(d) = described {
             self.containers.insert(cell.clone(), d);
         }

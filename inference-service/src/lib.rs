@@ -19,7 +19,8 @@
 //! - [`model`]: what the engine needs of a model (zero state, a batched
 //!   step, a window): the seam between the engine and the runner.
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
-//! - [`engine`]: one worker's cells and their batched model calls. No I/O.
+//! - [`engine`]: one worker's cells and their batched model calls; its
+//!   `slot` what each kind of message does to a cell. No I/O.
 //!
 //! The Zenoh shell, one part per file:
 //!
