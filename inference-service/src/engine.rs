@@ -1,28 +1,34 @@
-//! The engine of one worker thread: the cells assigned to it, one ONNX
-//! session, and the batching of every cell's due frame into one model call.
+//! The engine of one worker thread: the cells assigned to it, one model
+//! (any [`Model`]; the service's is the ONNX runner), and the batching of
+//! every cell's due frame into one model call.
 //!
 //! Messages come in as decoded-or-not payloads with the time they arrived;
 //! what the world must see goes out as [`Outbound`] values. No Zenoh, no
-//! clock: the worker loop (see [`crate::service`]) moves bytes and time.
+//! clock: the service's worker loop moves bytes and time.
 
 use std::collections::HashMap;
 
-use pour_geometry::ContainerShape;
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
-    PourCommand, PourState, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
+    CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate, PourCommand,
+    PourStatus, TargetReply, TargetRequest,
 };
-use prost::Message;
 
+mod slot;
+
+use self::slot::{CellSlot, Described};
 use crate::cell::{CellConfig, CellPipeline, Mode};
 use crate::controller::Action;
-use crate::runner::{ModelError, OnnxModel};
-use crate::stats::{CellStats, Drop, EngineStats};
+use crate::model::{LstmState, Model};
+use crate::runner::OnnxModel;
+use crate::stats::{CellStats, EngineStats};
 
 const STATUS_PERIOD_NS: i64 = 500_000_000;
 /// Validity of a robot command, ns: the robot bridge's deadman time.
 pub const ROBOT_DEADLINE_NS: i64 = 250_000_000;
+
+/// Where a query's answer goes back.
+pub(crate) type Reply<T> = tokio::sync::oneshot::Sender<T>;
 
 /// An input for one cell.
 #[derive(Debug)]
@@ -93,29 +99,10 @@ impl Default for EngineConfig {
     }
 }
 
-struct CellSlot {
-    pipe: CellPipeline,
-    stats: CellStats,
-    robot_seq: u64,
-    issuer: String,
-    status_seq: u64,
-    last_profile_ns: i64,
-    last_status_ns: i64,
-}
-
-/// What the engine knows of a cell's container; it outlives the cell's slot
-/// (a cell silent for a while comes back with it).
-#[derive(Debug, Clone)]
-struct Described {
-    shape: ContainerShape,
-    /// Chosen by an operator: the cell's info no longer counts.
-    chosen: bool,
-}
-
 /// One worker's cells and model.
-pub struct Engine {
+pub struct Engine<M: Model = OnnxModel> {
     cfg: EngineConfig,
-    model: OnnxModel,
+    model: M,
     cells: HashMap<CellId, CellSlot>,
     pub stats: EngineStats,
     /// Names this engine in its robot commands; with the slot number below it
@@ -127,17 +114,17 @@ pub struct Engine {
     worker: String,
 }
 
-impl std::fmt::Debug for Engine {
+impl<M: Model> std::fmt::Debug for Engine<M> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Engine")
-            .field("model", &self.model.id)
+            .field("model", &self.model.id())
             .field("cells", &self.cells.len())
             .finish()
     }
 }
 
-impl Engine {
-    pub fn new(cfg: EngineConfig, model: OnnxModel) -> Self {
+impl<M: Model> Engine<M> {
+    pub fn new(cfg: EngineConfig, model: M) -> Self {
         Self {
             cfg,
             model,
@@ -171,7 +158,7 @@ impl Engine {
     }
 
     pub fn status(&self, cell: &CellId) -> Option<&PourStatus> {
-        self.cells.get(cell).map(|s| s.pipe.controller.status())
+        self.cells.get(cell).map(|s| s.pipe.status())
     }
 
     fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
@@ -184,10 +171,10 @@ impl Engine {
             CellSlot {
                 pipe: CellPipeline::new(
                     cfg,
-                    model.info.norm,
+                    model.norm(),
                     shape,
                     model.zero_state(),
-                    model.id.clone(),
+                    model.id().to_owned(),
                 ),
                 stats: CellStats::default(),
                 robot_seq: 0,
@@ -208,7 +195,6 @@ impl Engine {
         out: &mut Vec<(CellId, Outbound)>,
     ) {
         let chosen = self.containers.get(cell).is_some_and(|d| d.chosen);
-        let mut described = None;
         let slot = self.slot(cell);
         slot.stats.messages += 1;
         if !matches!(msg, Inbound::Audio(_) | Inbound::Ft(_) | Inbound::Scale(_)) {
@@ -216,144 +202,23 @@ impl Engine {
             slot.pipe.last_seen_ns = slot.pipe.last_seen_ns.max(now_ns);
         }
         let mut actions = Vec::new();
-        match msg {
-            Inbound::Audio(bytes) => match AudioFrame::decode(bytes.as_slice()) {
-                Ok(m) => {
-                    if let Err(e) = slot.pipe.push_audio(&m, now_ns) {
-                        slot.stats
-                            .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
-                    }
-                }
-                Err(e) => slot
-                    .stats
-                    .drop(Drop::Malformed, cell, &format!("audio: {e}"), now_ns),
-            },
-            Inbound::Ft(bytes) => match WrenchBatch::decode(bytes.as_slice()) {
-                Ok(m) => {
-                    if let Err(e) = slot.pipe.push_ft(&m, now_ns) {
-                        slot.stats
-                            .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
-                    }
-                }
-                Err(e) => slot
-                    .stats
-                    .drop(Drop::Malformed, cell, &format!("ft: {e}"), now_ns),
-            },
-            Inbound::Scale(bytes) => match ScaleReading::decode(bytes.as_slice()) {
-                Ok(m) => slot.pipe.push_scale(&m, now_ns),
-                Err(e) => slot
-                    .stats
-                    .drop(Drop::Malformed, cell, &format!("scale: {e}"), now_ns),
-            },
-            Inbound::Info(_) if chosen => {}
-            Inbound::Info(info) => {
-                let shape = info.container.as_ref().map(ContainerShape::from_spec);
-                match shape {
-                    Some(Ok(s)) => {
-                        slot.pipe.set_shape(Some(s.clone()));
-                        described = Some(Described {
-                            shape: s,
-                            chosen: false,
-                        });
-                    }
-                    Some(Err(e)) => {
-                        slot.stats
-                            .drop(Drop::Rejected, cell, &format!("container: {e}"), now_ns)
-                    }
-                    None => slot.pipe.set_shape(None),
-                }
-            }
-            Inbound::Target(req, reply) => {
-                let result = match req.target {
-                    Some(t) => slot
-                        .pipe
-                        .set_target(t, now_ns, &mut actions)
-                        .map_err(|e| e.to_string()),
-                    None => Err("the request has no target".to_owned()),
-                };
-                let result = result.and_then(|mm| {
-                    if req.start {
-                        slot.pipe
-                            .command(CommandKind::Start, now_ns, &mut actions)
-                            .map(|()| mm)
-                            .map_err(|e| e.to_string())
-                    } else {
-                        Ok(mm)
-                    }
-                });
-                let state = slot.pipe.controller.state() as i32;
-                let _ = reply.send(match result {
-                    Ok(mm) => TargetReply {
-                        accepted: true,
-                        target_h_air_mm: mm,
-                        error: String::new(),
-                        state,
-                    },
-                    Err(error) => TargetReply {
-                        accepted: false,
-                        target_h_air_mm: 0.0,
-                        error,
-                        state,
-                    },
-                });
-            }
-            Inbound::Container(spec, reply) => {
-                let state = slot.pipe.controller.state();
-                let busy = matches!(
-                    state,
-                    PourState::Armed
-                        | PourState::Pouring
-                        | PourState::Stopping
-                        | PourState::Settling
-                );
-                let result = if busy {
-                    Err(format!(
-                        "the cell is {}: the container can change only between pours",
-                        format!("{state:?}").to_lowercase()
-                    ))
-                } else {
-                    ContainerShape::from_spec(&spec).map_err(|e| format!("container: {e}"))
-                };
-                let accepted = result.is_ok();
-                let error = match result {
-                    Ok(shape) => {
-                        tracing::info!(%cell, container = %shape.id, "container chosen");
-                        slot.pipe.set_shape(Some(shape.clone()));
-                        described = Some(Described {
-                            shape,
-                            chosen: true,
-                        });
-                        actions.push(Action::Status);
-                        String::new()
-                    }
-                    Err(e) => e,
-                };
-                let _ = reply.send(TargetReply {
-                    accepted,
-                    target_h_air_mm: 0.0,
-                    error,
-                    state: state as i32,
-                });
-            }
-            Inbound::Command(kind, reply) => {
-                let r = slot.pipe.command(kind, now_ns, &mut actions);
-                let status = slot.pipe.controller.status().clone();
-                let _ = reply.send(r.map(|()| status).map_err(|e| e.to_string()));
-            }
-            Inbound::Adopt(previous) => {
-                tracing::info!(%cell, from = previous.as_ref().map(|p| p.worker.as_str()), "cell adopted");
-                if let Some(p) = previous {
-                    slot.pipe.controller.adopt(&p, now_ns, &mut actions);
-                }
-                actions.push(Action::Status);
-            }
+        let described = match msg {
+            Inbound::Audio(bytes) => slot.audio(cell, &bytes, now_ns),
+            Inbound::Ft(bytes) => slot.ft(cell, &bytes, now_ns),
+            Inbound::Scale(bytes) => slot.scale(cell, &bytes, now_ns),
+            Inbound::Info(_) if chosen => None,
+            Inbound::Info(info) => slot.info(cell, &info, now_ns),
+            Inbound::Target(req, reply) => slot.target(req, reply, now_ns, &mut actions),
+            Inbound::Container(spec, reply) => slot.container(cell, &spec, reply, &mut actions),
+            Inbound::Command(kind, reply) => slot.command(kind, reply, now_ns, &mut actions),
+            Inbound::Adopt(previous) => slot.adopt(cell, previous, now_ns, &mut actions),
             Inbound::Release => {
                 tracing::info!(%cell, "cell released to another worker");
                 self.cells.remove(cell);
                 self.containers.remove(cell);
                 return;
             }
-        }
+        };
         if let Some(d) = described {
             self.containers.insert(cell.clone(), d);
         }
@@ -374,7 +239,7 @@ impl Engine {
         &mut self,
         now_ns: i64,
         out: &mut Vec<(CellId, Outbound)>,
-    ) -> Result<(), ModelError> {
+    ) -> Result<(), M::Error> {
         loop {
             let mut ids = Vec::new();
             let mut frames = Vec::new();
@@ -419,7 +284,7 @@ impl Engine {
                 .iter()
                 .map(|&i| (frames[i].audio.as_slice(), frames[i].ft.as_slice()))
                 .collect();
-            let mut refs: Vec<&mut crate::runner::LstmState> = states.iter_mut().collect();
+            let mut refs: Vec<&mut LstmState> = states.iter_mut().collect();
             let y = self.model.step(&inputs, &mut refs)?;
             self.stats.batch(streaming.len());
             for ((&i, state), h) in streaming.iter().zip(states).zip(y) {
@@ -459,10 +324,7 @@ impl Engine {
                 continue;
             };
             slot.pipe.tick(now_ns, &mut actions);
-            let pouring = matches!(
-                slot.pipe.controller.state(),
-                PourState::Pouring | PourState::Stopping
-            );
+            let pouring = slot.pipe.pouring();
             // Status at 2 Hz besides every change, so late joiners see it.
             if now_ns - slot.last_status_ns >= STATUS_PERIOD_NS {
                 actions.push(Action::Status);
@@ -478,11 +340,7 @@ impl Engine {
         let timeout = self.cfg.idle_timeout_ns;
         self.cells.retain(|id, slot| {
             // An armed target waits for its cell however long it is silent.
-            let active = matches!(
-                slot.pipe.controller.state(),
-                PourState::Armed | PourState::Pouring | PourState::Stopping | PourState::Settling
-            );
-            let keep = active || now_ns - slot.pipe.last_seen_ns < timeout;
+            let keep = slot.pipe.busy() || now_ns - slot.pipe.last_seen_ns < timeout;
             if !keep {
                 tracing::info!(%id, "cell idle, dropped");
             }
@@ -508,7 +366,7 @@ impl Engine {
                         id.clone(),
                         Outbound::Robot(PourCommand {
                             kind: kind as i32,
-                            pour_id: slot.pipe.controller.status().pour_id,
+                            pour_id: slot.pipe.status().pour_id,
                             issued_time_ns: now_ns,
                             // The robot stops on its own if nothing newer comes
                             // by then: its deadman time (heartbeats every 40 ms).
@@ -521,7 +379,7 @@ impl Engine {
                 Action::Status => {
                     slot.last_status_ns = now_ns;
                     slot.status_seq += 1;
-                    let mut s = slot.pipe.controller.status().clone();
+                    let mut s = slot.pipe.status().clone();
                     s.sequence = slot.status_seq;
                     s.time_ns = now_ns;
                     s.worker.clone_from(&self.worker);
@@ -532,8 +390,8 @@ impl Engine {
                     if let Some(p) = &profile {
                         out.push((id.clone(), Outbound::Profile(p.clone())));
                     }
-                    let status = slot.pipe.controller.status().clone();
-                    let shape = slot.pipe.controller.shape();
+                    let status = slot.pipe.status().clone();
+                    let shape = slot.pipe.shape();
                     let estimated_volume_ml = shape
                         .map(|s| s.volume_at(s.liquid_height(f64::from(status.final_h_air_mm))));
                     // Water: 1 g per ml (the liquid's density is not known here).

@@ -115,7 +115,7 @@ impl HeightFilter {
     /// The filter's standard deviation of H_a while the flow is
     /// established, mm.
     pub fn std_mm(&self) -> Option<f32> {
-        self.kalman.map(|k| k.p[H][H].max(0.0).sqrt() as f32)
+        self.kalman.map(|k| k.p[(H, H)].max(0.0).sqrt() as f32)
     }
 
     /// The air column the scale implies for its reading taken at `t_ns`
@@ -131,7 +131,7 @@ impl HeightFilter {
         if !self.weighed {
             // From now on the model's error is a state of its own.
             self.weighed = true;
-            k.p[E][E] = f64::from(self.cfg.model_drift_mm).powi(2);
+            k.p[(E, E)] = f64::from(self.cfg.model_drift_mm).powi(2);
         }
         self.scale_pending.push((t_ns, air_mm));
     }
@@ -189,11 +189,9 @@ impl HeightFilter {
                 let r = f64::from(cfg.model_noise_mm);
                 let s = f64::from(cfg.initial_rate_std_mm_s);
                 let b = f64::from(cfg.scale_offset_std_mm);
-                let mut p = [[0.0; N]; N];
-                (p[H][H], p[V][V], p[B][B]) = (r * r, s * s, b * b);
                 self.kalman = Some(Kalman {
-                    x: [f64::from(raw_mm), 0.0, 0.0, 0.0],
-                    p,
+                    x: Vector::new(f64::from(raw_mm), 0.0, 0.0, 0.0),
+                    p: Matrix::from_diagonal(&Vector::new(r * r, s * s, b * b, 0.0)),
                 });
                 self.weighed = false;
             }
@@ -211,11 +209,14 @@ const V: usize = 1;
 const B: usize = 2;
 const E: usize = 3;
 
+type Vector = nalgebra::SVector<f64, N>;
+type Matrix = nalgebra::SMatrix<f64, N, N>;
+
 /// The state and its covariance.
 #[derive(Debug, Clone, Copy)]
 struct Kalman {
-    x: [f64; N],
-    p: [[f64; N]; N],
+    x: Vector,
+    p: Matrix,
 }
 
 impl Kalman {
@@ -225,53 +226,27 @@ impl Kalman {
     /// process of time constant `tau` and standard deviation `sigma_e`.
     fn predict(&mut self, dt: f64, q: f64, qb: f64, tau: f64, sigma_e: f64) {
         let phi = (-dt / tau).exp();
-        let mut f = [[0.0; N]; N];
-        for (i, row) in f.iter_mut().enumerate() {
-            row[i] = 1.0;
-        }
-        f[H][V] = dt;
-        f[E][E] = phi;
-        let x = self.x;
-        for (i, row) in f.iter().enumerate() {
-            self.x[i] = (0..N).map(|k| row[k] * x[k]).sum();
-        }
-        let mut fp = [[0.0; N]; N];
-        for i in 0..N {
-            for j in 0..N {
-                fp[i][j] = (0..N).map(|k| f[i][k] * self.p[k][j]).sum();
-            }
-        }
-        for i in 0..N {
-            for j in 0..N {
-                self.p[i][j] = (0..N).map(|k| fp[i][k] * f[j][k]).sum();
-            }
-        }
-        self.p[H][H] += q * dt.powi(3) / 3.0;
-        self.p[H][V] += q * dt * dt / 2.0;
-        self.p[V][H] += q * dt * dt / 2.0;
-        self.p[V][V] += q * dt;
-        self.p[B][B] += qb * dt;
-        self.p[E][E] += sigma_e * sigma_e * (1.0 - phi * phi);
+        let mut f = Matrix::identity();
+        f[(H, V)] = dt;
+        f[(E, E)] = phi;
+        self.x = f * self.x;
+        self.p = f * self.p * f.transpose();
+        self.p[(H, H)] += q * dt.powi(3) / 3.0;
+        self.p[(H, V)] += q * dt * dt / 2.0;
+        self.p[(V, H)] += q * dt * dt / 2.0;
+        self.p[(V, V)] += q * dt;
+        self.p[(B, B)] += qb * dt;
+        self.p[(E, E)] += sigma_e * sigma_e * (1.0 - phi * phi);
     }
 
     /// One measurement `z` = h . x with variance `r`; the rate then held at
     /// or below zero (the air column cannot grow while liquid flows in).
     fn correct(&mut self, h: [f64; N], z: f64, r: f64) {
-        let ph: Vec<f64> = (0..N)
-            .map(|i| (0..N).map(|k| self.p[i][k] * h[k]).sum())
-            .collect();
-        let s = (0..N).map(|i| h[i] * ph[i]).sum::<f64>() + r;
-        let innovation = z - (0..N).map(|i| h[i] * self.x[i]).sum::<f64>();
-        let hp: Vec<f64> = (0..N)
-            .map(|j| (0..N).map(|k| h[k] * self.p[k][j]).sum())
-            .collect();
-        for i in 0..N {
-            let k = ph[i] / s;
-            self.x[i] += k * innovation;
-            for j in 0..N {
-                self.p[i][j] -= k * hp[j];
-            }
-        }
+        let h = Vector::from(h);
+        let ph = self.p * h;
+        let gain = ph / (h.dot(&ph) + r);
+        self.x += gain * (z - h.dot(&self.x));
+        self.p -= gain * ph.transpose();
         self.x[V] = self.x[V].min(0.0);
     }
 }

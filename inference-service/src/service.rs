@@ -1,88 +1,29 @@
-//! The thin async shell: Zenoh subscribers and queryables in, worker threads
-//! (one [`Engine`] and ONNX session each) in the middle, publications out.
+//! The composition root: [`start`] wires the shell's parts on one Zenoh
+//! session and returns the running [`Service`].
 //!
-//! Cells are spread over workers by a hash of their id, so one cell's
-//! messages stay in order on one thread. A worker handles what is queued,
-//! runs every due frame of its cells as one batch, and ticks its controllers
-//! every few ms; it never waits for more input than is already there, so the
-//! queueing delay of a batch is bounded by one model call.
+//! Sensor payloads come in through `ingest`, queries through
+//! [`crate::queries`]; the `router` hands both to the worker threads
+//! (`worker`: one [`crate::engine::Engine`] and ONNX session each); their
+//! outputs go out through `publish`, and `report` publishes the stats. With
+//! a site and a worker id, [`crate::membership`] shares the site's cells
+//! with its other workers.
 
-use std::collections::HashSet;
-use std::hash::{Hash, Hasher};
-use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
 
-use pour_proto::keys::{self, CellId, Key, Queryable, Stream};
-use pour_proto::v1::CellInfo;
+use pour_proto::keys;
+use pour_zenoh::now_ns;
 use pour_zenoh::zenoh::Session;
-use pour_zenoh::{decode, encode, now_ns};
-use tokio::sync::mpsc::UnboundedSender;
 
-use crate::declared::{Pinned, Publishers, pin_routes};
-use crate::engine::{Engine, EngineConfig, Inbound, Outbound};
-use crate::handover::{Ownership, Route};
+pub use crate::config::ServiceConfig;
+pub use crate::error::ServiceError;
+use crate::handover::Ownership;
 use crate::membership::Membership;
-use crate::pourlog::{PourLog, to_record};
-use crate::queries::{answer_container, answer_control, answer_pours, answer_target};
-use crate::runner::{ModelError, OnnxModel};
-use crate::stats::{CellSnapshot, ServiceSnapshot};
-
-/// Service settings.
-#[derive(Debug, Clone)]
-pub struct ServiceConfig {
-    /// Site to serve; `None` serves every site.
-    pub site: Option<String>,
-    pub model: PathBuf,
-    pub workers: usize,
-    pub engine: EngineConfig,
-    /// SQLite pour log; `None` keeps it in memory.
-    pub pour_log: Option<PathBuf>,
-    /// Controller and aligner timers.
-    pub tick: Duration,
-    /// Per-worker input queue (messages beyond it are dropped and counted).
-    pub queue: usize,
-    /// How long a worker gathers messages before it runs a batch: the
-    /// queueing delay bought for larger batches (at most 2 ms).
-    pub batch_window: Duration,
-    /// This process's id among the site's inference workers: with a site,
-    /// the workers share the cells ([`crate::handover`]); `None` serves
-    /// every cell it hears (one service per site, or every site).
-    pub worker: Option<String>,
-}
-
-impl Default for ServiceConfig {
-    fn default() -> Self {
-        Self {
-            site: None,
-            model: PathBuf::from("models/mpnet.onnx"),
-            workers: 1,
-            engine: EngineConfig::default(),
-            pour_log: None,
-            tick: Duration::from_millis(5),
-            queue: 1 << 16,
-            batch_window: Duration::from_millis(1),
-            worker: None,
-        }
-    }
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum ServiceError {
-    #[error(transparent)]
-    Model(#[from] ModelError),
-    #[error(transparent)]
-    Log(#[from] crate::pourlog::LogError),
-    #[error(transparent)]
-    Key(#[from] pour_proto::keys::KeyError),
-    #[error("Zenoh: {0}")]
-    Zenoh(String),
-}
-
-fn zerr(e: impl std::fmt::Display) -> ServiceError {
-    ServiceError::Zenoh(e.to_string())
-}
+use crate::pourlog::PourLog;
+use crate::report::Report;
+use crate::router::Router;
+use crate::stats::ServiceSnapshot;
+use crate::worker::Snapshots;
+use crate::{ingest, membership, publish, queries, worker};
 
 /// A running service; dropping it stops the workers.
 #[derive(Debug)]
@@ -101,60 +42,6 @@ impl Drop for Service {
     }
 }
 
-pub(crate) struct Router {
-    workers: Vec<SyncSender<(CellId, Inbound, i64)>>,
-    overflow: std::sync::atomic::AtomicU64,
-    unroutable: std::sync::atomic::AtomicU64,
-    /// Which cells this worker serves; `None`: all of them.
-    shard: Option<Arc<Mutex<Ownership>>>,
-}
-
-impl Router {
-    /// Decides a sensor message of `cell` by ownership.
-    fn route(&self, cell: &CellId) -> Route {
-        match &self.shard {
-            None => Route::Serve,
-            Some(s) => s
-                .lock()
-                .map(|mut s| s.route(cell, now_ns()))
-                .unwrap_or(Route::Drop),
-        }
-    }
-
-    /// Whether this worker answers `cell`'s queries (another worker does
-    /// when it serves the cell; a query no worker answers times out).
-    pub(crate) fn answers(&self, cell: &CellId) -> bool {
-        self.shard
-            .as_ref()
-            .is_none_or(|s| s.lock().is_ok_and(|s| s.serving(cell)))
-    }
-
-    fn own_status(&self, cell: &CellId, status: &pour_proto::v1::PourStatus) {
-        if let Some(s) = &self.shard
-            && let Ok(mut s) = s.lock()
-        {
-            s.own_status(cell, status);
-        }
-    }
-
-    fn worker_of(&self, cell: &CellId) -> usize {
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        cell.hash(&mut h);
-        (h.finish() % self.workers.len() as u64) as usize
-    }
-
-    pub(crate) fn send(&self, cell: CellId, msg: Inbound) {
-        let w = self.worker_of(&cell);
-        match self.workers[w].try_send((cell, msg, now_ns())) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.overflow
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            }
-        }
-    }
-}
-
 /// Starts the service on `session`: workers, subscribers, queryables,
 /// publisher and stats. Runs until the returned value is dropped.
 pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, ServiceError> {
@@ -168,388 +55,44 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         keys::validate_id(keys::IdKind::Worker, worker)?;
     }
     let shard = sharded.map(|(_, w)| Arc::new(Mutex::new(Ownership::new(w, now_ns()))));
-    let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<(CellId, Outbound)>();
-    let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
-    let per_worker: Arc<Mutex<Vec<ServiceSnapshot>>> = Arc::new(Mutex::new(vec![
-            ServiceSnapshot::default();
-            cfg.workers.max(1)
-        ]));
-    let mut senders = Vec::new();
-    let mut ready = Vec::new();
-    for w in 0..cfg.workers.max(1) {
-        let (tx, rx) = std::sync::mpsc::sync_channel(cfg.queue);
-        senders.push(tx);
-        let (model_path, engine_cfg, tick, out) =
-            (cfg.model.clone(), cfg.engine, cfg.tick, out_tx.clone());
-        let batch_window = cfg.batch_window;
-        let worker_name = sharded.map(|(_, w)| w.to_owned());
-        let snaps = per_worker.clone();
-        let (ok_tx, ok_rx) = std::sync::mpsc::channel();
-        ready.push(ok_rx);
-        std::thread::Builder::new()
-            .name(format!("pour-worker-{w}"))
-            .spawn(move || {
-                // Each worker owns its session (ort sessions are per thread here).
-                let model = match OnnxModel::load(&model_path) {
-                    Ok(m) => {
-                        let _ = ok_tx.send(Ok(()));
-                        m
-                    }
-                    Err(e) => {
-                        let _ = ok_tx.send(Err(e));
-                        return;
-                    }
-                };
-                worker_loop(
-                    w,
-                    Engine::new(engine_cfg, model)
-                        .with_issuer(format!(
-                            "pour-inference/{}-{}/w{w}",
-                            worker_name.as_deref().unwrap_or("all"),
-                            now_ns() / 1_000_000
-                        ))
-                        .with_worker(worker_name.as_deref().unwrap_or_default()),
-                    rx,
-                    out,
-                    tick,
-                    batch_window,
-                    snaps,
-                );
-            })
-            .map_err(zerr)?;
-    }
-    for r in ready {
-        r.recv().map_err(zerr)??;
-    }
-    let router = Arc::new(Router {
-        workers: senders,
-        overflow: Default::default(),
-        unroutable: Default::default(),
-        shard: shard.clone(),
-    });
-    let membership = match (sharded, &shard) {
+    let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel();
+    let workers = cfg.workers.max(1);
+    let parts: Snapshots = Arc::new(Mutex::new(vec![ServiceSnapshot::default(); workers]));
+    let queues = worker::spawn(&cfg, &out_tx, &parts)?;
+    let router = Arc::new(Router::new(queues, shard.clone()));
+    let membership = match (sharded, shard) {
         (Some((site, _)), Some(shard)) => {
-            Some(crate::membership::join(&session, site, shard.clone(), log.clone()).await?)
+            Some(membership::join(&session, site, shard, log.clone()).await?)
         }
         _ => None,
     };
-    let mut tasks = Vec::new();
-    let known = Arc::new(Mutex::new(HashSet::<CellId>::new()));
-    let pinned: Pinned = Arc::default();
-
-    // Sensor streams of every cell.
-    let mut subscribers = Vec::new();
-    for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
-        let key = keys::stream_of_all_cells(site, stream)?;
-        let (router, known, session2) = (router.clone(), known.clone(), session.clone());
-        let pinned = pinned.clone();
-        let sub = session
-            .declare_subscriber(&key)
-            .callback(move |sample| {
-                let key = sample.key_expr().as_str();
-                let Ok(Key::Stream { cell, stream }) = keys::parse(key) else {
-                    router
-                        .unroutable
-                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    return;
-                };
-                match router.route(&cell) {
-                    Route::Drop => return,
-                    Route::Serve => {}
-                    Route::Adopt { previous } => {
-                        // Ask its info again: the engine starts the cell afresh.
-                        if let Ok(mut k) = known.lock() {
-                            k.remove(&cell);
-                        }
-                        router.send(cell.clone(), Inbound::Adopt(previous));
-                    }
-                    Route::Release => {
-                        if let Ok(mut k) = known.lock() {
-                            k.remove(&cell);
-                        }
-                        router.send(cell, Inbound::Release);
-                        return;
-                    }
-                }
-                let bytes = sample.payload().to_bytes().to_vec();
-                let msg = match stream {
-                    Stream::Audio => Inbound::Audio(bytes),
-                    Stream::Ft => Inbound::Ft(bytes),
-                    _ => Inbound::Scale(bytes),
-                };
-                let first = known
-                    .lock()
-                    .map(|mut k| k.insert(cell.clone()))
-                    .unwrap_or(false);
-                if first {
-                    ask_info(session2.clone(), router.clone(), cell.clone());
-                    pin_routes(session2.clone(), cell.clone(), pinned.clone());
-                }
-                router.send(cell, msg);
-            })
-            .await
-            .map_err(zerr)?;
-        subscribers.push(sub);
-    }
-
-    // Targets, operator commands and container choices.
-    for kind in [Queryable::Target, Queryable::Control, Queryable::Container] {
-        let queryable = session
-            .declare_queryable(keys::queryable_of_all_cells(site, kind)?)
-            .await
-            .map_err(zerr)?;
-        let router = router.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = queryable.recv_async().await {
-                if let Ok(key) = keys::parse(query.key_expr().as_str())
-                    && !router.answers(key.cell())
-                {
-                    // Another worker's cell: dropping the query lets the
-                    // asker's get finish with that worker's reply alone.
-                    continue;
-                }
-                let router = router.clone();
-                tokio::spawn(async move {
-                    let reply = match kind {
-                        Queryable::Control => answer_control(&router, &query).await,
-                        Queryable::Container => answer_container(&router, &query).await,
-                        _ => answer_target(&router, &query).await,
-                    };
-                    let _ = query.reply(query.key_expr().clone(), encode(&reply)).await;
-                });
-            }
-        }));
-    }
+    let subscribers = ingest::subscribe(&session, site, router.clone()).await?;
+    let mut tasks = queries::serve_cells(&session, site, &router).await?;
     tasks.push(tokio::spawn(async move {
         // The sensor subscribers live as long as the service's tasks.
         let _keep = subscribers;
         std::future::pending::<()>().await
     }));
-
-    // Pour history, for the gateway (which reaches the log only through Zenoh).
     if let Some(site) = site {
-        let pours_q = session
-            .declare_queryable(keys::service_pours(site)?)
-            .await
-            .map_err(zerr)?;
-        let log = log.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(query) = pours_q.recv_async().await {
-                let body = answer_pours(&log, query.parameters().as_str());
-                let _ = query.reply(query.key_expr().clone(), body).await;
-            }
-        }));
+        tasks.push(queries::serve_pours(&session, site, log.clone()).await?);
     }
-
-    // Publications.
-    {
-        let (session, log, router) = (session.clone(), log.clone(), router.clone());
-        let sharded = sharded.is_some();
-        tasks.push(tokio::spawn(async move {
-            let mut publishers = Publishers::default();
-            while let Some((cell, out)) = out_rx.recv().await {
-                let (stream, bytes) = match out {
-                    Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
-                    Outbound::Status(m) => {
-                        router.own_status(&cell, &m);
-                        (Stream::Status, encode(&m))
-                    }
-                    Outbound::Profile(m) => (Stream::Profile, encode(&m)),
-                    Outbound::Robot(m) => (Stream::Cmd, encode(&m)),
-                    Outbound::PourEnded(summary) => {
-                        let ended_ns = now_ns();
-                        if let Ok(log) = log.lock()
-                            && let Err(e) = log.record(&cell.to_string(), &summary, ended_ns)
-                        {
-                            tracing::error!(%cell, "pour log: {e}");
-                        }
-                        if sharded {
-                            // The other workers' logs keep it too.
-                            let record = encode(&to_record(&summary, ended_ns));
-                            if let Err(e) = session.put(keys::pour_record(&cell), record).await {
-                                tracing::warn!(%cell, "publishing the pour record: {e}");
-                            }
-                        }
-                        continue;
-                    }
-                };
-                publishers.put(&session, &cell, stream, bytes).await;
-            }
-        }));
-    }
-
-    // Stats, once a second.
-    {
-        let (session, snapshot, router) = (session.clone(), snapshot.clone(), router.clone());
-        let stats_key = keys::service_stats(site.unwrap_or("all"))?;
-        let workers = cfg.workers.max(1);
-        let model_id = cfg.model.display().to_string();
-        tasks.push(tokio::spawn(async move {
-            let mut every = tokio::time::interval(Duration::from_secs(1));
-            loop {
-                every.tick().await;
-                let mut total = ServiceSnapshot {
-                    time_ns: now_ns(),
-                    model: model_id.clone(),
-                    workers,
-                    unroutable: router.unroutable.load(std::sync::atomic::Ordering::Relaxed)
-                        + router.overflow.load(std::sync::atomic::Ordering::Relaxed),
-                    ..ServiceSnapshot::default()
-                };
-                if let Some(Ok(s)) = router.shard.as_ref().map(|s| s.lock()) {
-                    total.worker = s.me().to_owned();
-                    total.live_workers = s.live().workers().map(str::to_owned).collect();
-                }
-                if let Ok(parts) = per_worker.lock() {
-                    let mut frames = 0.0;
-                    for p in parts.iter() {
-                        total.cells.extend(p.cells.iter().cloned());
-                        total.batches += p.batches;
-                        frames += p.mean_batch * p.batches as f64;
-                        total.largest_batch = total.largest_batch.max(p.largest_batch);
-                    }
-                    total.mean_batch = if total.batches > 0 {
-                        frames / total.batches as f64
-                    } else {
-                        0.0
-                    };
-                }
-                total.cells.sort_by(|a, b| a.cell.cmp(&b.cell));
-                if let Ok(json) = serde_json::to_vec(&total) {
-                    let _ = session.put(&stats_key, json).await;
-                }
-                if let Ok(mut s) = snapshot.lock() {
-                    *s = total;
-                }
-            }
-        }));
-    }
+    let (s, l, r) = (session.clone(), log.clone(), router.clone());
+    tasks.push(publish::spawn(s, l, r, sharded.is_some(), out_rx));
+    let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
+    let report = Report {
+        key: keys::service_stats(site.unwrap_or("all"))?,
+        session,
+        model: cfg.model.display().to_string(),
+        router,
+        workers,
+        parts,
+        snapshot: snapshot.clone(),
+    };
+    tasks.push(report.spawn());
     Ok(Service {
         snapshot,
         log,
         tasks,
         _membership: membership,
     })
-}
-
-/// Asks a new cell's agents for its description (container, liquid).
-fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
-    let Ok(handle) = tokio::runtime::Handle::try_current() else {
-        return;
-    };
-    handle.spawn(async move {
-        for attempt in 0..3u64 {
-            let key = cell.queryable(Queryable::Info);
-            if let Ok(replies) = session.get(&key).timeout(Duration::from_secs(2)).await {
-                while let Ok(reply) = replies.recv_async().await {
-                    if let Ok(sample) = reply.result() {
-                        match decode::<CellInfo>(&key, sample.payload()) {
-                            Ok(info) => {
-                                router.send(cell.clone(), Inbound::Info(info));
-                                return;
-                            }
-                            Err(e) => tracing::warn!(%cell, "{e}"),
-                        }
-                    }
-                }
-            }
-            tokio::time::sleep(Duration::from_secs(2 + 3 * attempt)).await;
-        }
-        tracing::info!(%cell, "no cell info: container unknown (targets in mm only)");
-    });
-}
-
-fn worker_loop(
-    index: usize,
-    mut engine: Engine,
-    rx: Receiver<(CellId, Inbound, i64)>,
-    out: UnboundedSender<(CellId, Outbound)>,
-    tick: Duration,
-    batch_window: Duration,
-    snaps: Arc<Mutex<Vec<ServiceSnapshot>>>,
-) {
-    let mut outputs = Vec::new();
-    let mut next_tick = Instant::now() + tick;
-    let mut next_snapshot = Instant::now();
-    loop {
-        let wait = next_tick.saturating_duration_since(Instant::now());
-        match rx.recv_timeout(wait) {
-            Ok((cell, msg, _received)) => {
-                engine.handle(&cell, msg, now_ns(), &mut outputs);
-                // Gather what arrives within the batch window, then run every
-                // due frame in one batch: fewer, larger model calls and fewer
-                // wake-ups, for at most `batch_window` of queueing delay.
-                let until = Instant::now() + batch_window;
-                loop {
-                    let left = until.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        break;
-                    }
-                    match rx.recv_timeout(left) {
-                        Ok((cell, msg, _)) => engine.handle(&cell, msg, now_ns(), &mut outputs),
-                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => break,
-                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return,
-                    }
-                }
-            }
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return,
-        }
-        if let Err(e) = engine.run_due(now_ns(), &mut outputs) {
-            tracing::error!(worker = index, "model call failed: {e}");
-        }
-        if Instant::now() >= next_tick {
-            engine.tick(now_ns(), &mut outputs);
-            next_tick = Instant::now() + tick;
-        }
-        for o in outputs.drain(..) {
-            if out.send(o).is_err() {
-                return;
-            }
-        }
-        if Instant::now() >= next_snapshot {
-            next_snapshot = Instant::now() + Duration::from_millis(500);
-            let s = snapshot_of(&engine);
-            if let Ok(mut all) = snaps.lock()
-                && let Some(slot) = all.get_mut(index)
-            {
-                *slot = s;
-            }
-        }
-    }
-}
-
-fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
-    let cells = engine
-        .cells()
-        .map(|(id, s)| {
-            let (latency_p50_ms, latency_p99_ms) = s.latency_p50_p99_ms();
-            CellSnapshot {
-                cell: id.to_string(),
-                messages: s.messages,
-                malformed: s.malformed,
-                rejected: s.rejected,
-                estimates: s.estimates,
-                latency_p50_ms,
-                latency_p99_ms,
-                state: engine
-                    .status(id)
-                    .and_then(|st| pour_proto::v1::PourState::try_from(st.state).ok())
-                    .map(|p| format!("{p:?}"))
-                    .unwrap_or_default(),
-            }
-        })
-        .collect();
-    let st = &engine.stats;
-    ServiceSnapshot {
-        cells,
-        batches: st.batches,
-        mean_batch: if st.batches > 0 {
-            st.batched_frames as f64 / st.batches as f64
-        } else {
-            0.0
-        },
-        largest_batch: st.largest_batch,
-        ..ServiceSnapshot::default()
-    }
 }
