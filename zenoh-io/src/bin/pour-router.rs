@@ -25,9 +25,16 @@ async fn main() -> anyhow::Result<()> {
         args.mode = Some("router".into());
     }
     let session = pour_zenoh::open(&args).await?;
-    eprintln!("pour-router {} serving as zid {}", env!("CARGO_PKG_VERSION"), session.zid());
+    eprintln!(
+        "pour-router {} serving as zid {}",
+        env!("CARGO_PKG_VERSION"),
+        session.zid()
+    );
     shutdown_signal().await?;
-    session.close().await.map_err(|e| anyhow::anyhow!("closing: {e}"))?;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing: {e}"))?;
     Ok(())
 }
 
