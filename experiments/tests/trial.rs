@@ -43,10 +43,13 @@ fn a_pour_to_85_percent_leaves_a_profile_over_most_of_the_height() {
     assert!(profile.r#final, "{profile:?}");
     let span = f64::from(profile.valid_to_mm - profile.valid_from_mm);
     assert!(span >= 0.6 * glass.height_mm(), "{profile:?}");
-    // The error is reported, whatever it is (the shape target is not met
-    // yet: docs/results/experiments-notes.md).
+    // The shape study's target is 3 mm of mean radius error from 10 to 90 %
+    // of the height over five pours (docs/results/experiments.md); one pour
+    // gets a millimetre more (this one: about 3.0 mm; a biased poured mass
+    // once made it 7-12 mm).
     let e = shape::shape_error(profile, &glass).unwrap();
-    assert!(e.mean_mm.is_finite() && e.bands_mm.iter().all(|b| b.is_finite()));
+    assert!(e.bands_mm.iter().all(|b| b.is_finite()), "{e:?}");
+    assert!(e.mean_mm <= 4.0, "{e:?}");
 }
 
 #[test]
