@@ -224,8 +224,8 @@ fn cells_share_a_batch_and_keep_their_own_state() {
     }
 }
 
-#[test]
-fn a_new_pour_starts_from_a_zero_state() {
+/// One cell whose model has settled on an upright bottle (10 N, 0.5 s).
+fn settled_at_10_n() -> (Engine<Gauge>, CellId, Sensors, Vec<(CellId, Outbound)>, i64) {
     let mut e = Engine::new(EngineConfig::default(), Gauge);
     let cell = CellId::new("lab", "c1").unwrap();
     let mut sensors = Sensors::default();
@@ -234,6 +234,12 @@ fn a_new_pour_starts_from_a_zero_state() {
     for _ in 0..30 {
         now = hop(&mut e, &cell, &mut sensors, 10.0, &mut out);
     }
+    (e, cell, sensors, out, now)
+}
+
+#[test]
+fn a_new_pour_starts_from_a_zero_state() {
+    let (mut e, cell, mut sensors, mut out, now) = settled_at_10_n();
     let settled = estimates(&out, &cell).last().unwrap().h_air_mm;
     assert!(close(settled, 100.0), "{settled}");
     out.clear();
@@ -247,14 +253,7 @@ fn a_new_pour_starts_from_a_zero_state() {
 
 #[test]
 fn a_pour_is_stopped_at_its_target_and_ends_done() {
-    let mut e = Engine::new(EngineConfig::default(), Gauge);
-    let cell = CellId::new("lab", "c1").unwrap();
-    let mut sensors = Sensors::default();
-    let mut out = Vec::new();
-    let mut now = 0;
-    for _ in 0..30 {
-        now = hop(&mut e, &cell, &mut sensors, 10.0, &mut out);
-    }
+    let (mut e, cell, mut sensors, mut out, now) = settled_at_10_n();
     out.clear();
     start(&mut e, &cell, 60.0, now, &mut out);
     // The bottle loses 1 N a second (about 100 g/s) until the robot is told
