@@ -340,6 +340,12 @@ impl CellPipeline {
             .height
             .update(frame.t_ns, h_raw_mm, established)
             .unwrap_or(h_raw);
+        let status = self.controller.status();
+        if status.stop_sent_ns > 0
+            && frame.t_ns - status.stop_sent_ns >= self.controller.stop_latency_ns()
+        {
+            self.height.hold_still();
+        }
         self.scale_ref = match (established, self.scale_ref) {
             (false, _) => None,
             (true, Some(r)) => Some(r),

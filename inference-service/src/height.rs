@@ -79,6 +79,8 @@ pub struct HeightFilter {
     scale_pending: Vec<(i64, f32)>,
     /// A scale has weighed this pour.
     weighed: bool,
+    /// The robot has stopped pouring: the level holds still.
+    still: bool,
     last_t_ns: Option<i64>,
 }
 
@@ -90,6 +92,7 @@ impl HeightFilter {
             kalman: None,
             scale_pending: Vec::new(),
             weighed: false,
+            still: false,
             last_t_ns: None,
         }
     }
@@ -136,6 +139,22 @@ impl HeightFilter {
         self.scale_pending.push((t_ns, air_mm));
     }
 
+    /// The robot stopped pouring a stopping latency ago: from now on the
+    /// level holds still (the rate is zero), and the estimates after it are
+    /// averaged into one level instead of extrapolated along the fall.
+    pub fn hold_still(&mut self) {
+        if let Some(k) = &mut self.kalman
+            && !self.still
+        {
+            self.still = true;
+            k.x[V] = 0.0;
+            for i in 0..N {
+                k.p[(V, i)] = 0.0;
+                k.p[(i, V)] = 0.0;
+            }
+        }
+    }
+
     /// One raw estimate `raw_mm` for the frame acquired at `t_ns`; `flowing`:
     /// the flow into the container is established. A non-finite estimate
     /// only advances the filter. Returns the filtered value.
@@ -163,7 +182,12 @@ impl HeightFilter {
                 } else {
                     (1.0, 0.0)
                 };
-                let (q, qb) = (cfg.rate_walk_mm2_s3, cfg.scale_offset_walk_mm2_s);
+                let q = if self.still {
+                    0.0
+                } else {
+                    cfg.rate_walk_mm2_s3
+                };
+                let qb = cfg.scale_offset_walk_mm2_s;
                 k.predict(dt, q.into(), qb.into(), tau.into(), sigma_e.into());
                 if raw_mm.is_finite() {
                     let r = if self.weighed {
@@ -348,6 +372,26 @@ mod tests {
             weighed.abs() < 0.5 * alone.abs(),
             "with the scale: {weighed}"
         );
+    }
+
+    #[test]
+    fn once_the_robot_has_stopped_the_level_holds_still() {
+        let mut f = HeightFilter::new(HeightConfig::default());
+        let mut noise = Noise(3, 2.0);
+        let mut k = 0;
+        while k < 500 {
+            f.update(k * HOP, 80.0 - 4.0 * k as f32 * 0.016 + noise.next(), true);
+            k += 1;
+        }
+        // The flow ends at 48 mm; the model goes on reading that level.
+        f.hold_still();
+        for _ in 0..120 {
+            f.update(k * HOP, 48.0 + noise.next(), true);
+            k += 1;
+        }
+        let h = f.value().unwrap();
+        assert!((h - 48.0).abs() < 1.5, "{h}");
+        assert_eq!(f.rate_mm_s(), Some(0.0));
     }
 
     #[test]
