@@ -91,7 +91,9 @@ fn print_tally(tally: (usize, usize, f32)) {
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
-    pour_zenoh::init_logging("warn,pour_demo=info");
+    // The terminal is for the pour lines; the autopilot's INFO logs come
+    // with RUST_LOG=pour_demo=info.
+    pour_zenoh::init_logging("warn");
     let cli = Cli::parse();
     pour_proto::keys::validate_id(pour_proto::keys::IdKind::Site, &cli.site)?;
     let mut tally = (0, 0, 0.0);
