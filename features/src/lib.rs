@@ -9,6 +9,9 @@
 //! - [`frames`]: normalised model frames (dB spectra, F/T blocks), streaming
 //!   and per clip.
 //! - [`resample`]: native microphone rates to the model's 16 kHz.
+//! - [`resonance`]: the air column's first resonance f1 per frame (sub-bin,
+//!   comb over odd harmonics, salience), tracked across frames, and the
+//!   quarter-wave physics from f1 to the air column; `docs/resonance.md`.
 //! - [`stft`]: short-time Fourier transform (batch and streaming, same frames)
 //!   and the dB conversion with a fixed floor.
 
@@ -16,4 +19,5 @@ pub mod contract;
 pub mod frames;
 pub mod onnx;
 pub mod resample;
+pub mod resonance;
 pub mod stft;

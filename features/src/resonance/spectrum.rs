@@ -1,0 +1,441 @@
+//! One frame's comb candidates: a Hann-windowed, zero-padded real FFT, a
+//! background floor, the most salient peaks, and for each peak the combs
+//! f1, 3 f1, 5 f1 it can belong to (as the 1st, 3rd or 5th tooth).
+//!
+//! The background is a floor under the peaks, not an average over them: the
+//! power spectrum is averaged in sixth-octave bands and each band's floor is
+//! the second lowest band within an octave either side. A resonance's own
+//! skirts (a Lorentzian falls only as 1/df^2) and its harmonics would lift a
+//! local mean or median and hide how far the resonance stands out.
+
+use std::sync::Arc;
+
+use realfft::num_complex::Complex32;
+use realfft::{RealFftPlanner, RealToComplex};
+
+use crate::contract::SAMPLE_RATE_HZ;
+
+/// The spectral analysis of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpectrumConfig {
+    /// Analysis window, samples at 16 kHz. Longer than the model's 512 for
+    /// sharper peaks; it ends where the model's frame ends, so it is causal.
+    pub window: usize,
+    /// FFT length, at least `window` (the rest is zero padding), even.
+    pub fft_len: usize,
+    /// Search range of f1, Hz.
+    pub min_hz: f32,
+    pub max_hz: f32,
+    /// How far the 3rd and 5th teeth may sit from 3 f1 and 5 f1, relative
+    /// (a real rim's end correction falls with frequency, so its modes are
+    /// not exact odd multiples).
+    pub harmonic_tolerance: f32,
+    /// Peaks per frame taken as candidate teeth (the most salient).
+    pub max_peaks: usize,
+}
+
+impl Default for SpectrumConfig {
+    /// 64 ms Hann window zero-padded to 2048 (7.8 Hz bins), f1 in
+    /// 150 Hz - 4 kHz, teeth within 3 %, 8 peaks.
+    fn default() -> Self {
+        Self {
+            window: 1024,
+            fft_len: 2048,
+            min_hz: 150.0,
+            max_hz: 4000.0,
+            harmonic_tolerance: 0.03,
+            max_peaks: 8,
+        }
+    }
+}
+
+/// One hypothesis for this frame's first resonance: a comb over f1, 3 f1, 5 f1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Comb {
+    /// First resonance, Hz (from the 1st tooth's interpolated peak when it is
+    /// heard, else from the strongest tooth divided by its order).
+    pub f1_hz: f32,
+    /// Sum of the teeth's heights above the floor less 6 dB (each clamped
+    /// to 0..60 dB first, weighted 1, 0.8, 0.6): ranks hypotheses. A tooth
+    /// at the noise's level counts against its comb, a tooth above Nyquist
+    /// not at all, so f1 / 3 does not win on the strength of f1.
+    pub score: f32,
+    /// Power of the teeth over the floor's power at them, dB.
+    pub salience_db: f32,
+    /// 3rd and 5th tooth relative to the 1st, dB (None above Nyquist).
+    pub h3_db: Option<f32>,
+    pub h5_db: Option<f32>,
+}
+
+/// Weights of the teeth in [`Comb::score`].
+const TOOTH_WEIGHT: [f32; 3] = [1.0, 0.8, 0.6];
+/// Highest tooth height counted in the score, dB.
+const TOOTH_CAP_DB: f32 = 60.0;
+/// A tooth is heard when it stands this far above the floor, dB (white
+/// noise's highest bin in a tooth's reach is about this high); the 1st tooth
+/// gives f1 when it is heard.
+const TOOTH_HEARD_DB: f32 = 6.0;
+/// Bands per octave of the floor, and their least width in bins.
+const BANDS_PER_OCTAVE: f32 = 6.0;
+const MIN_BAND_BINS: usize = 4;
+/// The floor looks this many bands either side (one octave).
+const FLOOR_REACH: usize = 6;
+/// Teeth above this fraction of Nyquist are absent (anti-alias roll-off).
+const MAX_TOOTH_NYQUIST: f32 = 0.95;
+/// Power treated as zero (digital silence).
+const TINY_POWER: f32 = 1e-30;
+
+/// Window, FFT plan and band layout: built once, shared by every tracker.
+#[derive(Clone)]
+pub(crate) struct SpectrumPlan {
+    config: SpectrumConfig,
+    window: Arc<[f32]>,
+    fft: Arc<dyn RealToComplex<f32>>,
+    /// `[start, end)` bins of each floor band.
+    bands: Arc<[(usize, usize)]>,
+    band_of_bin: Arc<[u16]>,
+    bin_hz: f32,
+}
+
+impl std::fmt::Debug for SpectrumPlan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SpectrumPlan")
+            .field("config", &self.config)
+            .field("bands", &self.bands.len())
+            .finish()
+    }
+}
+
+/// A peak of the power spectrum.
+#[derive(Debug, Clone, Copy)]
+struct Peak {
+    bin: usize,
+    power: f32,
+    /// Over the floor, linear.
+    excess: f32,
+}
+
+/// Per-tracker buffers, sized once.
+#[derive(Debug, Clone)]
+pub(crate) struct SpectrumScratch {
+    input: Vec<f32>,
+    spectrum: Vec<Complex32>,
+    fft_scratch: Vec<Complex32>,
+    power: Vec<f32>,
+    band_mean: Vec<f32>,
+    floor: Vec<f32>,
+    peaks: Vec<Peak>,
+    /// This frame's hypotheses, best score first.
+    pub(crate) combs: Vec<Comb>,
+}
+
+impl SpectrumPlan {
+    /// Panics on a configuration that cannot work (documented on the fields).
+    pub(crate) fn new(config: SpectrumConfig) -> Self {
+        assert!(config.window >= 2, "window too short");
+        assert!(
+            config.fft_len >= config.window && config.fft_len.is_multiple_of(2),
+            "fft_len must be even and at least window"
+        );
+        let nyquist = SAMPLE_RATE_HZ as f32 / 2.0;
+        assert!(
+            0.0 < config.min_hz && config.min_hz < config.max_hz && config.max_hz < nyquist,
+            "need 0 < min_hz < max_hz < Nyquist"
+        );
+        let n = config.window;
+        let window: Arc<[f32]> = (0..n)
+            .map(|i| {
+                let x = std::f64::consts::TAU * i as f64 / n as f64;
+                (0.5 - 0.5 * x.cos()) as f32
+            })
+            .collect();
+        let fft = RealFftPlanner::new().plan_fft_forward(config.fft_len);
+        let bin_hz = SAMPLE_RATE_HZ as f32 / config.fft_len as f32;
+        let bins = config.fft_len / 2 + 1;
+        let first = ((config.min_hz / 2.0 / bin_hz) as usize).max(1);
+        let bands = band_layout(first, bins);
+        let mut band_of_bin = vec![0u16; bins];
+        for (b, &(start, end)) in bands.iter().enumerate() {
+            band_of_bin[start..end].fill(b as u16);
+        }
+        Self {
+            config,
+            window,
+            fft,
+            bands: bands.into(),
+            band_of_bin: band_of_bin.into(),
+            bin_hz,
+        }
+    }
+
+    pub(crate) fn config(&self) -> &SpectrumConfig {
+        &self.config
+    }
+
+    pub(crate) fn scratch(&self) -> SpectrumScratch {
+        let bins = self.config.fft_len / 2 + 1;
+        SpectrumScratch {
+            input: self.fft.make_input_vec(),
+            spectrum: self.fft.make_output_vec(),
+            fft_scratch: self.fft.make_scratch_vec(),
+            power: vec![0.0; bins],
+            band_mean: vec![0.0; self.bands.len()],
+            floor: vec![0.0; self.bands.len()],
+            peaks: Vec::with_capacity(self.config.max_peaks + 1),
+            combs: Vec::with_capacity(3 * self.config.max_peaks),
+        }
+    }
+
+    /// Fills `s.combs` with this frame's hypotheses, best first, from the
+    /// last `window` samples.
+    pub(crate) fn analyse(&self, samples: &[f32], s: &mut SpectrumScratch) {
+        assert_eq!(samples.len(), self.config.window);
+        self.power_spectrum(samples, s);
+        self.floor(s);
+        self.peaks(s);
+        s.combs.clear();
+        for i in 0..s.peaks.len() {
+            for order in [1, 3, 5] {
+                if let Some(comb) = self.comb(s, s.peaks[i], order) {
+                    s.combs.push(comb);
+                }
+            }
+        }
+        s.combs.sort_by(|a, b| b.score.total_cmp(&a.score));
+    }
+
+    fn power_spectrum(&self, samples: &[f32], s: &mut SpectrumScratch) {
+        let n = samples.len();
+        for ((x, &v), &w) in s.input.iter_mut().zip(samples).zip(self.window.iter()) {
+            *x = v * w;
+        }
+        s.input[n..].fill(0.0);
+        self.fft
+            .process_with_scratch(&mut s.input, &mut s.spectrum, &mut s.fft_scratch)
+            .expect("buffers sized by the plan");
+        for (p, c) in s.power.iter_mut().zip(&s.spectrum) {
+            *p = c.norm_sqr();
+        }
+    }
+
+    /// Band means, then each band's floor: the second lowest mean within
+    /// [`FLOOR_REACH`] bands.
+    fn floor(&self, s: &mut SpectrumScratch) {
+        for (mean, &(start, end)) in s.band_mean.iter_mut().zip(self.bands.iter()) {
+            *mean = s.power[start..end].iter().sum::<f32>() / (end - start) as f32;
+        }
+        let nb = self.bands.len();
+        for b in 0..nb {
+            let lo = b.saturating_sub(FLOOR_REACH);
+            let hi = (b + FLOOR_REACH + 1).min(nb);
+            let (mut min1, mut min2) = (f32::INFINITY, f32::INFINITY);
+            for &m in &s.band_mean[lo..hi] {
+                if m < min1 {
+                    min2 = min1;
+                    min1 = m;
+                } else if m < min2 {
+                    min2 = m;
+                }
+            }
+            let floor = if min2.is_finite() { min2 } else { min1 };
+            s.floor[b] = floor.max(TINY_POWER);
+        }
+    }
+
+    fn floor_at(&self, s: &SpectrumScratch, bin: usize) -> f32 {
+        s.floor[self.band_of_bin[bin] as usize]
+    }
+
+    /// The `max_peaks` local maxima standing highest above the floor, among
+    /// the bins a tooth of an f1 in range can fall on.
+    fn peaks(&self, s: &mut SpectrumScratch) {
+        s.peaks.clear();
+        let lo = ((self.config.min_hz / self.bin_hz) as usize).max(1);
+        let hi = self.max_tooth_bin().min(s.power.len() - 2);
+        for k in lo..=hi {
+            let p = s.power[k];
+            if !(p > s.power[k - 1] && p >= s.power[k + 1]) {
+                continue;
+            }
+            let excess = p / self.floor_at(s, k);
+            let full = s.peaks.len() == self.config.max_peaks;
+            if full && s.peaks.last().is_some_and(|q| q.excess >= excess) {
+                continue;
+            }
+            let at = s.peaks.partition_point(|q| q.excess >= excess);
+            s.peaks.insert(
+                at,
+                Peak {
+                    bin: k,
+                    power: p,
+                    excess,
+                },
+            );
+            s.peaks.truncate(self.config.max_peaks);
+        }
+    }
+
+    fn max_tooth_bin(&self) -> usize {
+        let nyquist = SAMPLE_RATE_HZ as f32 / 2.0;
+        let top = (5.0 * self.config.max_hz).min(MAX_TOOTH_NYQUIST * nyquist);
+        (top / self.bin_hz) as usize
+    }
+
+    /// Gaussian (log-parabolic) interpolation of a peak at `bin`, Hz.
+    fn interpolate(&self, s: &SpectrumScratch, bin: usize) -> f32 {
+        if bin == 0 || bin + 1 >= s.power.len() {
+            return bin as f32 * self.bin_hz;
+        }
+        let ln = |k: usize| s.power[k].max(TINY_POWER).ln();
+        let (a, b, c) = (ln(bin - 1), ln(bin), ln(bin + 1));
+        let denom = a - 2.0 * b + c;
+        let delta = if denom < 0.0 {
+            (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        (bin as f32 + delta) * self.bin_hz
+    }
+
+    /// The highest local maximum within the tolerance of `hz` (the slope of
+    /// a stronger peak nearby is not a tooth; without a maximum the tooth is
+    /// at the floor), or None above the highest tooth bin.
+    fn tooth_near(&self, s: &SpectrumScratch, hz: f32) -> Option<Peak> {
+        let centre = hz / self.bin_hz;
+        let reach = (centre * self.config.harmonic_tolerance).max(1.5);
+        let lo = ((centre - reach).round() as usize).max(1);
+        let hi = (centre + reach).round() as usize;
+        if hi > self.max_tooth_bin() || hi + 1 >= s.power.len() {
+            return None;
+        }
+        let p = &s.power;
+        let best = (lo..=hi)
+            .filter(|&k| p[k] > p[k - 1] && p[k] >= p[k + 1])
+            .max_by(|&a, &b| p[a].total_cmp(&p[b]));
+        Some(match best {
+            Some(bin) => Peak {
+                bin,
+                power: p[bin],
+                excess: p[bin] / self.floor_at(s, bin),
+            },
+            None => {
+                let bin = centre.round() as usize;
+                Peak {
+                    bin,
+                    power: self.floor_at(s, bin),
+                    excess: 1.0,
+                }
+            }
+        })
+    }
+
+    /// The comb in which `peak` is tooth `order` (1, 3 or 5), if its f1 is
+    /// in the search range.
+    fn comb(&self, s: &SpectrumScratch, peak: Peak, order: u32) -> Option<Comb> {
+        let peak_hz = self.interpolate(s, peak.bin);
+        let f1_guess = peak_hz / order as f32;
+        if f1_guess < self.config.min_hz || f1_guess > self.config.max_hz {
+            return None;
+        }
+        let teeth: [Option<Peak>; 3] = [1u32, 3, 5].map(|m| {
+            if m == order {
+                Some(peak)
+            } else {
+                self.tooth_near(s, m as f32 * f1_guess)
+            }
+        });
+        let height_db = |t: &Peak| 10.0 * t.excess.max(TINY_POWER).log10();
+        let mut score = 0.0;
+        let (mut power, mut floor) = (0.0f32, 0.0f32);
+        let mut strongest = (0usize, f32::NEG_INFINITY);
+        for (i, t) in teeth.iter().enumerate() {
+            let Some(t) = t else { continue };
+            let h = height_db(t);
+            score += TOOTH_WEIGHT[i] * (h.clamp(0.0, TOOTH_CAP_DB) - TOOTH_HEARD_DB);
+            power += t.power;
+            floor += t.power / t.excess.max(TINY_POWER);
+            if h > strongest.1 {
+                strongest = (i, h);
+            }
+        }
+        let first = teeth[0]?;
+        let f1_hz = if height_db(&first) >= TOOTH_HEARD_DB {
+            self.interpolate(s, first.bin)
+        } else {
+            let t = teeth[strongest.0]?;
+            self.interpolate(s, t.bin) / (2 * strongest.0 + 1) as f32
+        };
+        if f1_hz < self.config.min_hz || f1_hz > self.config.max_hz {
+            return None;
+        }
+        let relative = |t: Option<Peak>| {
+            t.map(|t| 10.0 * (t.power.max(TINY_POWER) / first.power.max(TINY_POWER)).log10())
+        };
+        Some(Comb {
+            f1_hz,
+            score,
+            salience_db: 10.0 * (power.max(TINY_POWER) / floor.max(TINY_POWER)).log10(),
+            h3_db: relative(teeth[1]),
+            h5_db: relative(teeth[2]),
+        })
+    }
+}
+
+/// Sixth-octave bands from `first` to the last bin, each at least
+/// [`MIN_BAND_BINS`] wide.
+fn band_layout(first: usize, bins: usize) -> Vec<(usize, usize)> {
+    let ratio = 2f32.powf(1.0 / BANDS_PER_OCTAVE);
+    let mut bands = Vec::new();
+    let mut start = first;
+    while start < bins {
+        let end = ((start as f32 * ratio).ceil() as usize)
+            .max(start + MIN_BAND_BINS)
+            .min(bins);
+        bands.push((start, end));
+        start = end;
+    }
+    bands
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tone(hz: &[(f32, f32)], n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| {
+                let t = i as f32 / SAMPLE_RATE_HZ as f32;
+                hz.iter()
+                    .map(|&(f, a)| a * (std::f32::consts::TAU * f * t).sin())
+                    .sum()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_tone_between_bins_is_found_to_a_fraction_of_a_bin() {
+        let plan = SpectrumPlan::new(SpectrumConfig::default());
+        let mut s = plan.scratch();
+        for f in [431.3, 1003.9, 2718.2] {
+            let x = tone(&[(f, 1.0), (3.0 * f, 0.3)], 1024);
+            plan.analyse(&x, &mut s);
+            let best = s.combs[0];
+            // Bins are 7.8 Hz: a tenth of a bin is under 1 Hz.
+            assert!((best.f1_hz - f).abs() < 0.8, "{f}: {best:?}");
+            assert!(best.salience_db > 40.0, "{best:?}");
+        }
+    }
+
+    #[test]
+    fn bands_tile_the_spectrum_without_gaps() {
+        let bands = band_layout(9, 1025);
+        assert_eq!(bands[0].0, 9);
+        assert_eq!(bands.last().unwrap().1, 1025);
+        assert!(bands.windows(2).all(|w| w[0].1 == w[1].0));
+        assert!(
+            bands
+                .iter()
+                .all(|&(a, b)| b - a >= MIN_BAND_BINS || b == 1025)
+        );
+    }
+}
