@@ -46,7 +46,8 @@ pub struct ResonanceFrame {
     pub sigma_hz: f32,
     /// Whether this frame's measurement moved the track (false: coasted).
     pub updated: bool,
-    /// This frame's best comb, whatever the tracker made of it: its f1, Hz.
+    /// This frame's best comb, whatever the tracker made of it: its f1, Hz
+    /// (its heard teeth averaged, the higher ones over their learnt ratios).
     pub raw_f1_hz: Option<f32>,
     /// How far that comb's teeth stand above the background, dB (0 when the
     /// frame has no peak in range). White noise alone gives about 7 dB.
@@ -62,7 +63,7 @@ pub struct ResonanceFrame {
 pub struct ResonancePlan {
     config: ResonanceConfig,
     spectrum: SpectrumPlan,
-    /// Frames from the analysis window's centre to the model frame's centre.
+    /// Delay of the analysed spectrum behind the model frame's centre.
     lag_frames: f64,
 }
 
@@ -70,11 +71,11 @@ impl ResonancePlan {
     /// Panics on an impossible configuration: an odd or too short FFT, or a
     /// search range outside 0..Nyquist.
     pub fn new(config: ResonanceConfig) -> Self {
-        let lag_frames = (config.spectrum.window as f64 - N_FFT as f64) / 2.0 / HOP as f64;
+        let spectrum = SpectrumPlan::new(config.spectrum);
         Self {
             config,
-            spectrum: SpectrumPlan::new(config.spectrum),
-            lag_frames,
+            lag_frames: spectrum.lag_frames(),
+            spectrum,
         }
     }
 
@@ -126,7 +127,11 @@ impl Core {
         Self {
             plan: plan.clone(),
             scratch: plan.spectrum.scratch(),
-            track: F1Track::new(plan.config.track, plan.lag_frames),
+            track: F1Track::new(
+                plan.config.track,
+                plan.lag_frames,
+                plan.config.spectrum.harmonic_tolerance,
+            ),
             next_frame: 0,
         }
     }
@@ -147,7 +152,7 @@ impl Core {
             f1_hz: t.f1_hz,
             sigma_hz: t.sigma_hz,
             updated: t.updated,
-            raw_f1_hz: best.map(|c| c.f1_hz),
+            raw_f1_hz: best.map(|c| self.track.measured_f1(c) as f32),
             salience_db: best.map_or(0.0, |c| c.salience_db),
             h3_db: best.and_then(|c| c.h3_db),
             h5_db: best.and_then(|c| c.h5_db),

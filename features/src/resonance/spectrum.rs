@@ -13,7 +13,7 @@ use std::sync::Arc;
 use realfft::num_complex::Complex32;
 use realfft::{RealFftPlanner, RealToComplex};
 
-use crate::contract::SAMPLE_RATE_HZ;
+use crate::contract::{HOP, N_FFT, SAMPLE_RATE_HZ};
 
 /// The spectral analysis of one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,6 +65,12 @@ pub struct Comb {
     /// 3rd and 5th tooth relative to the 1st, dB (None above Nyquist).
     pub h3_db: Option<f32>,
     pub h5_db: Option<f32>,
+    /// Each heard tooth's interpolated peak divided by its order, Hz.
+    pub tooth_f1_hz: [Option<f32>; 3],
+    /// How much each heard tooth tells about f1: its order (a mode's
+    /// bandwidth grows as its frequency, so n f1 places f1 about sqrt(n)
+    /// times better) times the share of its power above the floor.
+    pub tooth_weight: [f32; 3],
 }
 
 /// Weights of the teeth in [`Comb::score`].
@@ -75,6 +81,9 @@ const TOOTH_CAP_DB: f32 = 60.0;
 /// noise's highest bin in a tooth's reach is about this high); the 1st tooth
 /// gives f1 when it is heard.
 const TOOTH_HEARD_DB: f32 = 6.0;
+/// A tooth this many times above the floor counts half as much as a clear
+/// one (10 dB): teeth barely above the noise sit anywhere in their reach.
+const HALF_WEIGHT_EXCESS: f32 = 10.0;
 /// Bands per octave of the floor, and their least width in bins.
 const BANDS_PER_OCTAVE: f32 = 6.0;
 const MIN_BAND_BINS: usize = 4;
@@ -115,7 +124,7 @@ struct Peak {
     excess: f32,
 }
 
-/// Per-tracker buffers, sized once.
+/// Per-stream buffers, sized once.
 #[derive(Debug, Clone)]
 pub(crate) struct SpectrumScratch {
     input: Vec<f32>,
@@ -166,6 +175,12 @@ impl SpectrumPlan {
             band_of_bin: band_of_bin.into(),
             bin_hz,
         }
+    }
+
+    /// Delay of the analysis window's centre behind the model frame's
+    /// centre, frames (the windows end together).
+    pub(crate) fn lag_frames(&self) -> f64 {
+        (self.config.window as f64 - N_FFT as f64) / 2.0 / HOP as f64
     }
 
     pub(crate) fn config(&self) -> &SpectrumConfig {
@@ -371,9 +386,23 @@ impl SpectrumPlan {
         let relative = |t: Option<Peak>| {
             t.map(|t| 10.0 * (t.power.max(TINY_POWER) / first.power.max(TINY_POWER)).log10())
         };
+        let mut tooth_f1_hz = [None; 3];
+        let mut tooth_weight = [0.0; 3];
+        for (i, t) in teeth.iter().enumerate() {
+            if let Some(t) = t
+                && height_db(t) >= TOOTH_HEARD_DB
+            {
+                let order = (2 * i + 1) as f32;
+                tooth_f1_hz[i] = Some(self.interpolate(s, t.bin) / order);
+                let above = t.excess - 1.0;
+                tooth_weight[i] = order * above / (above + HALF_WEIGHT_EXCESS);
+            }
+        }
         Some(Comb {
             f1_hz,
             score,
+            tooth_f1_hz,
+            tooth_weight,
             salience_db: 10.0 * (power.max(TINY_POWER) / floor.max(TINY_POWER)).log10(),
             h3_db: relative(teeth[1]),
             h5_db: relative(teeth[2]),

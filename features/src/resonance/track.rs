@@ -38,6 +38,11 @@ pub struct TrackConfig {
     pub reacquire_frames: u32,
     /// Frames are consistent when their f1 agree within this, relative.
     pub consistency: f32,
+    /// Time constant, frames, of the learnt ratios f3 / 3 f1 and f5 / 5 f1.
+    /// A real rim's end correction falls with frequency, so its higher modes
+    /// are a little sharp of 3 f1 and 5 f1; the measurement divides them by
+    /// these ratios before averaging the teeth.
+    pub ratio_frames: f32,
 }
 
 impl Default for TrackConfig {
@@ -46,14 +51,15 @@ impl Default for TrackConfig {
     fn default() -> Self {
         Self {
             min_salience_db: 12.0,
-            measurement_rel_sigma: 0.01,
-            accel_rel: 3e-4,
-            gate_sigmas: 4.0,
+            measurement_rel_sigma: 0.05,
+            accel_rel: 3e-5,
+            gate_sigmas: 2.5,
             max_rel_sigma: 0.1,
             coast_rate_decay: 0.85,
             acquire_frames: 3,
             reacquire_frames: 15,
             consistency: 0.03,
+            ratio_frames: 150.0,
         }
     }
 }
@@ -76,6 +82,10 @@ pub(crate) struct F1Track {
     lag: f64,
     state: Option<Kalman>,
     challenger: Option<(f32, u32)>,
+    /// Learnt (f_n / n) / f1 of the 3rd and 5th modes (index 0 is 1).
+    ratio: [f64; 3],
+    /// How far a ratio may stray from 1 (the comb's tooth tolerance).
+    max_inharmonicity: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -87,18 +97,52 @@ struct Kalman {
 }
 
 impl F1Track {
-    pub(crate) fn new(config: TrackConfig, lag_frames: f64) -> Self {
+    pub(crate) fn new(config: TrackConfig, lag_frames: f64, max_inharmonicity: f32) -> Self {
         Self {
             config,
             lag: lag_frames,
             state: None,
             challenger: None,
+            ratio: [1.0; 3],
+            max_inharmonicity: f64::from(max_inharmonicity),
         }
     }
 
     pub(crate) fn reset(&mut self) {
         self.state = None;
         self.challenger = None;
+        self.ratio = [1.0; 3];
+    }
+
+    /// This comb's f1, Hz: its heard teeth, each over its order and learnt
+    /// ratio, averaged by their weights.
+    pub(crate) fn measured_f1(&self, c: &Comb) -> f64 {
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for i in 0..3 {
+            if let Some(f) = c.tooth_f1_hz[i] {
+                let w = f64::from(c.tooth_weight[i]);
+                sum += w * f64::from(f) / self.ratio[i];
+                weight += w;
+            }
+        }
+        if weight > 0.0 {
+            sum / weight
+        } else {
+            f64::from(c.f1_hz)
+        }
+    }
+
+    /// Moves the ratios toward this comb's, where it hears the 1st tooth.
+    fn learn_ratios(&mut self, c: &Comb) {
+        let Some(f1) = c.tooth_f1_hz[0] else { return };
+        let rate = 1.0 / f64::from(self.config.ratio_frames.max(1.0));
+        let (lo, hi) = (1.0 - self.max_inharmonicity, 1.0 + self.max_inharmonicity);
+        for i in 1..3 {
+            if let Some(f) = c.tooth_f1_hz[i] {
+                let seen = f64::from(f) / f64::from(f1);
+                self.ratio[i] = (self.ratio[i] + rate * (seen - self.ratio[i])).clamp(lo, hi);
+            }
+        }
     }
 
     /// One frame: predict, then update from the best comb in the gate, or
@@ -109,7 +153,7 @@ impl F1Track {
         let updated = match self.state {
             None => {
                 if let Some(best) = combs.iter().find(salient)
-                    && self.challenge(best.f1_hz) >= self.config.acquire_frames
+                    && self.challenge(best) >= self.config.acquire_frames
                 {
                     self.state = Some(self.start(best));
                     self.challenger = None;
@@ -124,6 +168,7 @@ impl F1Track {
                     .find(|c| self.innovation(&k, c).0.abs() <= f64::from(self.config.gate_sigmas));
                 let updated = if let Some(c) = gated {
                     self.update(&mut k, c);
+                    self.learn_ratios(c);
                     self.challenger = None;
                     true
                 } else {
@@ -133,10 +178,10 @@ impl F1Track {
                 self.state = Some(k);
                 if !updated
                     && let Some(best) = combs.iter().find(salient)
-                    && self.challenge(best.f1_hz) >= self.config.reacquire_frames
+                    && self.challenge(best) >= self.config.reacquire_frames
                 {
+                    self.reset();
                     self.state = Some(self.start(best));
-                    self.challenger = None;
                 }
                 updated
             }
@@ -156,7 +201,8 @@ impl F1Track {
     }
 
     /// Counts consecutive frames whose candidate agrees with the previous one.
-    fn challenge(&mut self, f1_hz: f32) -> u32 {
+    fn challenge(&mut self, c: &Comb) -> u32 {
+        let f1_hz = self.measured_f1(c) as f32;
         let count = match self.challenger {
             Some((f, n)) if ((f1_hz - f) / f).abs() <= self.config.consistency => n + 1,
             _ => 1,
@@ -169,12 +215,12 @@ impl F1Track {
         let base = f64::from(self.config.measurement_rel_sigma);
         let rel = (base * 10f64.powf(-(f64::from(c.salience_db) - 20.0) / 20.0))
             .clamp(base / 3.0, base * 5.0);
-        let u = 1000.0 / f64::from(c.f1_hz);
+        let u = 1000.0 / self.measured_f1(c);
         (rel * u).powi(2)
     }
 
     fn start(&self, c: &Comb) -> Kalman {
-        let u = 1000.0 / f64::from(c.f1_hz);
+        let u = 1000.0 / self.measured_f1(c);
         // Unknown rate: up to about 1 % of u per frame, the fastest pours.
         Kalman {
             u,
@@ -193,7 +239,7 @@ impl F1Track {
     /// Normalised innovation and its parts: the measurement sees u `lag`
     /// frames ago, z = u - lag * rate.
     fn innovation(&self, k: &Kalman, c: &Comb) -> (f64, f64, f64) {
-        let z = 1000.0 / f64::from(c.f1_hz);
+        let z = 1000.0 / self.measured_f1(c);
         let y = z - (k.u - self.lag * k.rate);
         let [uu, ur, rr] = k.p;
         let s = uu - 2.0 * self.lag * ur + self.lag * self.lag * rr + self.measurement_var(c);
@@ -207,12 +253,13 @@ impl F1Track {
         let (pu, pr) = (uu - self.lag * ur, ur - self.lag * rr);
         let (gu, gr) = (pu / s, pr / s);
         k.u += gu * y;
-        k.rate = (k.rate + gr * y).min(0.0);
+        k.rate += gr * y;
         k.p = [uu - gu * pu, ur - gu * pr, rr - gr * pr];
     }
 
+    /// No measurement: the rate decays, and a coasting track never falls.
     fn coast(&self, k: &mut Kalman) {
-        k.rate *= f64::from(self.config.coast_rate_decay);
+        k.rate = k.rate.min(0.0) * f64::from(self.config.coast_rate_decay);
         let cap = (f64::from(self.config.max_rel_sigma) * k.u).powi(2);
         if k.p[0] > cap {
             let shrink = (cap / k.p[0]).sqrt();
