@@ -267,26 +267,30 @@ impl SpectrumPlan {
         s.peaks.clear();
         let lo = ((self.config.min_hz / self.bin_hz) as usize).max(1);
         let hi = self.max_tooth_bin().min(s.power.len() - 2);
-        for k in lo..=hi {
-            let p = s.power[k];
-            if !(p > s.power[k - 1] && p >= s.power[k + 1]) {
-                continue;
+        // Excess a peak needs to enter the list (0 until it is full).
+        let mut entry = 0.0f32;
+        for (b, &(start, end)) in self.bands.iter().enumerate() {
+            let (start, end) = (start.max(lo), end.min(hi + 1));
+            let floor = s.floor[b];
+            let p = &s.power;
+            for k in start..end {
+                // One well-predicted branch: most bins are not peaks worth keeping.
+                let keep = (p[k] > p[k - 1]) & (p[k] >= p[k + 1]) & (p[k] > entry * floor);
+                if keep {
+                    let excess = p[k] / floor;
+                    let at = s.peaks.partition_point(|q| q.excess >= excess);
+                    let peak = Peak {
+                        bin: k,
+                        power: p[k],
+                        excess,
+                    };
+                    s.peaks.insert(at, peak);
+                    s.peaks.truncate(self.config.max_peaks);
+                    if s.peaks.len() == self.config.max_peaks {
+                        entry = s.peaks[self.config.max_peaks - 1].excess;
+                    }
+                }
             }
-            let excess = p / self.floor_at(s, k);
-            let full = s.peaks.len() == self.config.max_peaks;
-            if full && s.peaks.last().is_some_and(|q| q.excess >= excess) {
-                continue;
-            }
-            let at = s.peaks.partition_point(|q| q.excess >= excess);
-            s.peaks.insert(
-                at,
-                Peak {
-                    bin: k,
-                    power: p,
-                    excess,
-                },
-            );
-            s.peaks.truncate(self.config.max_peaks);
         }
     }
 
@@ -301,7 +305,7 @@ impl SpectrumPlan {
         if bin == 0 || bin + 1 >= s.power.len() {
             return bin as f32 * self.bin_hz;
         }
-        let ln = |k: usize| s.power[k].max(TINY_POWER).ln();
+        let ln = |k: usize| fast_ln(s.power[k].max(TINY_POWER));
         let (a, b, c) = (ln(bin - 1), ln(bin), ln(bin + 1));
         let denom = a - 2.0 * b + c;
         let delta = if denom < 0.0 {
@@ -359,7 +363,7 @@ impl SpectrumPlan {
                 self.tooth_near(s, m as f32 * f1_guess)
             }
         });
-        let height_db = |t: &Peak| 10.0 * t.excess.max(TINY_POWER).log10();
+        let height_db = |t: &Peak| db(t.excess);
         let mut score = 0.0;
         let (mut power, mut floor) = (0.0f32, 0.0f32);
         let mut strongest = (0usize, f32::NEG_INFINITY);
@@ -383,9 +387,8 @@ impl SpectrumPlan {
         if f1_hz < self.config.min_hz || f1_hz > self.config.max_hz {
             return None;
         }
-        let relative = |t: Option<Peak>| {
-            t.map(|t| 10.0 * (t.power.max(TINY_POWER) / first.power.max(TINY_POWER)).log10())
-        };
+        let relative =
+            |t: Option<Peak>| t.map(|t| db(t.power.max(TINY_POWER) / first.power.max(TINY_POWER)));
         let mut tooth_f1_hz = [None; 3];
         let mut tooth_weight = [0.0; 3];
         for (i, t) in teeth.iter().enumerate() {
@@ -403,11 +406,30 @@ impl SpectrumPlan {
             score,
             tooth_f1_hz,
             tooth_weight,
-            salience_db: 10.0 * (power.max(TINY_POWER) / floor.max(TINY_POWER)).log10(),
+            salience_db: db(power.max(TINY_POWER) / floor.max(TINY_POWER)),
             h3_db: relative(teeth[1]),
             h5_db: relative(teeth[2]),
         })
     }
+}
+
+/// A power ratio in dB.
+fn db(ratio: f32) -> f32 {
+    10.0 / std::f32::consts::LN_10 * fast_ln(ratio.max(TINY_POWER))
+}
+
+/// Natural logarithm of a positive normal f32 to about 1e-5: the exponent
+/// from the bits, the mantissa m in [1, 2) by ln m = 2 atanh((m-1)/(m+1))
+/// to the 7th power. A frame takes a few hundred logarithms (peak
+/// interpolation, tooth heights); the library's were half the cost of a hop.
+fn fast_ln(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let t = (m - 1.0) / (m + 1.0);
+    let t2 = t * t;
+    let ln_m = 2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (1.0 / 7.0))));
+    exponent as f32 * std::f32::consts::LN_2 + ln_m
 }
 
 /// Sixth-octave bands from `first` to the last bin, each at least
@@ -452,6 +474,18 @@ mod tests {
             // Bins are 7.8 Hz: a tenth of a bin is under 1 Hz.
             assert!((best.f1_hz - f).abs() < 0.8, "{f}: {best:?}");
             assert!(best.salience_db > 40.0, "{best:?}");
+        }
+    }
+
+    #[test]
+    fn fast_ln_agrees_with_the_library() {
+        for i in 0..2000 {
+            let x = 10f32.powf(-30.0 + 0.03 * i as f32);
+            let (fast, exact) = (fast_ln(x), x.ln());
+            assert!(
+                (fast - exact).abs() < 2e-5 * exact.abs().max(1.0),
+                "{x}: {fast} vs {exact}"
+            );
         }
     }
 
