@@ -5,7 +5,7 @@
 //! frame k is (after sample `k*HOP + N_FFT`), from a longer analysis window
 //! that ends there. Each frame the spectrum offers combs over f1, 3 f1, 5 f1
 //! (a quarter-wave resonator has odd modes only); a causal tracker follows f1
-//! across frames, rising only, and coasts through frames where nothing
+//! across frames and coasts, without falling, through frames where nothing
 //! stands out.
 //!
 //! - [`ResonancePlan`]: window, FFT plan and parameters, built once and
@@ -50,7 +50,7 @@ pub struct ResonanceFrame {
     /// (its heard teeth averaged, the higher ones over their learnt ratios).
     pub raw_f1_hz: Option<f32>,
     /// How far that comb's teeth stand above the background, dB (0 when the
-    /// frame has no peak in range). White noise alone gives about 7 dB.
+    /// frame has no peak in range). White noise alone averages about 9 dB.
     pub salience_db: f32,
     /// Its 3rd and 5th teeth relative to the first, dB (None when the tooth
     /// is above Nyquist or there is no comb).
@@ -219,5 +219,31 @@ impl ResonanceTracker {
         let mut out = None;
         self.push(hop, |f| out = Some(*f));
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_is_shared_across_threads_and_a_tracker_moves_to_one() {
+        fn shared<T: Send + Sync>() {}
+        fn sent<T: Send>() {}
+        shared::<ResonancePlan>();
+        sent::<ResonanceTracker>();
+    }
+
+    #[test]
+    fn frames_come_out_with_the_models_stft_frames() {
+        let plan = ResonancePlan::new(ResonanceConfig::default());
+        let stft = crate::stft::Stft::new(crate::stft::StftConfig::MPNET);
+        for len in [0, 511, 512, 767, 768, 5000] {
+            assert_eq!(plan.frame_count(len), stft.frame_count(len), "{len}");
+            assert_eq!(
+                plan.track_clip(&vec![0.0; len]).len(),
+                stft.frame_count(len)
+            );
+        }
     }
 }

@@ -4,7 +4,9 @@
 //! Why 1/f1: u = 4 (H_a + beta r) / c falls linearly while a cylinder fills at
 //! a constant flow, so a constant-rate model is exact there and only the
 //! changes of flow and of cross-section are process noise. f1 only rises
-//! during a pour, so the rate of u is kept at or below zero.
+//! during a pour, but clamping the rate on every update turned measurement
+//! noise into an upward drift (0.2-1.1 % on steady tones), so only a
+//! coasting track is kept from falling.
 //!
 //! Each frame the analysis offers combs (hypotheses for f1). The track takes
 //! the best-scoring salient comb inside its gate; 3 f1 or f1 / 3 sit far
@@ -19,7 +21,7 @@ use super::spectrum::Comb;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackConfig {
     /// A comb updates the track only if it stands this far above the
-    /// background, dB (white noise alone peaks near 7 dB).
+    /// background, dB (white noise alone averages about 9 dB).
     pub min_salience_db: f32,
     /// One sigma of a frame's f1, relative, at 20 dB salience; it scales as
     /// 10^(-(salience - 20) / 20), within a third to five times this.
@@ -46,8 +48,9 @@ pub struct TrackConfig {
 }
 
 impl Default for TrackConfig {
-    /// Update above 12 dB; 1 % per frame at 20 dB; lock after 3 frames,
-    /// move after 15 (0.24 s); gate at 4 sigma, opened to at most 10 %.
+    /// Update above 12 dB; 5 % per frame at 20 dB (the frames overlap four
+    /// times, so their errors are not independent); lock after 3 frames,
+    /// move after 15 (0.24 s); gate at 2.5 sigma, opened to at most 10 %.
     fn default() -> Self {
         Self {
             min_salience_db: 12.0,
