@@ -332,3 +332,24 @@ fn a_louder_third_harmonic_does_not_pull_the_track_to_three_f1() {
     println!("600 Hz held within {:.2} %", 100.0 * worst);
     assert!(worst <= 0.02, "track left 600 Hz by {:.1} %", 100.0 * worst);
 }
+
+/// A known weakness (docs/resonance.md): a loud fundamental with no higher
+/// modes, 40 dB above the noise, lifts the whole spectrum with its skirts,
+/// so the comb of f1 / 3 finds "teeth" at f1 / 3 and 5 f1 / 3 and can win;
+/// the track then locks at f1 / 3 (measured at 1300 and 2200 Hz).
+#[test]
+#[ignore = "known weakness: a lone loud fundamental can be locked at f1 / 3"]
+fn a_lone_loud_fundamental_is_not_taken_for_the_third_mode_of_f1_over_3() {
+    for f in [500.0, 900.0, 1300.0, 2200.0] {
+        let mut x = pour_sound(4.0, |_| f, |_| [1.0, 0.0, 0.0], 5);
+        add_noise(&mut x, 40.0, 6);
+        let frames = plan().track_clip(&x);
+        let worst = frames
+            .iter()
+            .skip(30)
+            .map(|fr| rel_error(fr, f))
+            .fold(0.0, f64::max);
+        println!("lone {f} Hz: worst {:.1} %", 100.0 * worst);
+        assert!(worst <= 0.03, "{f} Hz: {:.1} %", 100.0 * worst);
+    }
+}
