@@ -56,9 +56,10 @@ pub struct Comb {
     /// heard, else from the strongest tooth divided by its order).
     pub f1_hz: f32,
     /// Sum of the teeth's heights above the floor less 6 dB (each clamped
-    /// to 0..60 dB first, weighted 1, 0.8, 0.6): ranks hypotheses. A tooth
-    /// at the noise's level counts against its comb, a tooth above Nyquist
-    /// not at all, so f1 / 3 does not win on the strength of f1.
+    /// to 0..60 dB first, weighted 1, 0.8, 0.6), less 0.2 per dB by which
+    /// the strongest tooth stands above the first: ranks hypotheses. A
+    /// tooth at the noise's level counts against its comb, a tooth above
+    /// Nyquist not at all, so f1 / 3 does not win on the strength of f1.
     pub score: f32,
     /// Power of the teeth over the floor's power at them, dB.
     pub salience_db: f32,
@@ -81,6 +82,11 @@ const TOOTH_CAP_DB: f32 = 60.0;
 /// noise's highest bin in a tooth's reach is about this high); the 1st tooth
 /// gives f1 when it is heard.
 const TOOTH_HEARD_DB: f32 = 6.0;
+/// Score lost per dB by which a comb's strongest tooth stands above its
+/// first. A pour's fundamental is usually its strongest mode; without this
+/// a lone loud f1, whose skirts lift the spectrum at f1 / 3 and 5 f1 / 3,
+/// was scored as the 3rd tooth of f1 / 3 and the track locked there.
+const FUNDAMENTAL_PRIOR: f32 = 0.2;
 /// A tooth this many times above the floor counts half as much as a clear
 /// one (10 dB): teeth barely above the noise sit anywhere in their reach.
 const HALF_WEIGHT_EXCESS: f32 = 10.0;
@@ -378,6 +384,9 @@ impl SpectrumPlan {
             }
         }
         let first = teeth[0]?;
+        let above_first =
+            strongest.1.min(TOOTH_CAP_DB) - height_db(&first).clamp(0.0, TOOTH_CAP_DB);
+        score -= FUNDAMENTAL_PRIOR * above_first.max(0.0);
         let f1_hz = if height_db(&first) >= TOOTH_HEARD_DB {
             self.interpolate(s, first.bin)
         } else {
