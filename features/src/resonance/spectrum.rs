@@ -216,8 +216,10 @@ impl SpectrumPlan {
         self.peaks(s);
         s.combs.clear();
         for i in 0..s.peaks.len() {
+            let peak = s.peaks[i];
+            let peak_hz = self.interpolate(s, peak.bin);
             for order in [1, 3, 5] {
-                if let Some(comb) = self.comb(s, s.peaks[i], order) {
+                if let Some(comb) = self.comb(s, peak, peak_hz, order) {
                     s.combs.push(comb);
                 }
             }
@@ -354,10 +356,9 @@ impl SpectrumPlan {
         })
     }
 
-    /// The comb in which `peak` is tooth `order` (1, 3 or 5), if its f1 is
-    /// in the search range.
-    fn comb(&self, s: &SpectrumScratch, peak: Peak, order: u32) -> Option<Comb> {
-        let peak_hz = self.interpolate(s, peak.bin);
+    /// The comb in which `peak` (at `peak_hz`) is tooth `order` (1, 3 or 5),
+    /// if its f1 is in the search range.
+    fn comb(&self, s: &SpectrumScratch, peak: Peak, peak_hz: f32, order: u32) -> Option<Comb> {
         let f1_guess = peak_hz / order as f32;
         if f1_guess < self.config.min_hz || f1_guess > self.config.max_hz {
             return None;
@@ -387,17 +388,6 @@ impl SpectrumPlan {
         let above_first =
             strongest.1.min(TOOTH_CAP_DB) - height_db(&first).clamp(0.0, TOOTH_CAP_DB);
         score -= FUNDAMENTAL_PRIOR * above_first.max(0.0);
-        let f1_hz = if height_db(&first) >= TOOTH_HEARD_DB {
-            self.interpolate(s, first.bin)
-        } else {
-            let t = teeth[strongest.0]?;
-            self.interpolate(s, t.bin) / (2 * strongest.0 + 1) as f32
-        };
-        if f1_hz < self.config.min_hz || f1_hz > self.config.max_hz {
-            return None;
-        }
-        let relative =
-            |t: Option<Peak>| t.map(|t| db(t.power.max(TINY_POWER) / first.power.max(TINY_POWER)));
         let mut tooth_f1_hz = [None; 3];
         let mut tooth_weight = [0.0; 3];
         for (i, t) in teeth.iter().enumerate() {
@@ -405,11 +395,28 @@ impl SpectrumPlan {
                 && height_db(t) >= TOOTH_HEARD_DB
             {
                 let order = (2 * i + 1) as f32;
-                tooth_f1_hz[i] = Some(self.interpolate(s, t.bin) / order);
+                let hz = if t.bin == peak.bin {
+                    peak_hz
+                } else {
+                    self.interpolate(s, t.bin)
+                };
+                tooth_f1_hz[i] = Some(hz / order);
                 let above = t.excess - 1.0;
                 tooth_weight[i] = order * above / (above + HALF_WEIGHT_EXCESS);
             }
         }
+        let f1_hz = match (tooth_f1_hz[0], tooth_f1_hz[strongest.0]) {
+            (Some(f), _) | (None, Some(f)) => f,
+            (None, None) => {
+                let t = teeth[strongest.0]?;
+                self.interpolate(s, t.bin) / (2 * strongest.0 + 1) as f32
+            }
+        };
+        if f1_hz < self.config.min_hz || f1_hz > self.config.max_hz {
+            return None;
+        }
+        let relative =
+            |t: Option<Peak>| t.map(|t| db(t.power.max(TINY_POWER) / first.power.max(TINY_POWER)));
         Some(Comb {
             f1_hz,
             score,
@@ -430,7 +437,7 @@ fn db(ratio: f32) -> f32 {
 /// Natural logarithm of a positive normal f32 to about 1e-5: the exponent
 /// from the bits, the mantissa m in [1, 2) by ln m = 2 atanh((m-1)/(m+1))
 /// to the 7th power. A frame takes a few hundred logarithms (peak
-/// interpolation, tooth heights); the library's were half the cost of a hop.
+/// interpolation, tooth heights), and the library's showed high in a profile.
 fn fast_ln(x: f32) -> f32 {
     let bits = x.to_bits();
     let exponent = ((bits >> 23) & 0xff) as i32 - 127;
