@@ -3,12 +3,14 @@
 //!
 //! Layout:
 //! - [`record`]: a dataset pour run and written to MCAP.
-//! - [`export`]: a pour as a WAV file and a spectrogram PNG.
+//! - `export`: a pour as a WAV file and a spectrogram PNG (feature `cli`,
+//!   on by default; the agents build without it).
 //! - [`container_file`]: user-defined containers in JSON files.
 //! - [`noise_file`]: recorded noise from WAV files (`wav:PATH`).
 //! - `src/bin/pour-sim`: the command (`render`, `generate`, `export`).
 
 pub mod container_file;
+#[cfg(feature = "cli")]
 pub mod export;
 pub mod noise_file;
 pub mod record;
