@@ -44,6 +44,17 @@ pub fn to_db(magnitudes: &mut [f32]) {
     }
 }
 
+/// The periodic Hann window of `n` samples (the paper's STFT window; the
+/// resonance tracker's longer one too).
+pub fn hann_window(n: usize) -> Arc<[f32]> {
+    (0..n)
+        .map(|i| {
+            let x = std::f64::consts::TAU * i as f64 / n as f64;
+            (0.5 - 0.5 * x.cos()) as f32
+        })
+        .collect()
+}
+
 /// A planned STFT: window and FFT, reusable across streams.
 #[derive(Clone)]
 pub struct Stft {
@@ -72,12 +83,7 @@ impl Stft {
             "hop must be in 1..=n_fft"
         );
         let n = config.n_fft;
-        let window: Arc<[f32]> = (0..n)
-            .map(|i| {
-                let x = std::f64::consts::TAU * i as f64 / n as f64;
-                (0.5 - 0.5 * x.cos()) as f32
-            })
-            .collect();
+        let window = hann_window(n);
         let fft = FftPlanner::new().plan_fft_forward(n);
         Self {
             config,

@@ -157,13 +157,7 @@ impl SpectrumPlan {
             0.0 < config.min_hz && config.min_hz < config.max_hz && config.max_hz < nyquist,
             "need 0 < min_hz < max_hz < Nyquist"
         );
-        let n = config.window;
-        let window: Arc<[f32]> = (0..n)
-            .map(|i| {
-                let x = std::f64::consts::TAU * i as f64 / n as f64;
-                (0.5 - 0.5 * x.cos()) as f32
-            })
-            .collect();
+        let window = crate::stft::hann_window(config.window);
         let fft = RealFftPlanner::new().plan_fft_forward(config.fft_len);
         let bin_hz = SAMPLE_RATE_HZ as f32 / config.fft_len as f32;
         let bins = config.fft_len / 2 + 1;
