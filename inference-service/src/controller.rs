@@ -14,18 +14,10 @@
 //! pour within one tick. A known container under a scale adds a guard: once
 //! the scale has gained more than the target's whole volume the pour is past
 //! its target whatever the container held at the start, and it is stopped
-//! however late the estimate is. A bottle that stops giving liquid before the
-//! target is reached ([`dry`]) stops the pour as a fault that says so. Time
-//! is always an argument.
+//! however late the estimate is. Time is always an argument.
 
-pub mod dry;
-mod target;
-
-pub use target::{CommandError, TargetError};
-
-use dry::{DryConfig, DryWatch};
 use pour_geometry::ContainerShape;
-use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target};
+use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
 
 const MS: i64 = 1_000_000;
 
@@ -78,8 +70,6 @@ pub struct ControllerConfig {
     /// 5 % more than water per ml.
     pub overfill_margin_ml: f32,
     pub overfill_margin_frac: f32,
-    /// When the source bottle counts as dry.
-    pub dry: DryConfig,
 }
 
 impl Default for ControllerConfig {
@@ -103,9 +93,36 @@ impl Default for ControllerConfig {
             max_unknown_target_mm: 300.0,
             overfill_margin_ml: 10.0,
             overfill_margin_frac: 0.05,
-            dry: DryConfig::default(),
         }
     }
+}
+
+/// Why a target was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TargetError {
+    #[error("no target value given")]
+    Missing,
+    #[error("target {0} is not a finite positive number")]
+    NotFinite(f32),
+    #[error("air column {value} mm is outside the container (0..{max} mm)")]
+    OutsideContainer { value: f32, max: f32 },
+    #[error("volume {value} ml is outside the container (0..{max} ml)")]
+    OutsideVolume { value: f32, max: f32 },
+    #[error("a target in ml needs the container's shape, and this cell's is unknown")]
+    UnknownContainer,
+    #[error("cannot change the target while {0:?}")]
+    Busy(PourState),
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandError {
+    #[error("start needs an armed cell (set a target first); the cell is {0:?}")]
+    NotArmed(PourState),
+    #[error("nothing to stop: the cell is {0:?}")]
+    NotPouring(PourState),
+    #[error("{0:?} is not a command for the controller")]
+    Unsupported(CommandKind),
 }
 
 /// One published height estimate, as the controller sees it.
@@ -160,7 +177,6 @@ pub struct Controller {
     /// The overfill guard's limit for the current pour (g on the scale);
     /// `None` when the container is unknown.
     overfill_limit_g: Option<f32>,
-    dry: DryWatch,
 }
 
 impl Controller {
@@ -187,7 +203,6 @@ impl Controller {
             latencies_ns: Vec::new(),
             next_pour_id: 1,
             overfill_limit_g: None,
-            dry: DryWatch::default(),
         }
     }
 
@@ -234,7 +249,33 @@ impl Controller {
 
     /// Validates a target and converts it to mm of air column.
     pub fn validate(&self, target: &Target) -> Result<f32, TargetError> {
-        target::validate(self.shape.as_ref(), self.cfg.max_unknown_target_mm, target)
+        match target.value {
+            None => Err(TargetError::Missing),
+            Some(target::Value::HAirMm(mm)) => {
+                if !mm.is_finite() || mm <= 0.0 {
+                    return Err(TargetError::NotFinite(mm));
+                }
+                let max = self
+                    .shape
+                    .as_ref()
+                    .map_or(self.cfg.max_unknown_target_mm, |s| s.height_mm as f32);
+                if mm >= max {
+                    return Err(TargetError::OutsideContainer { value: mm, max });
+                }
+                Ok(mm)
+            }
+            Some(target::Value::VolumeMl(ml)) => {
+                if !ml.is_finite() || ml <= 0.0 {
+                    return Err(TargetError::NotFinite(ml));
+                }
+                let shape = self.shape.as_ref().ok_or(TargetError::UnknownContainer)?;
+                let max = shape.volume_ml() as f32;
+                if ml >= max {
+                    return Err(TargetError::OutsideVolume { value: ml, max });
+                }
+                Ok(shape.air_column_at_volume(f64::from(ml)) as f32)
+            }
+        }
     }
 
     /// Sets the target (Idle, Armed, Done, Aborted or Fault -> Armed).
@@ -280,7 +321,6 @@ impl Controller {
                 self.status.final_h_air_mm = 0.0;
                 self.status.stop_cause = StopCause::Unspecified as i32;
                 self.overfill_limit_g = self.overfill_limit_g();
-                self.dry.reset();
                 self.history.clear();
                 self.agreeing = 0;
                 self.quiet_since = None;
@@ -437,24 +477,10 @@ impl Controller {
                     .arrived_g
                     .zip(self.overfill_limit_g)
                     .is_some_and(|(g, limit)| g >= limit);
-                // The scale when the cell has one: the F/T's mass also moves as the
-                // tilting bottle turns its bias against gravity.
-                let flowed = obs.arrived_g.or(obs.poured_g);
-                let dry = self.dry.observe(&self.cfg.dry, now, flowed);
                 if overfilled {
                     self.send_stop(StopCause::OverfillGuard, now, actions);
                 } else if self.agreeing >= self.cfg.confirm {
                     self.send_stop(StopCause::Target, now, actions);
-                } else if let Some(g) = dry {
-                    let for_s = self.cfg.dry.for_ns as f32 / 1e9;
-                    self.fault(
-                        format!(
-                            "the source bottle ran dry: {g:.0} g poured, none for {for_s:.1} s, \
-                             the target not reached"
-                        ),
-                        now,
-                        actions,
-                    );
                 }
             }
             PourState::Stopping => {

@@ -58,9 +58,6 @@ struct Sim {
     states: Vec<(i64, PourState)>,
     sensors: bool,
     scale: bool,
-    /// What the source bottle holds, g (the F/T weighs what left it);
-    /// `None`: no F/T mass, and a bottle that never runs dry.
-    bottle_g: Option<f32>,
 }
 
 impl Sim {
@@ -76,7 +73,6 @@ impl Sim {
             states: Vec::new(),
             sensors: true,
             scale: true,
-            bottle_g: None,
         }
     }
 
@@ -95,14 +91,9 @@ impl Sim {
         }
     }
 
-    fn poured_g(&self) -> f32 {
-        (110.0 - self.h) * CYLINDER_ML_PER_MM
-    }
-
     fn flowing(&self) -> bool {
         self.ctl.status().pour_started_ns > 0
             && self.stop_at.is_none_or(|t| self.now - t < self.latency)
-            && self.bottle_g.is_none_or(|b| self.poured_g() < b)
     }
 
     /// One 16 ms hop, with a tick every 4 ms in between.
@@ -126,8 +117,8 @@ impl Sim {
                     h_air_smoothed_mm: self.h + estimate_offset,
                     dh_dt_mm_s: -rate,
                     flowing: self.flowing(),
-                    poured_g: self.bottle_g.map(|_| self.poured_g()),
-                    arrived_g: self.scale.then_some(self.poured_g()),
+                    poured_g: None,
+                    arrived_g: self.scale.then_some((110.0 - self.h) * CYLINDER_ML_PER_MM),
                 },
                 &mut a,
             );
@@ -272,34 +263,6 @@ fn a_pour_that_never_reaches_its_target_is_stopped_at_the_time_limit() {
         "{} ms",
         (stop - started) / MS
     );
-}
-
-#[test]
-fn a_bottle_that_runs_dry_stops_the_pour_as_a_fault_that_says_so() {
-    let mut sim = Sim::new();
-    // 150 g in the bottle; the 40 mm target needs about 350 ml.
-    sim.bottle_g = Some(150.0);
-    sim.start(mm(40.0));
-    let mut dry_at = None;
-    while sim.ctl.state() == PourState::Pouring && sim.now < 1_000_000 * MS + 60_000 * MS {
-        sim.hop(0.0);
-        if dry_at.is_none() && !sim.flowing() {
-            dry_at = Some(sim.now);
-        }
-    }
-    assert_eq!(sim.ctl.state(), PourState::Fault);
-    let reason = &sim.ctl.status().fault_reason;
-    assert!(reason.contains("ran dry"), "{reason}");
-    let dry_at = dry_at.expect("the bottle ran dry");
-    let stop = sim.stop_at.expect("a stop was sent");
-    let bound = ControllerConfig::default().dry.for_ns + 100 * MS;
-    assert!(stop - dry_at <= bound, "{} ms", (stop - dry_at) / MS);
-    // A bottle that holds enough pours to the target as before.
-    let mut sim = Sim::new();
-    sim.bottle_g = Some(1000.0);
-    sim.start(mm(40.0));
-    sim.run_until_done();
-    assert_eq!(sim.ctl.status().stop_cause, StopCause::Target as i32);
 }
 
 #[test]
