@@ -230,8 +230,9 @@ mod tests {
     #[test]
     fn bad_payloads_name_the_key_and_type() {
         let payload = zenoh::bytes::ZBytes::from(vec![0xff, 0xff, 0xff]);
-        let e = decode::<prost_types_free::Dummy>("pour/v1/a/b/audio", &payload).unwrap_err();
-        assert!(e.to_string().contains("pour/v1/a/b/audio"));
+        // Any key: decode only names it in the error.
+        let e = decode::<prost_types_free::Dummy>("some/key", &payload).unwrap_err();
+        assert!(e.to_string().contains("some/key"));
         assert!(e.to_string().contains("Dummy"));
     }
 
