@@ -10,7 +10,18 @@ set -euo pipefail
 what="${1:-demo}"
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 work="$(mktemp -d)"
-trap 'pkill -INT -f "target/debug/pour-demo" 2>/dev/null || true; rm -rf "$work"' EXIT
+
+# Ctrl-C for the demo, then a TERM if it has not ended within 20 s.
+stop_demo() {
+    local demo="$work/target/debug/pour-demo"
+    pkill -INT -f "$demo" 2>/dev/null || return 0
+    for _ in $(seq 20); do
+        pgrep -f "$demo" > /dev/null || return 0
+        sleep 1
+    done
+    pkill -TERM -f "$demo" 2>/dev/null || true
+}
+trap 'stop_demo; rm -rf "$work"' EXIT
 
 fresh() {
     rm -rf "$work/clone" "$work/target"
@@ -29,7 +40,7 @@ time_demo() {
         kill -0 "$pid" 2>/dev/null || { tail -20 "$work/demo.log"; echo "make demo exited" >&2; exit 1; }
     done
     echo "make demo: first dashboard after $(($(date +%s) - start)) s (fresh clone, empty target directory)"
-    pkill -INT -f "target/debug/pour-demo" || true
+    stop_demo
     wait "$pid" || true
 }
 
