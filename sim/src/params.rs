@@ -194,10 +194,9 @@ impl PourParams {
     }
 }
 
-/// Speed of sound in air at `temp_c`, m/s.
-pub fn speed_of_sound(temp_c: f64) -> f64 {
-    331.3 * (1.0 + temp_c / 273.15).sqrt()
-}
+/// Speed of sound in air at `temp_c`, m/s: the estimator's own formula, so
+/// the simulated resonance and the physics estimate cannot drift apart.
+pub use pour_features::resonance::physics::speed_of_sound;
 
 #[cfg(test)]
 mod tests {

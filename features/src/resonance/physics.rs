@@ -2,9 +2,8 @@
 //! resonator closed by the liquid surface, open at the rim.
 //!
 //! f_n = (2n - 1) c / (4 (H_a + beta r)), so H_a = c / (4 f1) - beta r. The
-//! simulator's `sim::params::speed_of_sound` and `Tube::resonance_hz` use the
-//! same formulas; this is the copy the estimators (service, offline tools)
-//! call, in the crate they all link.
+//! simulator takes its speed of sound from here (`sim::params` re-exports
+//! it); its `Tube::resonance_hz` applies the same quarter-wave formula.
 
 /// Room temperature the estimators assume unless told otherwise, degrees C.
 pub const DEFAULT_TEMP_C: f64 = 20.0;
