@@ -6,6 +6,8 @@
 # clients, uPlot, Debian packages) are used as they are. Prints the figures
 # the README records. Run it on an otherwise idle machine.
 #   scripts/time-first-build.sh [demo|test|both]   (default: demo)
+# FIRST_BUILD_TARGET=DIR builds into DIR (emptied first, kept afterwards), so
+# the timed build can go on serving as the working target directory.
 set -euo pipefail
 what="${1:-demo}"
 repo="$(cd "$(dirname "$0")/.." && pwd)"
@@ -13,7 +15,7 @@ work="$(mktemp -d)"
 
 # Ctrl-C for the demo, then a TERM if it has not ended within 20 s.
 stop_demo() {
-    local demo="$work/target/debug/pour-demo"
+    local demo="$target/debug/pour-demo"
     pkill -INT -f "$demo" 2>/dev/null || return 0
     for _ in $(seq 20); do
         pgrep -f "$demo" > /dev/null || return 0
@@ -23,10 +25,12 @@ stop_demo() {
 }
 trap 'stop_demo; rm -rf "$work"' EXIT
 
+target="${FIRST_BUILD_TARGET:-$work/target}"
+
 fresh() {
-    rm -rf "$work/clone" "$work/target"
+    rm -rf "$work/clone" "$target"
     git clone -q "$repo" "$work/clone"
-    export CARGO_TARGET_DIR="$work/target" CARGO_INCREMENTAL=0
+    export CARGO_TARGET_DIR="$target" CARGO_INCREMENTAL=0
 }
 
 time_demo() {
