@@ -83,12 +83,13 @@ async fn heartbeats_drive_speedj_and_silence_brings_stopj_within_300_ms() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_robot_that_refuses_connections_is_counted_not_fatal() {
-    // A port that was free a moment ago: nothing listens there.
-    let addr = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .to_string();
+    // A port bound but not listening: connections to it are refused, and
+    // it stays ours while the test runs (a port merely free a moment ago
+    // was taken by the other test's emulated robot, which then answered).
+    let socket = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    let any: std::net::SocketAddr = "127.0.0.1:0".parse().unwrap();
+    socket.bind(&any.into()).unwrap();
+    let addr = socket.local_addr().unwrap().as_socket().unwrap().to_string();
     let (agent_session, client) = pour_zenoh::loopback_pair().await.unwrap();
     let cell = CellId::new("lab", "ur2").unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
