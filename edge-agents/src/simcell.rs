@@ -107,9 +107,11 @@ fn scenario(cfg: &SimCellConfig, template: &Scenario, pour: u64) -> Scenario {
 }
 
 impl SimCell {
-    /// A cell staged as [`Scenario::new`] has it (S1, 310 mm, empty target).
+    /// A cell staged as [`Scenario::new`] has it (S1, 310 mm, empty
+    /// target), its bottle filled before every pour so that it cannot run
+    /// dry before the target is full.
     pub fn new(cfg: SimCellConfig, t0_ns: i64) -> Result<Self, SimCellError> {
-        let template = Scenario::new(cfg.container.clone(), cfg.seed);
+        let template = Scenario::new(cfg.container.clone(), cfg.seed).fill_the_bottle();
         Self::staged(cfg, template, t0_ns)
     }
 

@@ -126,6 +126,8 @@ impl Trial {
         staging.source = c.source;
         staging.pour_height_mm = c.pour_height_mm;
         staging.initial_fill_mm = c.initial_fill_mm;
+        // The experimenter fills the bottle before each pour.
+        let staging = staging.fill_the_bottle();
         let cfg = SimCellConfig {
             container,
             liquid: c.liquid,

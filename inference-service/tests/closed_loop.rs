@@ -32,7 +32,7 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
     let mut model = OnnxModel::load(&model_path()).expect("the committed model loads");
     let c = Container::builtin(container).unwrap();
     let spec = c.to_spec();
-    let scenario = Scenario::new(c, seed);
+    let scenario = Scenario::new(c, seed).fill_the_bottle();
     let mic = scenario.mic_rate_hz;
     let mut cell = Cell::new(scenario).unwrap();
     let mut enc = WireEncoder::new(mic, T0).unwrap();

@@ -5,7 +5,7 @@ use std::io::{Seek, Write};
 
 use pour_proto::keys::CellId;
 use pour_recording::{PourWriter, WriteError};
-use pour_sim::cell::{Cell, OpenLoop, ScenarioError, StepOutput};
+use pour_sim::cell::{Cell, OpenLoopStop, ScenarioError, StepOutput};
 use pour_sim::dataset::PourSpec;
 use pour_sim::robot::RobotPhase;
 use pour_sim::wire::{WireEncoder, WireMessage, pour_metadata};
@@ -40,6 +40,9 @@ pub struct Recorded {
     pub seconds: f64,
     /// Liquid in the target at the end, ml.
     pub volume_ml: f64,
+    /// Why the robot was stopped: its time ran out, or the target was full
+    /// (`None`: the recording hit its length limit first).
+    pub stopped: Option<OpenLoopStop>,
 }
 
 /// Runs one pour open loop and writes every stream and its metadata. The
@@ -56,7 +59,7 @@ pub fn record_pour<W: Write + Seek>(
     meta.site = cell_id.site().to_owned();
     meta.cell = cell_id.cell().to_owned();
     writer.write_metadata(t0 as u64, &meta)?;
-    let mut driver = OpenLoop::new(spec.start_s, spec.stop_fraction);
+    let mut driver = spec.driver();
     let mut out = StepOutput::default();
     let mut upright_since: Option<f64> = None;
     let mut failure = None;
@@ -93,5 +96,6 @@ pub fn record_pour<W: Write + Seek>(
     Ok(Recorded {
         seconds: cell.time_s(),
         volume_ml: cell.truth().target_volume_ml,
+        stopped: driver.stop_reason(),
     })
 }

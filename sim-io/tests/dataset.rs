@@ -4,6 +4,7 @@ use std::io::Cursor;
 
 use pour_proto::pcm::decode_s16le;
 use pour_recording::{PourWriter, Recording};
+use pour_sim::OpenLoopStop;
 use pour_sim::dataset::recipe;
 use pour_sim_io::record::{dataset_cell, record_pour};
 
@@ -71,7 +72,14 @@ fn a_recorded_pour_has_every_stream_contiguous_and_consistent() {
     let truth = rec.truth.last().unwrap();
     let initial = rec.truth[0].target_liquid_mass_g;
     assert!((gained - f64::from(truth.target_liquid_mass_g - initial)).abs() < 5.0);
+    // A timed pour stops on its timer, below the overflow guard; one that
+    // reaches the guard first stops near it.
     let full = spec.scenario.container.volume_ml() * spec.stop_fraction;
-    assert!((f64::from(truth.target_volume_ml) - full).abs() / full < 0.06);
+    let volume = f64::from(truth.target_volume_ml);
+    match recorded.stopped {
+        Some(OpenLoopStop::Timer) => assert!(volume < full, "{volume} ml past the guard"),
+        Some(OpenLoopStop::Full) => assert!((volume - full).abs() / full < 0.06),
+        None => panic!("the pour was never stopped"),
+    }
     assert!(rec.truth.windows(2).all(|w| w[0].time_ns < w[1].time_ns));
 }

@@ -22,6 +22,13 @@ pub const TICK_S: f64 = 0.001;
 /// F/T streaming rate, Hz.
 pub const FT_RATE_HZ: f64 = pour_features::contract::FT_RATE_HZ as f64;
 
+/// Share of its capacity a source bottle holds at the start when the
+/// scenario does not say (an operator fills it to anywhere in this range).
+pub const SOURCE_FILL_SHARE: (f64, f64) = (0.40, 0.92);
+/// Flow the robot's tilt profile is planned for when the scenario does not
+/// say, ml/s.
+pub const NOMINAL_FLOW_ML_S: (f64, f64) = (12.0, 24.0);
+
 /// What the user chooses about a pour; everything else is drawn from the seed.
 #[derive(Debug, Clone)]
 pub struct Scenario {
@@ -33,9 +40,14 @@ pub struct Scenario {
     pub pour_height_mm: f64,
     /// Liquid already in the target, mm of height.
     pub initial_fill_mm: f64,
-    /// Liquid in the source at the start, ml; `None`: enough to fill the target.
+    /// Liquid in the source at the start, ml; `None`: drawn from the
+    /// bottle's own range ([`SOURCE_FILL_SHARE`] of its capacity), never
+    /// from the target's room: the bottle's mass is on the F/T channel, and
+    /// a fill chosen to suit the target would tell a model how much room
+    /// the target has.
     pub source_fill_ml: Option<f64>,
-    /// Flow the trajectory is planned for, ml/s; `None`: a 24-40 s pour.
+    /// Flow the trajectory is planned for, ml/s; `None`: drawn from
+    /// [`NOMINAL_FLOW_ML_S`], the robot's tilt profile, for the same reason.
     pub nominal_flow_ml_s: Option<f64>,
     /// Microphone rate, Hz (44100 or 48000).
     pub mic_rate_hz: u32,
@@ -74,6 +86,15 @@ impl Scenario {
             noise: None,
             seed,
         }
+    }
+
+    /// The same scenario with the source bottle filled to the top of its
+    /// range: a cell whose operator makes sure the bottle cannot run dry
+    /// before the target is full (the demo, the closed-loop experiments).
+    pub fn fill_the_bottle(mut self) -> Self {
+        let capacity = SourceBottle::new(self.source, self.spout).capacity_ml();
+        self.source_fill_ml = Some(capacity * SOURCE_FILL_SHARE.1);
+        self
     }
 }
 
@@ -163,11 +184,11 @@ impl Cell {
         let bottle = SourceBottle::new(s.source, s.spout);
         let lip = LipTable::new(&bottle);
         let target_ml = s.container.volume_at(s.initial_fill_mm);
-        let room_left = s.container.volume_ml() - target_ml;
         let capacity = bottle.capacity_ml();
+        let (lo, hi) = SOURCE_FILL_SHARE;
         let source_ml = s
             .source_fill_ml
-            .unwrap_or((room_left * 1.15 + 60.0).min(capacity * 0.92));
+            .unwrap_or_else(|| capacity * root.fork("source fill").uniform(lo, hi));
         if source_ml > capacity || source_ml < 0.0 {
             return Err(ScenarioError::SourceFill {
                 fill: source_ml,
@@ -177,7 +198,10 @@ impl Cell {
         let flow = match s.nominal_flow_ml_s {
             Some(f) if !(2.0..=60.0).contains(&f) => return Err(ScenarioError::Flow(f)),
             Some(f) => f,
-            None => 0.9 * room_left.max(50.0) / root.fork("duration").uniform(25.0, 33.0),
+            None => {
+                let (lo, hi) = NOMINAL_FLOW_ML_S;
+                root.fork("nominal flow").uniform(lo, hi)
+            }
         };
         let fs = f64::from(s.mic_rate_hz);
         let robot = Robot::new(params.robot.clone(), &lip, source_ml, flow);
@@ -266,6 +290,11 @@ impl Cell {
 
     pub fn robot_phase(&self) -> RobotPhase {
         self.robot.phase()
+    }
+
+    /// The flow the robot's tilt profile is planned for, ml/s.
+    pub fn nominal_flow_ml_s(&self) -> f64 {
+        self.robot.nominal_flow_ml_s()
     }
 
     /// Simulated time, s.
@@ -463,14 +492,26 @@ fn reference_rms(
     measure_rms(|| probe.next_sample(), fs, 0.5)
 }
 
-/// The scenario's robot command when run open loop: start at `start_s`, stop
-/// when the target reaches `stop_at_fraction` of its volume.
+/// The scenario's robot command when run open loop: start at `start_s`,
+/// stop when the target reaches `stop_at_fraction` of its volume or, for a
+/// timed pour, `pour_s` after the start, whichever comes first.
 #[derive(Debug, Clone, Copy)]
 pub struct OpenLoop {
     pub start_s: f64,
     pub stop_at_fraction: f64,
+    pub pour_s: Option<f64>,
     started: bool,
-    stopped: bool,
+    stopped: Option<OpenLoopStop>,
+}
+
+/// Why an open-loop pour stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OpenLoopStop {
+    /// The target reached the fill fraction (for a timed pour, the
+    /// overflow guard).
+    Full,
+    /// A timed pour's time ran out.
+    Timer,
 }
 
 impl OpenLoop {
@@ -478,8 +519,19 @@ impl OpenLoop {
         Self {
             start_s,
             stop_at_fraction,
+            pour_s: None,
             started: false,
-            stopped: false,
+            stopped: None,
+        }
+    }
+
+    /// A pour of `pour_s` from the start, guarded against overflowing at
+    /// `guard_fraction` full: its length says nothing about the target's room
+    /// unless the guard has to act.
+    pub fn timed(start_s: f64, pour_s: f64, guard_fraction: f64) -> Self {
+        Self {
+            pour_s: Some(pour_s),
+            ..Self::new(start_s, guard_fraction)
         }
     }
 
@@ -490,14 +542,31 @@ impl OpenLoop {
             cell.command(RobotCommand::Start);
             self.started = true;
         }
+        if !self.started || self.stopped.is_some() {
+            return;
+        }
         let full = cell.scenario().container.volume_ml() * self.stop_at_fraction;
-        if self.started && !self.stopped && truth.target_volume_ml + truth.in_flight_ml >= full {
+        let timed_out = self
+            .pour_s
+            .is_some_and(|p| truth.time_s >= self.start_s + p);
+        self.stopped = if truth.target_volume_ml + truth.in_flight_ml >= full {
+            Some(OpenLoopStop::Full)
+        } else if timed_out {
+            Some(OpenLoopStop::Timer)
+        } else {
+            None
+        };
+        if self.stopped.is_some() {
             cell.command(RobotCommand::Stop);
-            self.stopped = true;
         }
     }
 
     pub fn stopped(&self) -> bool {
+        self.stopped.is_some()
+    }
+
+    /// Why the pour stopped, once it has.
+    pub fn stop_reason(&self) -> Option<OpenLoopStop> {
         self.stopped
     }
 }

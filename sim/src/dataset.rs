@@ -2,7 +2,7 @@
 //! held-out sets. Pure: a recipe is a list of [`PourSpec`]s; `pour_sim_io`
 //! runs and writes them (`pour-sim generate`).
 
-use crate::cell::Scenario;
+use crate::cell::{OpenLoop, Scenario};
 use crate::container::{Container, ContainerError};
 use crate::material::Liquid;
 use crate::noise::{NoiseConfig, NoiseKind};
@@ -17,11 +17,22 @@ pub struct PourSpec {
     pub scenario: Scenario,
     /// Start the robot at this time, s (the recording starts before the scale moves).
     pub start_s: f64,
-    /// Stop when the target is this fraction full.
+    /// Stop when the target is this fraction full: for a timed pour, the
+    /// guard against overflowing it.
     pub stop_fraction: f64,
+    /// A timed pour stops this long after the start, s, unless the guard
+    /// stops it first; `None`: the fill fraction alone stops it.
+    pub pour_s: Option<f64>,
     /// Keep recording this long after the robot is upright again, s.
     pub tail_s: f64,
 }
+
+/// How long a timed dataset pour lasts, s: drawn independently of the
+/// target, so the pour's length (and the bottle's loss of mass, which the
+/// F/T sensor feels) says nothing about the room the target had.
+pub const POUR_S: (f64, f64) = (8.0, 22.0);
+/// A timed pour is stopped before the target overflows.
+pub const OVERFLOW_GUARD: f64 = 0.95;
 
 /// The named recipes, with what they hold.
 pub const RECIPES: &[(&str, &str)] = &[
@@ -31,7 +42,7 @@ pub const RECIPES: &[(&str, &str)] = &[
     ),
     (
         "train-full",
-        "300 pours like train (new seeds), half of them stopped 88-98 % full",
+        "300 pours like train (new seeds), half of them poured until 88-98 % full",
     ),
     (
         "heldout",
@@ -207,9 +218,9 @@ struct Variation {
     spout: bool,
     height: Option<f64>,
     noise: Option<NoiseKind>,
-    /// Share of the pours stopped 88-98 % full: with stops spread over
-    /// 30-95 %, few frames lie in the last 15 mm, and a model trained on
-    /// them lags there (shape pours go to 90 % full).
+    /// Share of the pours poured until 88-98 % full instead of timed: few
+    /// timed pours reach the last 15 mm, and a model trained on them lags
+    /// there (shape pours go to 90 % full).
     near_full_share: f64,
 }
 
@@ -241,9 +252,6 @@ impl Variation {
         } else {
             rng.uniform(0.0, max_fill)
         };
-        // At least 15 % of the container is poured.
-        let lowest_stop =
-            (container.volume_at(initial_fill_mm) / container.volume_ml() + 0.15).clamp(0.3, 0.8);
         let mut s = Scenario::new(container, rng.next_u64());
         s.liquid = self.liquid;
         s.source = self.source;
@@ -261,18 +269,30 @@ impl Variation {
             index,
             scenario: s,
             start_s: rng.uniform(0.3, 1.5),
-            // Stops anywhere from a third to nearly full: a model must hold
-            // its estimate through the silence after any stop, not learn
-            // "silence after a pour means full".
-            stop_fraction: rng.uniform(lowest_stop, 0.95),
+            // Timed pours stop at any level: a model must hold its estimate
+            // through the silence after any stop, not learn "silence after
+            // a pour means full".
+            stop_fraction: OVERFLOW_GUARD,
+            pour_s: Some(rng.uniform(POUR_S.0, POUR_S.1)),
             tail_s: rng.uniform(2.0, 4.0),
         };
         // Drawn last and only when asked, so the other recipes' pours stay
         // as they were.
         if self.near_full_share > 0.0 && rng.chance(self.near_full_share) {
             spec.stop_fraction = rng.uniform(0.88, 0.98);
+            spec.pour_s = None;
         }
         spec
+    }
+}
+
+impl PourSpec {
+    /// The open-loop driver that runs this pour.
+    pub fn driver(&self) -> OpenLoop {
+        match self.pour_s {
+            Some(p) => OpenLoop::timed(self.start_s, p, self.stop_fraction),
+            None => OpenLoop::new(self.start_s, self.stop_fraction),
+        }
     }
 }
 
@@ -313,12 +333,15 @@ mod tests {
     fn train_full_stops_half_its_pours_near_full_and_train_stays_as_it_was() {
         let full = recipe("train-full", 1, None).unwrap();
         assert_eq!(full.len(), 300);
-        let near = full.iter().filter(|p| p.stop_fraction >= 0.95).count();
-        // Half drawn from 88-98 % puts about 150 x 0.3 = 45 of them above
-        // 95 %, which `train` never does.
-        assert!((25..=70).contains(&near), "{near} stops above 95 %");
+        let near = full.iter().filter(|p| p.pour_s.is_none()).count();
+        assert!((120..=180).contains(&near), "{near} pours until nearly full");
+        assert!(
+            full.iter()
+                .filter(|p| p.pour_s.is_none())
+                .all(|p| (0.88..=0.98).contains(&p.stop_fraction))
+        );
         let train = recipe("train", 1, None).unwrap();
-        assert!(train.iter().all(|p| p.stop_fraction <= 0.95));
+        assert!(train.iter().all(|p| p.pour_s.is_some()));
     }
 
     #[test]

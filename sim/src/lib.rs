@@ -34,7 +34,7 @@ pub mod sensors;
 pub mod source;
 pub mod wire;
 
-pub use cell::{Cell, OpenLoop, Scenario, ScenarioError, StepOutput, Truth};
+pub use cell::{Cell, OpenLoop, OpenLoopStop, Scenario, ScenarioError, StepOutput, Truth};
 pub use material::{Liquid, Material};
 pub use noise::{NoiseConfig, NoiseKind};
 pub use pour_geometry::container;

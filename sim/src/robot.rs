@@ -75,6 +75,11 @@ impl Robot {
         self.phase
     }
 
+    /// The flow the slow tilt is planned to release, ml/s.
+    pub fn nominal_flow_ml_s(&self) -> f64 {
+        self.nominal_flow_ml_s
+    }
+
     /// Tilt from upright, rad.
     pub fn tilt(&self) -> f64 {
         self.theta

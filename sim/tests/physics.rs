@@ -13,15 +13,19 @@ fn scenario(n: usize, seed: u64) -> Scenario {
 }
 
 #[test]
-fn pours_into_containers_1_to_3_last_24_to_40_s() {
+fn a_pour_flows_at_the_rate_its_tilt_was_planned_for() {
     for n in 1..=3 {
         for seed in [1, 2] {
-            let rec = record(scenario(n, seed), 0.9, 50.0);
+            let rec = record(scenario(n, seed).fill_the_bottle(), 0.9, 80.0);
             let (t0, t1) = rec.flow_span();
-            let dur = t1 - t0;
+            let poured = rec.truth.last().unwrap().target_volume_ml - rec.truth[0].target_volume_ml;
+            let mean_flow = poured / (t1 - t0);
+            let planned = rec.cell.nominal_flow_ml_s();
+            println!("container {n} seed {seed}: {mean_flow:.1} ml/s planned {planned:.1}, {:.1} s", t1 - t0);
+            assert!((12.0..=24.0).contains(&planned), "{planned}");
             assert!(
-                (24.0..=40.0).contains(&dur),
-                "container {n} seed {seed}: {dur:.1} s"
+                (mean_flow / planned - 1.0).abs() < 0.2,
+                "container {n} seed {seed}: {mean_flow:.1} ml/s for {planned:.1} planned"
             );
         }
     }
@@ -30,7 +34,7 @@ fn pours_into_containers_1_to_3_last_24_to_40_s() {
 #[test]
 fn outflow_seen_by_the_ft_sensor_matches_the_scale_within_2_percent() {
     for (n, seed) in [(1, 3), (2, 4), (3, 5)] {
-        let rec = record(scenario(n, seed), 0.85, 50.0);
+        let rec = record(scenario(n, seed).fill_the_bottle(), 0.85, 80.0);
         // Both ends upright and at rest: the change of the force vector is the
         // weight that left the bottle (bias and holder cancel).
         let mean = |range: std::ops::Range<usize>| {
