@@ -82,7 +82,7 @@ impl Container {
             material,
             mass_g,
             bottom_mm: 6.0,
-            shape: ContainerShape::from_points(id, height, profile),
+            shape: ContainerShape::from_points(id, height, profile).with_mass(mass_g),
         };
         if let Some(declared) = declared_volume_ml {
             let computed = c.volume_ml();

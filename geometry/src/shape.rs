@@ -31,6 +31,9 @@ pub struct ContainerShape {
     points: Vec<(f64, f64)>,
     /// Volume (ml) below each point.
     cumulative_ml: Vec<f64>,
+    /// The empty container's mass, g, when known: a scale under it then
+    /// tells the liquid it holds, not only what it gained.
+    pub mass_g: Option<f64>,
 }
 
 /// Volume of a frustum `dh` mm tall between radii `r0` and `r1` mm, ml.
@@ -69,7 +72,8 @@ impl ContainerShape {
         {
             points.push((height, r));
         }
-        Ok(Self::from_points(&spec.id, height, points))
+        let mass = f64::from(spec.mass_g);
+        Ok(Self::from_points(&spec.id, height, points).with_mass(mass))
     }
 
     /// A shape from points already known good: at least two, the first at
@@ -88,7 +92,14 @@ impl ContainerShape {
             height_mm,
             points,
             cumulative_ml,
+            mass_g: None,
         }
+    }
+
+    /// The same shape with its empty mass (ignored unless positive and finite).
+    pub fn with_mass(mut self, mass_g: f64) -> Self {
+        self.mass_g = (mass_g.is_finite() && mass_g > 0.0).then_some(mass_g);
+        self
     }
 
     /// Index `i` of the segment `points[i - 1]..points[i]` holding height `h`.
