@@ -19,6 +19,7 @@ use pour_features::contract::{
     SAMPLE_RATE_HZ,
 };
 use pour_features::frames::{AudioFeaturizer, ft_block};
+use pour_features::resonance::{ResonanceConfig, ResonanceFrame, ResonancePlan, ResonanceTracker};
 use pour_proto::v1::{AudioFrame, WrenchBatch};
 
 const NS_PER_S: i64 = 1_000_000_000;
@@ -81,6 +82,9 @@ pub struct Frame {
     pub ft: [f32; FT_VALUES],
     /// F/T was missing and the last sample was held.
     pub ft_held: bool,
+    /// The air column's first resonance in this frame's audio (the same
+    /// window's end as the model's frame).
+    pub resonance: Option<ResonanceFrame>,
 }
 
 /// A stream's time base and reorder buffer; `T` is one sample.
@@ -209,11 +213,15 @@ pub struct Aligner {
     audio: Stream<f32>,
     ft: Stream<[f32; FT_CHANNELS]>,
     featurizer: AudioFeaturizer,
+    /// Fed the same samples as the featurizer, so its frame k is the model's.
+    tracker: ResonanceTracker,
     /// Index of the first audio sample the featurizer saw, and frames made since.
     audio_origin: Option<u64>,
     since_origin: u64,
     /// Audio frames waiting for their F/T: (frame index, end sample, bins).
     waiting: VecDeque<(u64, u64, Vec<f32>)>,
+    /// The tracker's frames not yet joined to their model frame.
+    resonance: VecDeque<ResonanceFrame>,
     /// Released F/T samples from index `ft_first` on.
     ft_samples: VecDeque<[f32; FT_CHANNELS]>,
     ft_first: u64,
@@ -232,9 +240,11 @@ impl Aligner {
             audio: Stream::new(f64::from(SAMPLE_RATE_HZ)),
             ft: Stream::new(f64::from(FT_RATE_HZ)),
             featurizer: AudioFeaturizer::new(norm),
+            tracker: ResonanceTracker::new(&ResonancePlan::new(ResonanceConfig::default())),
             audio_origin: None,
             since_origin: 0,
             waiting: VecDeque::new(),
+            resonance: VecDeque::new(),
             ft_samples: VecDeque::new(),
             ft_first: 0,
             last_ft: norm.ft_mean,
@@ -347,9 +357,11 @@ impl Aligner {
             Gap::Restart => {
                 self.stats.restarts += 1;
                 self.featurizer = AudioFeaturizer::new(self.norm);
+                self.tracker.reset();
                 self.audio_origin = None;
                 self.since_origin = 0;
                 self.waiting.clear();
+                self.resonance.clear();
             }
         }
         if !released.is_empty() {
@@ -365,6 +377,8 @@ impl Aligner {
                 *since += 1;
                 waiting.push_back((k, end, bins.to_vec()));
             });
+            let resonance = &mut self.resonance;
+            self.tracker.push(&released, |f| resonance.push_back(*f));
         }
         self.scratch_audio = released;
     }
@@ -430,12 +444,29 @@ impl Aligner {
                 self.stats.held_ft_frames += 1;
             }
             self.stats.frames += 1;
+            // The tracker's frames count from the same origin as the
+            // featurizer's: frame n of the stream is model frame
+            // `k - since_origin + n`; older ones are dropped.
+            let first_of_stream = self.frames_made - self.since_origin;
+            while self
+                .resonance
+                .front()
+                .is_some_and(|r| first_of_stream + r.frame < k)
+            {
+                self.resonance.pop_front();
+            }
+            let resonance = self
+                .resonance
+                .front()
+                .filter(|r| first_of_stream + r.frame == k)
+                .copied();
             out.push(Frame {
                 index: k,
                 t_ns: t_end,
                 audio,
                 ft,
                 ft_held: held,
+                resonance,
             });
         }
     }

@@ -8,7 +8,7 @@ use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization, SAMPLE_RATE_
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{
     CommandKind, ContainerProfile, HeightEstimate, PourState, PourStatus, ProfilePoint,
-    ScaleReading, Target, WrenchBatch,
+    ScaleReading, SourceWeights, Target, WrenchBatch,
 };
 
 use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
@@ -18,6 +18,10 @@ use crate::controller::{
 use crate::height::{HeightConfig, HeightFilter};
 use crate::model::LstmState;
 use crate::profile::{ProfileBuilder, ProfileConfig};
+
+mod profile_feed;
+mod witness;
+use witness::{Resonance, scale_air_mm};
 
 const GRAVITY: f64 = 9.80665;
 /// Frames in a 4 s window (window mode).
@@ -50,6 +54,9 @@ pub struct CellConfig {
     pub rate_span_ns: i64,
     /// Liquid density for profiles, g/ml.
     pub density_g_ml: f64,
+    /// Air temperature at the cell, C (the speed of sound of the
+    /// resonance's air column).
+    pub temperature_c: f64,
 }
 
 impl Default for CellConfig {
@@ -64,6 +71,7 @@ impl Default for CellConfig {
             onset_hold_ns: 250_000_000,
             rate_span_ns: 500_000_000,
             density_g_ml: 1.0,
+            temperature_c: pour_features::resonance::physics::DEFAULT_TEMP_C,
         }
     }
 }
@@ -87,6 +95,8 @@ pub struct CellPipeline {
     window: VecDeque<Frame>,
     hops_since_window: u32,
     height: HeightFilter,
+    /// The first resonance's witness of the air column.
+    resonance: Resonance,
     /// What the container held when the flow was established (ml, by the
     /// filter) and the scale's reading then (g): the scale's gains since
     /// become air columns for the filter.
@@ -108,6 +118,9 @@ pub struct CellPipeline {
     pub last_seen_ns: i64,
     pub degraded: bool,
     model_id: String,
+    /// A recording of one pour from its start to its end: the flow is
+    /// judged without a controller's Start (see [`Self::pour_throughout`]).
+    pour_throughout: bool,
 }
 
 impl CellPipeline {
@@ -119,6 +132,7 @@ impl CellPipeline {
         model_id: String,
     ) -> Self {
         let height = shape.as_ref().map(|s| s.height_mm);
+        let resonance = Resonance::new(shape.as_ref(), cfg.temperature_c);
         Self {
             aligner: Aligner::new(norm, cfg.align),
             controller: Controller::new(cfg.controller, shape),
@@ -128,6 +142,7 @@ impl CellPipeline {
             window: VecDeque::with_capacity(WINDOW_FRAMES + 1),
             hops_since_window: 0,
             height: HeightFilter::new(cfg.height),
+            resonance,
             scale_ref: None,
             onset_since_ns: None,
             recent: VecDeque::new(),
@@ -141,8 +156,16 @@ impl CellPipeline {
             last_seen_ns: 0,
             degraded: false,
             model_id,
+            pour_throughout: false,
             cfg,
         }
+    }
+
+    /// Treats everything from now on as one pour, with no controller to
+    /// start it: an offline recording (`pour-model track`). The F/T's
+    /// reference is its first sample.
+    pub fn pour_throughout(&mut self) {
+        self.pour_throughout = true;
     }
 
     pub fn mode(&self) -> Mode {
@@ -193,6 +216,7 @@ impl CellPipeline {
             self.cfg.density_g_ml,
             shape.as_ref().map(|s| s.height_mm),
         );
+        self.resonance.set_shape(shape.as_ref());
         self.controller.set_shape(shape);
     }
 
@@ -237,6 +261,9 @@ impl CellPipeline {
                 .sum::<f64>()
                 / n;
             self.force_now = Some(mean);
+            if self.pour_throughout && self.force_at_start.is_none() {
+                self.force_at_start = Some(mean);
+            }
             let dt = (n / f64::from(msg.sample_rate_hz.max(1.0)) * 1e9) as i64;
             self.controller.saw_ft(msg.first_sample_time_ns + dt);
         }
@@ -250,10 +277,18 @@ impl CellPipeline {
         if msg.mass_g.is_finite() {
             self.last_seen_ns = now_ns;
             self.last_scale = Some(*msg);
-            if let (Some((ml, g)), Some(shape)) = (self.scale_ref, self.controller.shape()) {
-                let held = ml + (msg.mass_g - g) / self.cfg.density_g_ml;
-                let air = shape.air_column_at_volume(held) as f32;
-                self.height.scale_air_mm(msg.time_ns, air);
+            // Only once the flow is established, as the filter's level
+            // at the onset anchors a scale that weighs only the gain.
+            if let (Some(shape), Some(_)) = (self.controller.shape(), self.scale_ref)
+                && let Some((air, absolute)) = scale_air_mm(
+                    shape,
+                    self.cfg.density_g_ml,
+                    msg.mass_g,
+                    self.scale_at_start,
+                    self.scale_ref,
+                )
+            {
+                self.height.scale_air_mm(msg.time_ns, air, absolute);
             }
         }
     }
@@ -320,14 +355,21 @@ impl CellPipeline {
         // The flow counts as established once the F/T has shown the onset
         // for `onset_hold_ns` without a break: the fast approach tilt alone
         // moves |F| past the threshold for a moment (accelerations, slosh).
-        let active = matches!(
-            self.controller.state(),
-            PourState::Pouring | PourState::Stopping
-        );
+        let active = self.pour_throughout
+            || matches!(
+                self.controller.state(),
+                PourState::Pouring | PourState::Stopping
+            );
+        // Without F/T (and no scale), the sound is the evidence: the
+        // tracker has locked on an air column's resonance.
+        let heard = frame.ft_held
+            && self.scale_at_start.is_none()
+            && frame.resonance.is_some_and(|r| r.f1_hz.is_some());
         let onset = active
-            && self
-                .flow_evidence_g()
-                .is_some_and(|g| g >= self.cfg.flow_onset_g);
+            && (heard
+                || self
+                    .flow_evidence_g()
+                    .is_some_and(|g| g >= self.cfg.flow_onset_g));
         self.onset_since_ns = match (onset, self.onset_since_ns) {
             (true, Some(t)) => Some(t),
             (true, None) => Some(frame.t_ns),
@@ -336,6 +378,10 @@ impl CellPipeline {
         let established = self
             .onset_since_ns
             .is_some_and(|t| frame.t_ns - t >= self.cfg.onset_hold_ns);
+        self.height.model_without_ft(frame.ft_held);
+        if let Some((air, sigma)) = self.resonance.reading(frame) {
+            self.height.physics_air_mm(air, sigma);
+        }
         let smoothed = self
             .height
             .update(frame.t_ns, h_raw_mm, established)
@@ -403,6 +449,17 @@ impl CellPipeline {
             sequence: self.sequence,
             degraded: self.degraded || frame.ft_held,
             pour_id: self.controller.status().pour_id,
+            sigma_mm: self.height.std_mm().unwrap_or(0.0),
+            weights: self.height.std_mm().map(|_| {
+                let w = self.height.weights();
+                SourceWeights {
+                    model: w.model,
+                    scale: w.scale,
+                    physics: w.physics,
+                }
+            }),
+            model_outvoted: self.height.model_outvoted(),
+            resonance_hz: frame.resonance.and_then(|r| r.f1_hz).unwrap_or(0.0),
         });
         out
     }
@@ -424,56 +481,6 @@ impl CellPipeline {
     fn poured_g(&self) -> Option<f64> {
         let (f0, f) = (self.force_at_start?, self.force_now?);
         Some((f0 - f) / GRAVITY * 1000.0)
-    }
-
-    /// Feeds the profile while pouring and resets it when a pour starts.
-    fn track_pour(&mut self, t_ns: i64, smoothed: f32, actions: &[Action]) {
-        if actions.contains(&Action::Robot(CommandKind::Start)) {
-            self.profile.clear();
-            self.profiled_reading = None;
-            self.profile_pending.clear();
-            self.force_at_start = self.force_now;
-            self.scale_at_start = self.last_scale.map(|s| s.mass_g);
-        }
-        let state = self.controller.state();
-        if !matches!(state, PourState::Pouring | PourState::Stopping) {
-            return;
-        }
-        if self.scale_at_start.is_some() {
-            self.profile_from_scale(t_ns, smoothed);
-        } else if let Some(poured_g) = self.poured_g() {
-            self.profile.push(f64::from(smoothed), poured_g);
-        }
-    }
-
-    /// Profile samples from the scale: its mass interpolated linearly in
-    /// time between readings (as the paper treats its 1 Hz scale) at every
-    /// estimate in between.
-    fn profile_from_scale(&mut self, t_ns: i64, smoothed: f32) {
-        self.profile_pending.push((t_ns, smoothed));
-        let (Some(reading), Some(g)) = (self.last_scale, self.scale_poured_g()) else {
-            return;
-        };
-        let Some((t0, g0)) = self.profiled_reading else {
-            self.profiled_reading = Some((reading.time_ns, g));
-            self.profile_pending.retain(|p| p.0 > reading.time_ns);
-            return;
-        };
-        let t1 = reading.time_ns;
-        if t1 <= t0 {
-            return;
-        }
-        let mut later = Vec::new();
-        for (t, h) in self.profile_pending.drain(..) {
-            if t > t1 {
-                later.push((t, h));
-            } else if t >= t0 {
-                let m = g0 + (g - g0) * (t - t0) as f64 / (t1 - t0) as f64;
-                self.profile.push(f64::from(h), m);
-            }
-        }
-        self.profile_pending = later;
-        self.profiled_reading = Some((t1, g));
     }
 
     /// Start, stop or abort; a start also resets the smoothing and profile.

@@ -19,6 +19,24 @@
 //! for seconds (the mug pour of the closed-loop tests) is averaged with the
 //! rest of the pour instead of stopping it early. The settings were chosen
 //! on `pour-experiments sweep` (validation seeds of their own).
+//!
+//! When the container's empty mass is known and the scale's reading fits
+//! it, the scale tells the absolute level (its offset is then known to a
+//! few grams). A scale reading that the filter finds impossible (beyond
+//! `outvote_gate` standard deviations) means the model has led the level
+//! astray: the model is outvoted, the scale sets the level again, and the
+//! model rejoins only once it has agreed with the filter for `rejoin_s`.
+//!
+//! The air column's first resonance is a third witness: c / (4 f1) less
+//! the end correction beta r, as sharp as the tracker's f1 and offset by
+//! the error of the assumed beta (a state, learnt from the other witnesses
+//! during the pour: the container's calibration). A resonance reading the
+//! filter finds impossible is dropped (a lock on a harmonic, a noise); the
+//! physics does not outvote the model on its own.
+
+mod kalman;
+
+use kalman::{B, D, E, H, Kalman, Matrix, N, Process, V, Vector};
 
 /// Settings of the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,12 +59,33 @@ pub struct HeightConfig {
     /// mm^2/s.
     pub scale_offset_std_mm: f32,
     pub scale_offset_walk_mm2_s: f32,
-    /// With a scale, the model's error is not white: it wanders, by this
-    /// much (mm) over about this long (s), and the scale tells it apart.
+    /// The model's error is not white: it wanders, by this much (mm) over
+    /// about this long (s). A witness (the scale, the resonance) tells it
+    /// from the level; without one it is the filter's honest uncertainty.
     pub model_drift_mm: f32,
     pub model_drift_s: f32,
     /// ...and what is left of it from one hop to the next, mm.
     pub model_white_mm: f32,
+    /// The scale's offset when it weighs a container of known mass: the
+    /// container's and the scale's tolerances, as an air column, mm.
+    pub scale_absolute_std_mm: f32,
+    /// A scale reading this many standard deviations off outvotes the model.
+    pub outvote_gate: f32,
+    /// The model's noise when its F/T input is missing (held): a model
+    /// trained on both senses guesses from sound alone, mm.
+    pub model_noise_without_ft_mm: f32,
+    /// The resonance's air column: the error of the assumed end
+    /// correction at the flow's onset (0.1 r for a 35 mm rim), mm...
+    pub physics_offset_std_mm: f32,
+    /// ...its walk, mm^2/s...
+    pub physics_offset_walk_mm2_s: f32,
+    /// ...the least noise of one reading, mm (added to the tracker's)...
+    pub physics_noise_floor_mm: f32,
+    /// ...and the gate beyond which a reading is dropped, in sigmas.
+    pub physics_gate: f32,
+    /// An outvoted model is not listened to until its estimates have
+    /// agreed with the filter (within 2 standard deviations) this long, s.
+    pub rejoin_s: f32,
 }
 
 impl Default for HeightConfig {
@@ -63,6 +102,14 @@ impl Default for HeightConfig {
             model_drift_mm: 5.0,
             model_drift_s: 3.0,
             model_white_mm: 2.0,
+            scale_absolute_std_mm: 2.0,
+            outvote_gate: 4.0,
+            model_noise_without_ft_mm: 15.0,
+            physics_offset_std_mm: 4.0,
+            physics_offset_walk_mm2_s: 0.2,
+            physics_noise_floor_mm: 1.0,
+            physics_gate: 4.0,
+            rejoin_s: 1.0,
         }
     }
 }
@@ -77,11 +124,42 @@ pub struct HeightFilter {
     kalman: Option<Kalman>,
     /// Scale readings not yet applied: (age at the next frame s, air column mm).
     scale_pending: Vec<(i64, f32)>,
+    /// The resonance's air column for the next frame and its sigma, mm.
+    physics_pending: Option<(f32, f32)>,
+    /// Resonance readings dropped at the gate during this pour.
+    physics_dropped: u32,
+    /// The model's F/T input is missing: it hears only.
+    model_without_ft: bool,
     /// A scale has weighed this pour.
     weighed: bool,
     /// The robot has stopped pouring: the level holds still.
     still: bool,
+    /// The model is outvoted: since when its estimates have agreed with
+    /// the filter (ns), if they have.
+    outvoted: Option<Option<i64>>,
+    /// Scale readings that outvoted the model during this pour.
+    disagreements: u32,
+    /// What each source has told the filter about H_a lately (the
+    /// variance it removed, decayed over a second), by [`Source`].
+    information: [f64; SOURCES],
     last_t_ns: Option<i64>,
+}
+
+/// The witnesses of the air column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    Model = 0,
+    Scale = 1,
+    Physics = 2,
+}
+const SOURCES: usize = 3;
+
+/// How much of what the filter knows comes from each source, in [0, 1].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SourceWeights {
+    pub model: f32,
+    pub scale: f32,
+    pub physics: f32,
 }
 
 impl HeightFilter {
@@ -91,8 +169,14 @@ impl HeightFilter {
             average: None,
             kalman: None,
             scale_pending: Vec::new(),
+            physics_pending: None,
+            physics_dropped: 0,
+            model_without_ft: false,
             weighed: false,
             still: false,
+            outvoted: None,
+            disagreements: 0,
+            information: [0.0; SOURCES],
             last_t_ns: None,
         }
     }
@@ -121,10 +205,66 @@ impl HeightFilter {
         self.kalman.map(|k| k.p[(H, H)].max(0.0).sqrt() as f32)
     }
 
-    /// The air column the scale implies for its reading taken at `t_ns`
-    /// (before the offset of what the container held), applied with the
-    /// next frame; ignored until the flow is established.
-    pub fn scale_air_mm(&mut self, t_ns: i64, air_mm: f32) {
+    /// The model is outvoted: a witness contradicts it.
+    pub fn model_outvoted(&self) -> bool {
+        self.outvoted.is_some()
+    }
+
+    /// Scale readings that have outvoted the model since the flow began.
+    pub fn disagreements(&self) -> u32 {
+        self.disagreements
+    }
+
+    /// Each source's share of what the filter has learnt about H_a over
+    /// the last second (all zero before the flow is established).
+    pub fn weights(&self) -> SourceWeights {
+        let total: f64 = self.information.iter().sum();
+        let share = |s: Source| {
+            if total > 0.0 {
+                (self.information[s as usize] / total) as f32
+            } else {
+                0.0
+            }
+        };
+        SourceWeights {
+            model: share(Source::Model),
+            scale: share(Source::Scale),
+            physics: share(Source::Physics),
+        }
+    }
+
+    /// Resonance readings dropped at the gate since the flow began.
+    pub fn physics_dropped(&self) -> u32 {
+        self.physics_dropped
+    }
+
+    /// The physics offset the pour has taught the filter, mm, and its
+    /// standard deviation: the resonance's air column less the truth
+    /// (positive: the assumed end correction is too small).
+    pub fn physics_offset_mm(&self) -> Option<(f32, f32)> {
+        self.kalman
+            .map(|k| (k.x[D] as f32, k.p[(D, D)].max(0.0).sqrt() as f32))
+    }
+
+    /// The model's F/T input is missing (`true`) or back (`false`).
+    pub fn model_without_ft(&mut self, missing: bool) {
+        self.model_without_ft = missing;
+    }
+
+    /// The air column the first resonance implies for the next frame, mm,
+    /// with its standard deviation from the tracker, mm; ignored until the
+    /// flow is established.
+    pub fn physics_air_mm(&mut self, air_mm: f32, sigma_mm: f32) {
+        if air_mm.is_finite() && sigma_mm.is_finite() && sigma_mm >= 0.0 {
+            self.physics_pending = Some((air_mm, sigma_mm));
+        }
+    }
+
+    /// The air column the scale implies for its reading taken at `t_ns`,
+    /// applied with the next frame; ignored until the flow is established.
+    /// `absolute`: the reading was converted with the container's known
+    /// empty mass, so it needs no offset of what the container held.
+    pub fn scale_air_mm(&mut self, t_ns: i64, air_mm: f32, absolute: bool) {
         let Some(k) = &mut self.kalman else {
             return;
         };
@@ -132,9 +272,12 @@ impl HeightFilter {
             return;
         }
         if !self.weighed {
-            // From now on the model's error is a state of its own.
+            // From now on the scale tells the model's wandering error from
+            // the level, and the model's estimates count as sharper.
             self.weighed = true;
-            k.p[(E, E)] = f64::from(self.cfg.model_drift_mm).powi(2);
+            if absolute {
+                k.forget(B, self.cfg.scale_absolute_std_mm.into());
+            }
         }
         self.scale_pending.push((t_ns, air_mm));
     }
@@ -163,6 +306,7 @@ impl HeightFilter {
             .last_t_ns
             .map_or(0.0, |t| ((t_ns - t).max(0) as f64 / 1e9).min(1.0));
         self.last_t_ns = Some(t_ns);
+        let physics = self.physics_pending.take();
         if !flowing {
             self.kalman = None;
             self.scale_pending.clear();
@@ -173,253 +317,153 @@ impl HeightFilter {
             return self.value();
         }
         let cfg = self.cfg;
-        match &mut self.kalman {
-            Some(k) => {
-                // The model's error wanders only once a scale can tell it
-                // from the level; without one it is the white noise below.
-                let (tau, sigma_e) = if self.weighed {
-                    (cfg.model_drift_s, cfg.model_drift_mm)
-                } else {
-                    (1.0, 0.0)
-                };
-                let q = if self.still {
-                    0.0
-                } else {
-                    cfg.rate_walk_mm2_s3
-                };
-                let qb = cfg.scale_offset_walk_mm2_s;
-                k.predict(dt, q.into(), qb.into(), tau.into(), sigma_e.into());
-                if raw_mm.is_finite() {
-                    let r = if self.weighed {
-                        cfg.model_white_mm
-                    } else {
-                        cfg.model_noise_mm
-                    };
-                    let r = f64::from(r).powi(2);
-                    k.correct([1.0, 0.0, 0.0, 1.0], f64::from(raw_mm), r);
-                }
-                for (taken_ns, z) in self.scale_pending.drain(..) {
-                    // The reading shows the level of `lag` s ago: the level
-                    // now less the rate times the lag, plus the offset.
-                    let age = (t_ns - taken_ns).max(0) as f64 / 1e9;
-                    let lag = age + f64::from(cfg.scale_delay_s);
-                    let r = f64::from(cfg.scale_noise_mm).powi(2);
-                    k.correct([1.0, -lag, 1.0, 0.0], f64::from(z), r);
-                }
-            }
+        let Some(mut k) = self.kalman else {
             // The flow has just been established: start from the model, as
             // the guesses before it are not evidence of the level.
-            None if raw_mm.is_finite() => {
-                let r = f64::from(cfg.model_noise_mm);
+            if raw_mm.is_finite() {
+                let r = f64::from(if self.model_without_ft {
+                    cfg.model_noise_without_ft_mm
+                } else {
+                    cfg.model_noise_mm
+                });
                 let s = f64::from(cfg.initial_rate_std_mm_s);
                 let b = f64::from(cfg.scale_offset_std_mm);
+                let d = f64::from(cfg.physics_offset_std_mm);
+                // The level is the model's estimate less its error, which
+                // wanders over seconds: as uncertain as both together.
+                let e = f64::from(cfg.model_drift_mm);
+                let mut p = Matrix::from_diagonal(&Vector::from([r * r + e * e, s * s, b * b, e * e, d * d]));
+                p[(H, E)] = -e * e;
+                p[(E, H)] = -e * e;
                 self.kalman = Some(Kalman {
-                    x: Vector::new(f64::from(raw_mm), 0.0, 0.0, 0.0),
-                    p: Matrix::from_diagonal(&Vector::new(r * r, s * s, b * b, 0.0)),
+                    x: Vector::from([f64::from(raw_mm), 0.0, 0.0, 0.0, 0.0]),
+                    p,
                 });
                 self.weighed = false;
+                self.physics_dropped = 0;
+                self.outvoted = None;
+                self.disagreements = 0;
+                self.information = [0.0; SOURCES];
+                self.information[Source::Model as usize] = r * r;
             }
-            None => {}
+            return self.value();
+        };
+        // The model's error wanders over seconds: it is what keeps the
+        // filter's sigma honest when the model is the only witness.
+        let (tau, sigma_e) = (cfg.model_drift_s, cfg.model_drift_mm);
+        let q = if self.still {
+            0.0
+        } else {
+            cfg.rate_walk_mm2_s3
+        };
+        k.predict(
+            dt,
+            Process {
+                rate_walk: q.into(),
+                scale_offset_walk: cfg.scale_offset_walk_mm2_s.into(),
+                model_tau: tau.into(),
+                model_sigma: sigma_e.into(),
+                physics_offset_walk: cfg.physics_offset_walk_mm2_s.into(),
+            },
+        );
+        let fade = (-dt / INFORMATION_S).exp();
+        self.information.iter_mut().for_each(|i| *i *= fade);
+        if raw_mm.is_finite() {
+            self.model_estimate(&mut k, t_ns, f64::from(raw_mm));
         }
+        if let Some((z, sigma)) = physics {
+            self.physics_reading(&mut k, f64::from(z), f64::from(sigma));
+        }
+        let mut pending = std::mem::take(&mut self.scale_pending);
+        for (taken_ns, z) in pending.drain(..) {
+            self.scale_reading(&mut k, t_ns, taken_ns, f64::from(z));
+        }
+        // The buffer is kept for the next readings.
+        self.scale_pending = pending;
+        self.kalman = Some(k);
         self.value()
     }
-}
 
-const N: usize = 4;
-/// Indices of the state: the air column (mm), its rate (mm/s), the offset
-/// of the scale's air column (mm), the model's slowly wandering error (mm).
-const H: usize = 0;
-const V: usize = 1;
-const B: usize = 2;
-const E: usize = 3;
-
-type Vector = nalgebra::SVector<f64, N>;
-type Matrix = nalgebra::SMatrix<f64, N, N>;
-
-/// The state and its covariance.
-#[derive(Debug, Clone, Copy)]
-struct Kalman {
-    x: Vector,
-    p: Matrix,
-}
-
-impl Kalman {
-    /// Over `dt`: a constant rate, the rate a random walk of density `q`,
-    /// the scale's offset a slow walk of density `qb` (a flared container
-    /// moves it as the level rises), the model's error a first-order
-    /// process of time constant `tau` and standard deviation `sigma_e`.
-    fn predict(&mut self, dt: f64, q: f64, qb: f64, tau: f64, sigma_e: f64) {
-        let phi = (-dt / tau).exp();
-        let mut f = Matrix::identity();
-        f[(H, V)] = dt;
-        f[(E, E)] = phi;
-        self.x = f * self.x;
-        self.p = f * self.p * f.transpose();
-        self.p[(H, H)] += q * dt.powi(3) / 3.0;
-        self.p[(H, V)] += q * dt * dt / 2.0;
-        self.p[(V, H)] += q * dt * dt / 2.0;
-        self.p[(V, V)] += q * dt;
-        self.p[(B, B)] += qb * dt;
-        self.p[(E, E)] += sigma_e * sigma_e * (1.0 - phi * phi);
+    /// One raw estimate of the model: a measurement of H_a + E, unless a
+    /// witness has outvoted the model; then only a test of whether it
+    /// agrees with the filter again.
+    fn model_estimate(&mut self, k: &mut Kalman, t_ns: i64, raw: f64) {
+        let cfg = self.cfg;
+        let r = if self.model_without_ft {
+            cfg.model_noise_without_ft_mm
+        } else if self.weighed {
+            cfg.model_white_mm
+        } else {
+            cfg.model_noise_mm
+        };
+        let r = f64::from(r).powi(2);
+        let h = [1.0, 0.0, 0.0, 1.0, 0.0];
+        if let Some(since) = self.outvoted {
+            let (nu, s) = k.innovation(h, raw, r);
+            self.outvoted = match (nu.abs() <= 2.0 * s.sqrt(), since) {
+                (false, _) => Some(None),
+                (true, None) => Some(Some(t_ns)),
+                (true, Some(t0)) if (t_ns - t0) as f64 / 1e9 < f64::from(cfg.rejoin_s) => {
+                    Some(Some(t0))
+                }
+                (true, Some(_)) => None,
+            };
+            if self.outvoted.is_some() {
+                return;
+            }
+            // Rejoined: its error starts afresh.
+            k.forget(E, f64::from(cfg.model_drift_mm));
+        }
+        self.correct(k, Source::Model, h, raw, r);
     }
 
-    /// One measurement `z` = h . x with variance `r`; the rate then held at
-    /// or below zero (the air column cannot grow while liquid flows in).
-    fn correct(&mut self, h: [f64; N], z: f64, r: f64) {
-        let h = Vector::from(h);
-        let ph = self.p * h;
-        let gain = ph / (h.dot(&ph) + r);
-        self.x += gain * (z - h.dot(&self.x));
-        self.p -= gain * ph.transpose();
-        self.x[V] = self.x[V].min(0.0);
+    /// One scale reading taken at `taken_ns`, applied at `t_ns`: it shows
+    /// the level of `lag` s ago (the level now less the rate times the
+    /// lag), plus the offset of what the container held.
+    fn scale_reading(&mut self, k: &mut Kalman, t_ns: i64, taken_ns: i64, z: f64) {
+        let cfg = self.cfg;
+        let age = (t_ns - taken_ns).max(0) as f64 / 1e9;
+        let lag = age + f64::from(cfg.scale_delay_s);
+        let h = [1.0, -lag, 1.0, 0.0, 0.0];
+        let r = f64::from(cfg.scale_noise_mm).powi(2);
+        let (nu, s) = k.innovation(h, z, r);
+        if nu * nu > f64::from(cfg.outvote_gate).powi(2) * s {
+            // The filter thought this reading impossible: the model has led
+            // the level astray. Outvote it and let the scale set the level
+            // (and the rate, which the model led too) again.
+            self.outvoted = Some(None);
+            self.disagreements += 1;
+            k.p[(H, H)] += nu * nu;
+            k.p[(V, V)] = k.p[(V, V)].max(f64::from(cfg.initial_rate_std_mm_s).powi(2));
+            k.forget(E, f64::from(cfg.model_drift_mm));
+        }
+        self.correct(k, Source::Scale, h, z, r);
+    }
+
+    /// One resonance reading `z` (mm) of standard deviation `sigma` (mm):
+    /// the air column plus the physics offset. Dropped beyond the gate.
+    fn physics_reading(&mut self, k: &mut Kalman, z: f64, sigma: f64) {
+        let cfg = self.cfg;
+        let h = [1.0, 0.0, 0.0, 0.0, 1.0];
+        let r = sigma.hypot(cfg.physics_noise_floor_mm.into()).powi(2);
+        let (nu, s) = k.innovation(h, z, r);
+        if nu * nu > f64::from(cfg.physics_gate).powi(2) * s {
+            self.physics_dropped += 1;
+            return;
+        }
+        self.correct(k, Source::Physics, h, z, r);
+    }
+
+    /// A correction by `source`, remembering how much it taught the filter.
+    fn correct(&mut self, k: &mut Kalman, source: Source, h: [f64; N], z: f64, r: f64) {
+        let before = k.p[(H, H)];
+        k.correct(h, z, r);
+        self.information[source as usize] += (before - k.p[(H, H)]).max(0.0);
     }
 }
+
+/// Time over which the sources' weights are judged, s.
+const INFORMATION_S: f64 = 1.0;
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    const HOP: i64 = 16_000_000;
-
-    /// Uniform noise of standard deviation `std` from a seeded LCG.
-    struct Noise(u64, f32);
-    impl Noise {
-        fn next(&mut self) -> f32 {
-            self.0 = self
-                .0
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            let u = (self.0 >> 40) as f32 / (1u64 << 24) as f32;
-            (u - 0.5) * self.1 * 12f32.sqrt()
-        }
-    }
-
-    /// The truth when the filtered value first reaches `target` on a noisy
-    /// ramp falling at `rate` mm/s, as a stop rule would see it.
-    fn truth_at_first_crossing(seed: u64, rate: f32, target: f32) -> f32 {
-        let mut f = HeightFilter::new(HeightConfig::default());
-        let mut noise = Noise(seed, 4.0);
-        for k in 0..5000 {
-            let truth = 100.0 - rate * k as f32 * 0.016;
-            let h = f.update(k * HOP, truth + noise.next(), true).unwrap();
-            if h <= target {
-                return truth;
-            }
-        }
-        f32::NAN
-    }
-
-    #[test]
-    fn a_noisy_ramp_is_crossed_near_where_the_truth_crosses_it() {
-        for rate in [2.0, 5.0] {
-            let errors: Vec<f32> = (0..200)
-                .map(|s| truth_at_first_crossing(s, rate, 40.0) - 40.0)
-                .collect();
-            let bias = errors.iter().sum::<f32>() / errors.len() as f32;
-            let worst = errors.iter().fold(0.0f32, |m, e| m.max(e.abs()));
-            // Raw estimates 4 mm apart from the truth: the first raw value
-            // below the target comes about 8-10 mm early.
-            assert!(bias.abs() < 2.0, "rate {rate}: bias {bias}");
-            assert!(worst < 5.0, "rate {rate}: worst {worst}");
-        }
-    }
-
-    #[test]
-    fn a_dip_of_the_model_is_not_kept() {
-        let mut f = HeightFilter::new(HeightConfig::default());
-        let mut h = 0.0;
-        for k in 0..400 {
-            let truth = 80.0 - 2.0 * k as f32 * 0.016;
-            // 0.3 s in which the model reads 8 mm short.
-            let dip = if (150..170).contains(&k) { -8.0 } else { 0.0 };
-            h = f.update(k * HOP, truth + dip, true).unwrap() - truth;
-        }
-        assert!(h.abs() < 1.0, "{h} mm off 3.7 s after the dip");
-        assert!(f.rate_mm_s().unwrap() < -1.5, "{:?}", f.rate_mm_s());
-    }
-
-    /// A pour whose model reads 7 mm short from the 8th second on (as the
-    /// committed MP-Net does in the mug): the filtered error at the end,
-    /// with and without a scale reading once a second.
-    fn error_at_end_with_a_drifting_model(weighed: bool) -> f32 {
-        let mut f = HeightFilter::new(HeightConfig::default());
-        let mut noise = Noise(7, 1.5);
-        let truth = |k: i64| 90.0 - 3.0 * k as f32 * 0.016;
-        let mut h = f32::NAN;
-        for k in 0..1000 {
-            let t = k * HOP;
-            if weighed && k > 0 && k % 62 == 0 {
-                // The scale shows the level of 0.8 s ago; the container
-                // held 6 mm more than the model's first estimate said.
-                let shown = truth(k - 50) + 6.0;
-                f.scale_air_mm(t, shown);
-            }
-            let drift = if k > 500 { -7.0 } else { 0.0 };
-            let first = if k == 0 { 6.0 } else { 0.0 };
-            h = f
-                .update(t, truth(k) + drift + first + noise.next(), true)
-                .unwrap();
-        }
-        h - truth(999)
-    }
-
-    #[test]
-    fn a_scale_keeps_a_drifting_model_from_stopping_early() {
-        let alone = error_at_end_with_a_drifting_model(false);
-        let weighed = error_at_end_with_a_drifting_model(true);
-        assert!(alone < -5.5, "without a scale the drift shows: {alone}");
-        assert!(
-            weighed.abs() < 0.5 * alone.abs(),
-            "with the scale: {weighed}"
-        );
-    }
-
-    #[test]
-    fn once_the_robot_has_stopped_the_level_holds_still() {
-        let mut f = HeightFilter::new(HeightConfig::default());
-        let mut noise = Noise(3, 2.0);
-        let mut k = 0;
-        while k < 500 {
-            f.update(k * HOP, 80.0 - 4.0 * k as f32 * 0.016 + noise.next(), true);
-            k += 1;
-        }
-        // The flow ends at 48 mm; the model goes on reading that level.
-        f.hold_still();
-        for _ in 0..120 {
-            f.update(k * HOP, 48.0 + noise.next(), true);
-            k += 1;
-        }
-        let h = f.value().unwrap();
-        assert!((h - 48.0).abs() < 1.5, "{h}");
-        assert_eq!(f.rate_mm_s(), Some(0.0));
-    }
-
-    #[test]
-    fn guesses_before_the_flow_are_averaged_and_then_forgotten() {
-        let mut f = HeightFilter::new(HeightConfig::default());
-        for k in 0..100 {
-            f.update(k * HOP, if k % 2 == 0 { 50.0 } else { 70.0 }, false);
-        }
-        let avg = f.value().unwrap();
-        assert!((avg - 60.0).abs() < 3.0, "{avg}");
-        assert_eq!(f.rate_mm_s(), None);
-        // The flow is established: the filter starts from the model.
-        assert_eq!(f.update(100 * HOP, 90.0, true), Some(90.0));
-        assert!(f.std_mm().unwrap() <= 4.0);
-    }
-
-    #[test]
-    fn the_rate_never_rises_while_flowing_and_bad_estimates_are_skipped() {
-        let mut f = HeightFilter::new(HeightConfig::default());
-        for k in 0..100 {
-            // The model says the air column grows: the rate stays at zero.
-            f.update(k * HOP, 40.0 + k as f32 * 0.2, true);
-            assert!(f.rate_mm_s().unwrap() <= 0.0);
-        }
-        let before = f.value().unwrap();
-        assert_eq!(f.update(100 * HOP, f32::NAN, true), Some(before));
-        assert!(before.is_finite());
-        f.reset();
-        assert_eq!(f.value(), None);
-    }
-}
+mod tests;

@@ -132,6 +132,14 @@ fn height_estimate() {
         sequence: 1234,
         degraded: true,
         pour_id: 5,
+        sigma_mm: 1.75,
+        weights: Some(SourceWeights {
+            model: 0.25,
+            scale: 0.5,
+            physics: 0.25,
+        }),
+        model_outvoted: true,
+        resonance_hz: 812.5,
     });
 }
 

@@ -93,6 +93,13 @@ pub struct CellSummary {
     pub h_air_mm: Option<f32>,
     /// Raw model output, mm.
     pub h_air_raw_mm: Option<f32>,
+    /// One standard deviation of `h_air_mm`, mm; absent while the estimate
+    /// is a guess (before the flow is established).
+    pub sigma_mm: Option<f32>,
+    /// The scale contradicted the model, which is not listened to for now.
+    pub model_outvoted: bool,
+    /// The air column's first resonance, Hz, while the tracker follows one.
+    pub resonance_hz: Option<f32>,
     pub liquid_height_mm: Option<f32>,
     pub volume_ml: Option<f32>,
     /// Liquid height over container height, 0-1.
@@ -230,6 +237,9 @@ impl View {
                 .map(|s| s.target_h_air_mm),
             h_air_mm: e.map(|e| e.h_air_smoothed_mm),
             h_air_raw_mm: e.map(|e| e.h_air_mm),
+            sigma_mm: e.map(|e| e.sigma_mm).filter(|s| *s > 0.0),
+            model_outvoted: e.is_some_and(|e| e.model_outvoted),
+            resonance_hz: e.map(|e| e.resonance_hz).filter(|f| *f > 0.0),
             liquid_height_mm: liquid,
             volume_ml: e.and_then(|e| e.volume_ml),
             fill: liquid.zip(height).map(|(l, h)| (l / h).clamp(0.0, 1.0)),

@@ -65,8 +65,11 @@ function makeCharts() {
     width, height: 300,
     scales: { x: { time: true }, y: { auto: true } },
     series: [{}, { label: "estimate", stroke: "#1f6feb", width: 2 }, { label: "raw", stroke: "#9db8e8" },
-      { label: "truth", stroke: "#2d8a4e", dash: [6, 4] }, { label: "target", stroke: "#c93c37", dash: [2, 3] }],
-  }, [[], [], [], [], []], $("chart-h"));
+      { label: "truth", stroke: "#2d8a4e", dash: [6, 4] }, { label: "target", stroke: "#c93c37", dash: [2, 3] },
+      { label: "+2σ", stroke: "rgba(31,111,235,0.25)" }, { label: "−2σ", stroke: "rgba(31,111,235,0.25)" }],
+    // The estimate's uncertainty: a band two standard deviations either side.
+    bands: [{ series: [5, 6], fill: "rgba(31,111,235,0.12)" }],
+  }, [[], [], [], [], [], [], []], $("chart-h"));
   profileChart = new uPlot({
     width: Math.max(260, $("chart-profile").clientWidth || 320), height: 300,
     scales: { x: { time: false }, y: { auto: true } },
@@ -144,15 +147,20 @@ function onCell(msg) {
   $("facts").innerHTML = [
     ["state", d.state], ["H_a", fmt(d.h_air_mm) + " mm"], ["target", fmt(d.target_h_air_mm) + " mm"],
     ["volume", fmt(d.volume_ml, 0) + " ml"], ["dH/dt", fmt(d.dh_air_dt_mm_s) + " mm/s"],
+    ["± (1σ)", d.sigma_mm == null ? "–" : fmt(d.sigma_mm) + " mm"],
+    ["resonance", d.resonance_hz == null ? "–" : fmt(d.resonance_hz, 0) + " Hz"],
+    ["model", d.model_outvoted ? "outvoted by the scale" : "listened to"],
     ["latency", fmt(d.latency_ms) + " ms"], ["truth", fmt(d.true_h_air_mm) + " mm"],
     ["stopped by", d.fault_reason || d.stop_cause || "–"],
   ].map(([k, v]) => `<div><span class="muted">${k}</span><b>${esc(v)}</b></div>`).join("");
   if (d.estimate_time_ns) {
     const t = d.estimate_time_ns / 1e9;
-    const [xs, est, raw, truth, target] = series;
+    const [xs, est, raw, truth, target, hi, lo] = series;
     if (!xs.length || t > xs[xs.length - 1]) {
       xs.push(t); est.push(d.h_air_mm); raw.push(d.h_air_raw_mm);
       truth.push(d.true_h_air_mm); target.push(d.target_h_air_mm);
+      const band = d.sigma_mm == null || d.h_air_mm == null ? null : 2 * d.sigma_mm;
+      hi.push(band == null ? null : d.h_air_mm + band); lo.push(band == null ? null : d.h_air_mm - band);
       while (xs.length && xs[0] < t - WINDOW_S) series.forEach((s) => s.shift());
       hChart.setData(series);
     }
@@ -197,7 +205,7 @@ async function fillContainers(selected) {
 function showCell(cell) {
   $("overview").hidden = true;
   $("cell").hidden = false;
-  series = [[], [], [], [], []];
+  series = [[], [], [], [], [], [], []];
   ftSeries = [[], [], [], [], []];
   current = null;
   shownContainer = undefined;

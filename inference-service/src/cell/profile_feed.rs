@@ -1,0 +1,59 @@
+//! The reconstructed profile's samples: the estimate against the mass that
+//! has arrived, from the scale when the cell has one, else from the F/T.
+
+use pour_proto::v1::{CommandKind, PourState};
+
+use super::CellPipeline;
+use crate::controller::Action;
+
+impl CellPipeline {
+    /// Feeds the profile while pouring and resets it when a pour starts.
+    pub(super) fn track_pour(&mut self, t_ns: i64, smoothed: f32, actions: &[Action]) {
+        if actions.contains(&Action::Robot(CommandKind::Start)) {
+            self.profile.clear();
+            self.profiled_reading = None;
+            self.profile_pending.clear();
+            self.force_at_start = self.force_now;
+            self.scale_at_start = self.last_scale.map(|s| s.mass_g);
+        }
+        let state = self.controller.state();
+        if !matches!(state, PourState::Pouring | PourState::Stopping) {
+            return;
+        }
+        if self.scale_at_start.is_some() {
+            self.profile_from_scale(t_ns, smoothed);
+        } else if let Some(poured_g) = self.poured_g() {
+            self.profile.push(f64::from(smoothed), poured_g);
+        }
+    }
+
+    /// Profile samples from the scale: its mass interpolated linearly in
+    /// time between readings (as the paper treats its 1 Hz scale) at every
+    /// estimate in between.
+    fn profile_from_scale(&mut self, t_ns: i64, smoothed: f32) {
+        self.profile_pending.push((t_ns, smoothed));
+        let (Some(reading), Some(g)) = (self.last_scale, self.scale_poured_g()) else {
+            return;
+        };
+        let Some((t0, g0)) = self.profiled_reading else {
+            self.profiled_reading = Some((reading.time_ns, g));
+            self.profile_pending.retain(|p| p.0 > reading.time_ns);
+            return;
+        };
+        let t1 = reading.time_ns;
+        if t1 <= t0 {
+            return;
+        }
+        let mut later = Vec::new();
+        for (t, h) in self.profile_pending.drain(..) {
+            if t > t1 {
+                later.push((t, h));
+            } else if t >= t0 {
+                let m = g0 + (g - g0) * (t - t0) as f64 / (t1 - t0) as f64;
+                self.profile.push(f64::from(h), m);
+            }
+        }
+        self.profile_pending = later;
+        self.profiled_reading = Some((t1, g));
+    }
+}

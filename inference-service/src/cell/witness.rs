@@ -1,0 +1,140 @@
+//! What the height filter hears besides the model: the air column that the
+//! first resonance implies (quarter-wave physics) and the one that the
+//! scale under the container implies. Sans-IO.
+
+use pour_features::resonance::physics::{OPEN_RIM_BETA, QuarterWave};
+use pour_geometry::ContainerShape;
+
+use crate::align::Frame;
+
+/// One resonance reading per this many frames the tracker moved on: its
+/// 64 ms windows overlap four times and its track is itself a filter, so
+/// neighbouring frames tell little that is new.
+const PHYSICS_EVERY: u32 = 8;
+
+/// The resonance's witness of one cell's container.
+#[derive(Debug, Clone)]
+pub struct Resonance {
+    tube: Option<QuarterWave>,
+    temperature_c: f64,
+    updated_frames: u32,
+}
+
+impl Resonance {
+    /// For `shape` (none: no witness) at `temperature_c`, with the open
+    /// rim's end correction until a calibration says otherwise.
+    pub fn new(shape: Option<&ContainerShape>, temperature_c: f64) -> Self {
+        let mut r = Self {
+            tube: None,
+            temperature_c,
+            updated_frames: 0,
+        };
+        r.set_shape(shape);
+        r
+    }
+
+    pub fn set_shape(&mut self, shape: Option<&ContainerShape>) {
+        self.tube = shape.map(|s| {
+            QuarterWave {
+                beta: OPEN_RIM_BETA,
+                ..QuarterWave::new(s.rim_radius_mm())
+            }
+            .at_temperature(self.temperature_c)
+        });
+    }
+
+    /// The air column (mm) and its sigma (mm) that `frame`'s resonance
+    /// implies, when the tracker heard it anew and a reading is due.
+    pub fn reading(&mut self, frame: &Frame) -> Option<(f32, f32)> {
+        let tube = self.tube?;
+        let r = frame.resonance?;
+        let f1 = f64::from(r.f1_hz?);
+        if !r.updated {
+            return None;
+        }
+        self.updated_frames += 1;
+        if !self.updated_frames.is_multiple_of(PHYSICS_EVERY) {
+            return None;
+        }
+        let sigma = tube.h_air_sigma_mm(f1, r.sigma_hz.into());
+        Some((tube.h_air_mm(f1) as f32, sigma as f32))
+    }
+}
+
+/// The air column (mm) a scale reading of `gross_g` implies, and whether it
+/// is absolute. A container of known empty mass that the scale weighed at
+/// the pour's start (`gross_at_start_g`) makes the reading the level itself;
+/// otherwise only the gain since the flow began (`since_onset`: what the
+/// filter said the container held then, ml, and the reading then, g) is.
+pub fn scale_air_mm(
+    shape: &ContainerShape,
+    density_g_ml: f64,
+    gross_g: f64,
+    gross_at_start_g: Option<f64>,
+    since_onset: Option<(f64, f64)>,
+) -> Option<(f32, bool)> {
+    let absolute = gross_at_start_g
+        .and_then(|g0| held_by_mass(shape, g0, density_g_ml))
+        .is_some();
+    let held = match (absolute, shape.mass_g, since_onset) {
+        (true, Some(mass), _) => (gross_g - mass) / density_g_ml,
+        (_, _, Some((ml, g))) => ml + (gross_g - g) / density_g_ml,
+        _ => return None,
+    };
+    Some((shape.air_column_at_volume(held) as f32, absolute))
+}
+
+/// The liquid (ml) that a scale reading `gross_g` shows in a container of
+/// known empty mass, if the reading fits it: a tared scale, or one under
+/// something else, reads far below the container's own mass.
+fn held_by_mass(shape: &ContainerShape, gross_g: f64, density_g_ml: f64) -> Option<f64> {
+    let held = (gross_g - shape.mass_g?) / density_g_ml;
+    let slack = 5.0 + 0.01 * shape.volume_ml();
+    (-slack..=shape.volume_ml() + slack)
+        .contains(&held)
+        .then(|| held.clamp(0.0, shape.volume_ml()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pour_proto::v1::{ContainerSpec, ProfilePoint};
+
+    fn cylinder(mass_g: f32) -> ContainerShape {
+        let p = |h| ProfilePoint {
+            height_mm: h,
+            radius_mm: 30.0,
+        };
+        ContainerShape::from_spec(&ContainerSpec {
+            height_mm: 100.0,
+            profile: vec![p(0.0), p(100.0)],
+            mass_g,
+            ..ContainerSpec::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_container_of_known_mass_is_weighed_absolutely() {
+        let c = cylinder(200.0);
+        // 200 g empty, 10 ml at the start; now 200 + 141.4 g: half full.
+        let half = c.volume_ml() / 2.0;
+        let (air, absolute) =
+            scale_air_mm(&c, 1.0, 200.0 + half, Some(210.0), Some((0.0, 210.0))).unwrap();
+        assert!(absolute && (air - 50.0).abs() < 0.01, "{air}");
+    }
+
+    #[test]
+    fn a_tared_scale_or_an_unknown_mass_counts_only_the_gain() {
+        // A tared scale reads 0 g with the 200 g container on it.
+        let c = cylinder(200.0);
+        let gain = c.volume_ml() / 4.0;
+        let (air, absolute) = scale_air_mm(&c, 1.0, gain, Some(0.0), Some((0.0, 0.0))).unwrap();
+        assert!(!absolute && (air - 75.0).abs() < 0.01, "{air}");
+        let unknown = cylinder(0.0);
+        let (_, absolute) =
+            scale_air_mm(&unknown, 1.0, 300.0, Some(250.0), Some((0.0, 250.0))).unwrap();
+        assert!(!absolute);
+        assert_eq!(scale_air_mm(&unknown, 1.0, 300.0, Some(250.0), None), None);
+    }
+}

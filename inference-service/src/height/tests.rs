@@ -1,0 +1,200 @@
+//! The filter on synthetic pours: ramps, dips, drifting and broken models.
+
+use super::*;
+
+const HOP: i64 = 16_000_000;
+
+/// Uniform noise of standard deviation `std` from a seeded LCG.
+struct Noise(u64, f32);
+impl Noise {
+    fn next(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        let u = (self.0 >> 40) as f32 / (1u64 << 24) as f32;
+        (u - 0.5) * self.1 * 12f32.sqrt()
+    }
+}
+
+/// The truth when the filtered value first reaches `target` on a noisy
+/// ramp falling at `rate` mm/s, as a stop rule would see it.
+fn truth_at_first_crossing(seed: u64, rate: f32, target: f32) -> f32 {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut noise = Noise(seed, 4.0);
+    for k in 0..5000 {
+        let truth = 100.0 - rate * k as f32 * 0.016;
+        let h = f.update(k * HOP, truth + noise.next(), true).unwrap();
+        if h <= target {
+            return truth;
+        }
+    }
+    f32::NAN
+}
+
+#[test]
+fn a_noisy_ramp_is_crossed_near_where_the_truth_crosses_it() {
+    for rate in [2.0, 5.0] {
+        let errors: Vec<f32> = (0..200)
+            .map(|s| truth_at_first_crossing(s, rate, 40.0) - 40.0)
+            .collect();
+        let bias = errors.iter().sum::<f32>() / errors.len() as f32;
+        let worst = errors.iter().fold(0.0f32, |m, e| m.max(e.abs()));
+        // Raw estimates 4 mm apart from the truth: the first raw value
+        // below the target comes about 8-10 mm early.
+        assert!(bias.abs() < 2.0, "rate {rate}: bias {bias}");
+        assert!(worst < 5.0, "rate {rate}: worst {worst}");
+    }
+}
+
+#[test]
+fn a_dip_of_the_model_is_not_kept() {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut h = 0.0;
+    for k in 0..400 {
+        let truth = 80.0 - 2.0 * k as f32 * 0.016;
+        // 0.3 s in which the model reads 8 mm short.
+        let dip = if (150..170).contains(&k) { -8.0 } else { 0.0 };
+        h = f.update(k * HOP, truth + dip, true).unwrap() - truth;
+    }
+    assert!(h.abs() < 1.0, "{h} mm off 3.7 s after the dip");
+    assert!(f.rate_mm_s().unwrap() < -1.5, "{:?}", f.rate_mm_s());
+}
+
+/// A pour whose model reads 7 mm short from the 8th second on (as the
+/// committed MP-Net does in the mug): the filtered error at the end,
+/// with and without a scale reading once a second.
+fn error_at_end_with_a_drifting_model(weighed: bool) -> f32 {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut noise = Noise(7, 1.5);
+    let truth = |k: i64| 90.0 - 3.0 * k as f32 * 0.016;
+    let mut h = f32::NAN;
+    for k in 0..1000 {
+        let t = k * HOP;
+        if weighed && k > 0 && k % 62 == 0 {
+            // The scale shows the level of 0.8 s ago; the container
+            // held 6 mm more than the model's first estimate said.
+            let shown = truth(k - 50) + 6.0;
+            f.scale_air_mm(t, shown, false);
+        }
+        let drift = if k > 500 { -7.0 } else { 0.0 };
+        let first = if k == 0 { 6.0 } else { 0.0 };
+        h = f
+            .update(t, truth(k) + drift + first + noise.next(), true)
+            .unwrap();
+    }
+    h - truth(999)
+}
+
+#[test]
+fn a_scale_keeps_a_drifting_model_from_stopping_early() {
+    let alone = error_at_end_with_a_drifting_model(false);
+    let weighed = error_at_end_with_a_drifting_model(true);
+    assert!(alone < -5.5, "without a scale the drift shows: {alone}");
+    assert!(
+        weighed.abs() < 0.5 * alone.abs(),
+        "with the scale: {weighed}"
+    );
+}
+
+/// A pour at 3 mm/s from 110 mm, weighed once a second by an absolute
+/// scale (0.8 s late), with the model's estimate `model(k, truth)`;
+/// returns the filter and the truth at the end.
+fn weighed_pour(model: impl Fn(i64, f32) -> f32) -> (HeightFilter, f32) {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut noise = Noise(11, 1.0);
+    let truth = |k: i64| 110.0 - 3.0 * k as f32 * 0.016;
+    for k in 0..700 {
+        let t = k * HOP;
+        if k >= 50 && k % 62 == 0 {
+            f.scale_air_mm(t, truth(k - 50) + noise.next(), true);
+        }
+        f.update(t, model(k, truth(k)) + noise.next(), true);
+    }
+    (f, truth(699))
+}
+
+#[test]
+fn a_model_that_collapses_is_outvoted_by_the_scale() {
+    // From the 4th second the model falls at 30 mm/s to 24 mm and stays
+    // there (a retrained MP-Net did this on a closed-loop pour).
+    let (f, truth) = weighed_pour(|k, h| {
+        if k < 250 {
+            h
+        } else {
+            (h - 30.0 * (k - 250) as f32 * 0.016).max(24.0)
+        }
+    });
+    let h = f.value().unwrap();
+    assert!((h - truth).abs() < 3.0, "filtered {h}, truth {truth}");
+    assert!(f.model_outvoted() && f.disagreements() >= 1);
+    assert!(f.weights().scale > 0.9, "{:?}", f.weights());
+}
+
+#[test]
+fn a_model_stuck_on_one_answer_is_outvoted_at_once() {
+    // A model that always answers 42.5 mm while the container is empty.
+    let (f, truth) = weighed_pour(|_, _| 42.5);
+    let h = f.value().unwrap();
+    assert!((h - truth).abs() < 4.0, "filtered {h}, truth {truth}");
+    assert!(f.model_outvoted());
+}
+
+#[test]
+fn a_model_that_agrees_with_the_scale_is_not_outvoted() {
+    let (f, truth) = weighed_pour(|_, h| h);
+    let h = f.value().unwrap();
+    assert!((h - truth).abs() < 1.5, "filtered {h}, truth {truth}");
+    assert_eq!(f.disagreements(), 0);
+    let w = f.weights();
+    assert!(w.model > 0.5 && (w.model + w.scale - 1.0).abs() < 1e-4, "{w:?}");
+}
+
+#[test]
+fn once_the_robot_has_stopped_the_level_holds_still() {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut noise = Noise(3, 2.0);
+    let mut k = 0;
+    while k < 500 {
+        f.update(k * HOP, 80.0 - 4.0 * k as f32 * 0.016 + noise.next(), true);
+        k += 1;
+    }
+    // The flow ends at 48 mm; the model goes on reading that level.
+    f.hold_still();
+    for _ in 0..120 {
+        f.update(k * HOP, 48.0 + noise.next(), true);
+        k += 1;
+    }
+    let h = f.value().unwrap();
+    assert!((h - 48.0).abs() < 1.5, "{h}");
+    assert_eq!(f.rate_mm_s(), Some(0.0));
+}
+
+#[test]
+fn guesses_before_the_flow_are_averaged_and_then_forgotten() {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    for k in 0..100 {
+        f.update(k * HOP, if k % 2 == 0 { 50.0 } else { 70.0 }, false);
+    }
+    let avg = f.value().unwrap();
+    assert!((avg - 60.0).abs() < 3.0, "{avg}");
+    assert_eq!(f.rate_mm_s(), None);
+    // The flow is established: the filter starts from the model.
+    assert_eq!(f.update(100 * HOP, 90.0, true), Some(90.0));
+    assert!(f.std_mm().unwrap() <= 4.0);
+}
+
+#[test]
+fn the_rate_never_rises_while_flowing_and_bad_estimates_are_skipped() {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    for k in 0..100 {
+        // The model says the air column grows: the rate stays at zero.
+        f.update(k * HOP, 40.0 + k as f32 * 0.2, true);
+        assert!(f.rate_mm_s().unwrap() <= 0.0);
+    }
+    let before = f.value().unwrap();
+    assert_eq!(f.update(100 * HOP, f32::NAN, true), Some(before));
+    assert!(before.is_finite());
+    f.reset();
+    assert_eq!(f.value(), None);
+}
