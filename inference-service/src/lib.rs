@@ -10,8 +10,9 @@
 //!   heartbeats, target validation). Sans-IO.
 //! - [`profile`]: container profile reconstruction from mass and height
 //!   (robust quadratic fit). Sans-IO.
-//! - [`height`]: the model's raw estimates filtered for the stop rule (a
-//!   Kalman filter on H_a and its rate once the flow is established). Sans-IO.
+//! - [`height`]: the estimate the stop rule reads: a Kalman filter on H_a
+//!   and its rate once the flow is established, fusing the model, the scale
+//!   and the first resonance. Sans-IO.
 //! - [`cell`]: one cell's pipeline (aligner, height filter, controller, profile).
 //! - [`shard`]: which worker of a site serves which cell (rendezvous
 //!   hashing over the live workers). Sans-IO.
@@ -24,6 +25,8 @@
 //! - [`runner`]: the ONNX model through ort (streaming step, 4 s window).
 //! - [`engine`]: one worker's cells and their batched model calls; its
 //!   `slot` what each kind of message does to a cell. No I/O.
+//! - [`offline`]: the same pipeline over a recorded pour's samples, for
+//!   `pour-model track`. No I/O.
 //!
 //! The Zenoh shell, one part per file:
 //!
@@ -56,6 +59,7 @@ mod ingest;
 pub mod membership;
 pub mod metrics;
 pub mod model;
+pub mod offline;
 pub mod pourlog;
 pub mod profile;
 mod publish;

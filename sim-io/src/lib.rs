@@ -7,6 +7,7 @@
 //!   on by default; the agents build without it).
 //! - [`container_file`]: user-defined containers in JSON files.
 //! - [`noise_file`]: recorded noise from WAV files (`wav:PATH`).
+//! - [`wav_file`]: WAV files as mono samples (recordings, noise).
 //! - `src/bin/pour-sim`: the command (`render`, `generate`, `export`).
 
 pub mod container_file;
@@ -14,3 +15,4 @@ pub mod container_file;
 pub mod export;
 pub mod noise_file;
 pub mod record;
+pub mod wav_file;

@@ -4,6 +4,8 @@ use std::path::Path;
 
 use pour_sim::noise::{NoiseError, NoiseKind};
 
+use crate::wav_file::read_wav_mono;
+
 /// Parses "ego", "pr2", "babble", "music" or "wav:PATH" (the file is read).
 pub fn parse_noise(s: &str) -> Result<NoiseKind, NoiseError> {
     match s.strip_prefix("wav:") {
@@ -14,36 +16,15 @@ pub fn parse_noise(s: &str) -> Result<NoiseKind, NoiseError> {
 
 /// Loads a WAV file as a noise source.
 pub fn read_noise_wav(path: &Path) -> Result<NoiseKind, NoiseError> {
-    let err = |e: hound::Error| NoiseError::Wav(path.display().to_string(), e.to_string());
-    let mut reader = hound::WavReader::open(path).map_err(err)?;
-    let spec = reader.spec();
-    let channels = usize::from(spec.channels.max(1));
-    let raw: Vec<f32> = match spec.sample_format {
-        hound::SampleFormat::Float => reader
-            .samples::<f32>()
-            .collect::<Result<_, _>>()
-            .map_err(err)?,
-        hound::SampleFormat::Int => {
-            let scale = (1u64 << (spec.bits_per_sample.clamp(1, 32) - 1)) as f32;
-            reader
-                .samples::<i32>()
-                .map(|s| s.map(|v| v as f32 / scale))
-                .collect::<Result<_, _>>()
-                .map_err(err)?
-        }
-    };
-    let mono: Vec<f32> = raw
-        .chunks(channels)
-        .map(|c| c.iter().sum::<f32>() / channels as f32)
-        .filter(|x| x.is_finite())
-        .collect();
-    if mono.is_empty() || mono.iter().all(|&x| x == 0.0) {
+    let wav = read_wav_mono(path)
+        .map_err(|e| NoiseError::Wav(path.display().to_string(), e.to_string()))?;
+    if wav.samples.iter().all(|&x| x == 0.0) {
         return Err(NoiseError::Wav(
             path.display().to_string(),
             "no non-silent samples".into(),
         ));
     }
-    Ok(NoiseKind::Wav(mono, spec.sample_rate))
+    Ok(NoiseKind::Wav(wav.samples, wav.sample_rate_hz))
 }
 
 #[cfg(test)]

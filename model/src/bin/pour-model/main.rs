@@ -1,5 +1,7 @@
 //! `pour-model`: train, evaluate and export pouring models.
 
+mod track;
+
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -35,6 +37,9 @@ enum Command {
     Export(ExportArgs),
     /// Reproduce the paper's Fig. 7 (tables and PNG charts) from trained models.
     Figures(FiguresArgs),
+    /// Track a recorded pour (WAV, optional F/T CSV, or MCAP) with the
+    /// served estimator: the air column per model frame as CSV.
+    Track(track::TrackArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -503,5 +508,6 @@ fn main() -> Result<()> {
         Command::Eval(a) => eval_cmd(a),
         Command::Export(a) => export_cmd(a),
         Command::Figures(a) => figures_cmd(a),
+        Command::Track(a) => track::track_cmd(a),
     }
 }
