@@ -66,6 +66,12 @@ pub struct HeightConfig {
     pub model_drift_s: f32,
     /// ...and what is left of it from one hop to the next, mm.
     pub model_white_mm: f32,
+    /// How far the error of a model that hears only (its F/T missing)
+    /// wanders, mm, over how long, s: an audio-only guess off the sounds
+    /// it was trained on is off by tens of mm for much of a pour, so the
+    /// resonance leads then.
+    pub model_drift_without_ft_mm: f32,
+    pub model_drift_without_ft_s: f32,
     /// The scale's offset when it weighs a container of known mass: the
     /// container's and the scale's tolerances, as an air column, mm.
     pub scale_absolute_std_mm: f32,
@@ -102,9 +108,11 @@ impl Default for HeightConfig {
             model_drift_mm: 5.0,
             model_drift_s: 3.0,
             model_white_mm: 2.0,
+            model_drift_without_ft_mm: 20.0,
+            model_drift_without_ft_s: 10.0,
             scale_absolute_std_mm: 2.0,
             outvote_gate: 4.0,
-            model_noise_without_ft_mm: 15.0,
+            model_noise_without_ft_mm: 60.0,
             physics_offset_std_mm: 4.0,
             physics_offset_walk_mm2_s: 0.2,
             physics_noise_floor_mm: 1.0,
@@ -126,8 +134,10 @@ pub struct HeightFilter {
     scale_pending: Vec<(i64, f32)>,
     /// The resonance's air column for the next frame and its sigma, mm.
     physics_pending: Option<(f32, f32)>,
-    /// Resonance readings dropped at the gate during this pour.
+    /// Resonance readings dropped at the gate during this pour...
     physics_dropped: u32,
+    /// ...and the last of those dropped in a row, with their count.
+    physics_refused: Option<(f64, u32)>,
     /// The model's F/T input is missing: it hears only.
     model_without_ft: bool,
     /// A scale has weighed this pour.
@@ -171,6 +181,7 @@ impl HeightFilter {
             scale_pending: Vec::new(),
             physics_pending: None,
             physics_dropped: 0,
+            physics_refused: None,
             model_without_ft: false,
             weighed: false,
             still: false,
@@ -202,7 +213,16 @@ impl HeightFilter {
     /// The filter's standard deviation of H_a while the flow is
     /// established, mm.
     pub fn std_mm(&self) -> Option<f32> {
-        self.kalman.map(|k| k.p[(H, H)].max(0.0).sqrt() as f32)
+        // Without a witness of the model's wandering error the filter
+        // cannot tell it from the level, so it is not a state then; it is
+        // still part of what the filter does not know.
+        let unseen = if self.model_error_seen() {
+            0.0
+        } else {
+            f64::from(self.cfg.model_drift_mm).powi(2)
+        };
+        self.kalman
+            .map(|k| (k.p[(H, H)].max(0.0) + unseen).sqrt() as f32)
     }
 
     /// The model is outvoted: a witness contradicts it.
@@ -246,9 +266,35 @@ impl HeightFilter {
             .map(|k| (k.x[D] as f32, k.p[(D, D)].max(0.0).sqrt() as f32))
     }
 
-    /// The model's F/T input is missing (`true`) or back (`false`).
+    /// The model's F/T input is missing (`true`) or back (`false`). Its
+    /// error is then another one: forgotten, at the new mode's size.
     pub fn model_without_ft(&mut self, missing: bool) {
-        self.model_without_ft = missing;
+        if missing != self.model_without_ft {
+            self.model_without_ft = missing;
+            let drift = self.model_drift_mm();
+            if let Some(k) = &mut self.kalman {
+                k.forget(E, drift);
+            }
+        }
+    }
+
+    /// The model's wandering error is a state of the filter: a scale
+    /// tells it from the level, or the model hears only (and the resonance
+    /// may tell it).
+    fn model_error_seen(&self) -> bool {
+        self.weighed || self.model_without_ft
+    }
+
+    /// How far the model's error wanders in its present mode, as a state
+    /// of the filter, mm (0 while it is not one).
+    fn model_drift_mm(&self) -> f64 {
+        if !self.model_error_seen() {
+            0.0
+        } else if self.model_without_ft {
+            self.cfg.model_drift_without_ft_mm.into()
+        } else {
+            self.cfg.model_drift_mm.into()
+        }
     }
 
     /// The air column the first resonance implies for the next frame, mm,
@@ -277,6 +323,9 @@ impl HeightFilter {
             self.weighed = true;
             if absolute {
                 k.forget(B, self.cfg.scale_absolute_std_mm.into());
+            }
+            if !self.model_without_ft {
+                k.forget(E, self.cfg.model_drift_mm.into());
             }
         }
         self.scale_pending.push((t_ns, air_mm));
@@ -331,16 +380,23 @@ impl HeightFilter {
                 let d = f64::from(cfg.physics_offset_std_mm);
                 // The level is the model's estimate less its error, which
                 // wanders over seconds: as uncertain as both together.
-                let e = f64::from(cfg.model_drift_mm);
-                let mut p = Matrix::from_diagonal(&Vector::from([r * r + e * e, s * s, b * b, e * e, d * d]));
+                self.weighed = false;
+                let e = self.model_drift_mm();
+                let mut p = Matrix::from_diagonal(&Vector::from([
+                    r * r + e * e,
+                    s * s,
+                    b * b,
+                    e * e,
+                    d * d,
+                ]));
                 p[(H, E)] = -e * e;
                 p[(E, H)] = -e * e;
                 self.kalman = Some(Kalman {
                     x: Vector::from([f64::from(raw_mm), 0.0, 0.0, 0.0, 0.0]),
                     p,
                 });
-                self.weighed = false;
                 self.physics_dropped = 0;
+                self.physics_refused = None;
                 self.outvoted = None;
                 self.disagreements = 0;
                 self.information = [0.0; SOURCES];
@@ -350,7 +406,12 @@ impl HeightFilter {
         };
         // The model's error wanders over seconds: it is what keeps the
         // filter's sigma honest when the model is the only witness.
-        let (tau, sigma_e) = (cfg.model_drift_s, cfg.model_drift_mm);
+        let tau = f64::from(if self.model_without_ft {
+            cfg.model_drift_without_ft_s
+        } else {
+            cfg.model_drift_s
+        });
+        let sigma_e = self.model_drift_mm();
         let q = if self.still {
             0.0
         } else {
@@ -361,8 +422,8 @@ impl HeightFilter {
             Process {
                 rate_walk: q.into(),
                 scale_offset_walk: cfg.scale_offset_walk_mm2_s.into(),
-                model_tau: tau.into(),
-                model_sigma: sigma_e.into(),
+                model_tau: tau,
+                model_sigma: sigma_e,
                 physics_offset_walk: cfg.physics_offset_walk_mm2_s.into(),
             },
         );
@@ -399,7 +460,13 @@ impl HeightFilter {
         let r = f64::from(r).powi(2);
         let h = [1.0, 0.0, 0.0, 1.0, 0.0];
         if let Some(since) = self.outvoted {
-            let (nu, s) = k.innovation(h, raw, r);
+            // Agreeing means reading the filter's level as closely as a
+            // working model does, whatever the mode's noise.
+            let (nu, s) = k.innovation(
+                [1.0, 0.0, 0.0, 0.0, 0.0],
+                raw,
+                f64::from(cfg.model_noise_mm).powi(2),
+            );
             self.outvoted = match (nu.abs() <= 2.0 * s.sqrt(), since) {
                 (false, _) => Some(None),
                 (true, None) => Some(Some(t_ns)),
@@ -412,7 +479,7 @@ impl HeightFilter {
                 return;
             }
             // Rejoined: its error starts afresh.
-            k.forget(E, f64::from(cfg.model_drift_mm));
+            k.forget(E, self.model_drift_mm());
         }
         self.correct(k, Source::Model, h, raw, r);
     }
@@ -433,25 +500,49 @@ impl HeightFilter {
             // (and the rate, which the model led too) again.
             self.outvoted = Some(None);
             self.disagreements += 1;
-            k.p[(H, H)] += nu * nu;
-            k.p[(V, V)] = k.p[(V, V)].max(f64::from(cfg.initial_rate_std_mm_s).powi(2));
-            k.forget(E, f64::from(cfg.model_drift_mm));
+            self.reopen(k, nu);
         }
         self.correct(k, Source::Scale, h, z, r);
     }
 
     /// One resonance reading `z` (mm) of standard deviation `sigma` (mm):
-    /// the air column plus the physics offset. Dropped beyond the gate.
+    /// the air column plus the physics offset. Dropped beyond the gate,
+    /// unless the model hears only and the resonance has said the same
+    /// thing `PHYSICS_OUTVOTE_RUN` times in a row: then the model, off the
+    /// sounds it was trained on, is outvoted (with a scale or the F/T the
+    /// model is the better witness, and a lock on a harmonic is dropped).
     fn physics_reading(&mut self, k: &mut Kalman, z: f64, sigma: f64) {
         let cfg = self.cfg;
         let h = [1.0, 0.0, 0.0, 0.0, 1.0];
         let r = sigma.hypot(cfg.physics_noise_floor_mm.into()).powi(2);
         let (nu, s) = k.innovation(h, z, r);
-        if nu * nu > f64::from(cfg.physics_gate).powi(2) * s {
-            self.physics_dropped += 1;
+        if nu * nu <= f64::from(cfg.physics_gate).powi(2) * s {
+            self.physics_refused = None;
+            self.correct(k, Source::Physics, h, z, r);
             return;
         }
+        self.physics_dropped += 1;
+        let run = match self.physics_refused {
+            Some((last, n)) if (z - last).abs() <= PHYSICS_AGREE_MM => n + 1,
+            _ => 1,
+        };
+        self.physics_refused = Some((z, run));
+        if run < PHYSICS_OUTVOTE_RUN || !self.model_without_ft || self.weighed {
+            return;
+        }
+        self.physics_refused = None;
+        self.outvoted = Some(None);
+        self.disagreements += 1;
+        self.reopen(k, nu);
         self.correct(k, Source::Physics, h, z, r);
+    }
+
+    /// A witness has outvoted the model, `nu` mm away from the filter: the
+    /// level and its rate, which the model led, are open again.
+    fn reopen(&self, k: &mut Kalman, nu: f64) {
+        k.p[(H, H)] += nu * nu;
+        k.p[(V, V)] = k.p[(V, V)].max(f64::from(self.cfg.initial_rate_std_mm_s).powi(2));
+        k.forget(E, self.model_drift_mm());
     }
 
     /// A correction by `source`, remembering how much it taught the filter.
@@ -464,6 +555,10 @@ impl HeightFilter {
 
 /// Time over which the sources' weights are judged, s.
 const INFORMATION_S: f64 = 1.0;
+/// Resonance readings refused in a row, each within `PHYSICS_AGREE_MM` of
+/// the one before, that outvote a model that hears only.
+const PHYSICS_OUTVOTE_RUN: u32 = 3;
+const PHYSICS_AGREE_MM: f64 = 8.0;
 
 #[cfg(test)]
 mod tests;

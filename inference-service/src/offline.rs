@@ -86,7 +86,14 @@ pub fn track<M: Model>(
         // The F/T acquired up to the end of this hop goes in first.
         while next_ft < ft.len() && time_of(next_ft, f64::from(FT_RATE_HZ)) < now {
             let end = (next_ft + FT_BATCH).min(ft.len());
-            pipe.push_ft(&wrench_batch(&ft[next_ft..end], next_ft, time_of(next_ft, f64::from(FT_RATE_HZ))), now)?;
+            pipe.push_ft(
+                &wrench_batch(
+                    &ft[next_ft..end],
+                    next_ft,
+                    time_of(next_ft, f64::from(FT_RATE_HZ)),
+                ),
+                now,
+            )?;
             next_ft = end;
         }
         let frame = AudioFrame {

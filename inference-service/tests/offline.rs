@@ -46,7 +46,11 @@ fn record(container: usize, seed: u64, noise: Option<NoiseKind>) -> Recorded {
         audio.extend_from_slice(&out.audio);
         ft.extend_from_slice(&out.ft);
         let t = out.truth;
-        truth.push((t.time_s, t.h_air_mm, t.flow_ml_s > 0.0 || t.in_flight_ml > 0.0));
+        truth.push((
+            t.time_s,
+            t.h_air_mm,
+            t.flow_ml_s > 0.0 || t.in_flight_ml > 0.0,
+        ));
         if driver.stopped() && t.tilt_deg == 0.0 && t.in_flight_ml == 0.0 {
             break;
         }
@@ -65,7 +69,9 @@ fn judge(rec: &Recorded, rows: &[TrackRow]) -> (f64, f64) {
     let (mut err, mut within, mut n) = (0.0, 0, 0);
     for r in rows {
         let i = rec.truth.partition_point(|t| t.0 < r.t_s);
-        let Some(&(_, h, landing)) = rec.truth.get(i) else { continue };
+        let Some(&(_, h, landing)) = rec.truth.get(i) else {
+            continue;
+        };
         if !landing || r.sigma_mm <= 0.0 {
             continue;
         }
@@ -77,8 +83,21 @@ fn judge(rec: &Recorded, rows: &[TrackRow]) -> (f64, f64) {
     assert!(n > 200, "only {n} frames with flow and an estimate");
     if std::env::var_os("TRACE").is_some() {
         for r in rows.iter().step_by(31) {
-            let i = rec.truth.partition_point(|t| t.0 < r.t_s).min(rec.truth.len() - 1);
-            eprintln!("{:.2} s truth {:.1} served {:.1} ± {:.1} raw {:.1} f1 {:.0} w {:.2}/{:.2}", r.t_s, rec.truth[i].1, r.h_air_mm, r.sigma_mm, r.raw_h_air_mm, r.f1_hz, r.weight_model, r.weight_physics);
+            let i = rec
+                .truth
+                .partition_point(|t| t.0 < r.t_s)
+                .min(rec.truth.len() - 1);
+            eprintln!(
+                "{:.2} s truth {:.1} served {:.1} ± {:.1} raw {:.1} f1 {:.0} w {:.2}/{:.2}",
+                r.t_s,
+                rec.truth[i].1,
+                r.h_air_mm,
+                r.sigma_mm,
+                r.raw_h_air_mm,
+                r.f1_hz,
+                r.weight_model,
+                r.weight_physics
+            );
         }
     }
     (err / n as f64, within as f64 / n as f64)
@@ -88,9 +107,19 @@ fn judge(rec: &Recorded, rows: &[TrackRow]) -> (f64, f64) {
 fn a_pour_with_its_ft_is_tracked_within_a_few_mm() {
     let rec = record(1, 3, Some(NoiseKind::EgoNoise));
     let shape = rec.container.shape().clone();
-    let rows = track(&mut model(), shape, CellConfig::default(), &rec.audio, Some(&rec.ft)).unwrap();
+    let rows = track(
+        &mut model(),
+        shape,
+        CellConfig::default(),
+        &rec.audio,
+        Some(&rec.ft),
+    )
+    .unwrap();
     let (mae, covered) = judge(&rec, &rows);
-    println!("with F/T: mean |error| {mae:.2} mm, {:.1} % within 2 sigma", covered * 100.0);
+    println!(
+        "with F/T: mean |error| {mae:.2} mm, {:.1} % within 2 sigma",
+        covered * 100.0
+    );
     assert!(mae < 6.0, "mean |error| {mae:.2} mm");
 }
 

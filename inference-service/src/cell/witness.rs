@@ -8,14 +8,21 @@ use pour_geometry::ContainerShape;
 use crate::align::Frame;
 
 /// One resonance reading per this many frames the tracker moved on: its
-/// 64 ms windows overlap four times and its track is itself a filter, so
-/// neighbouring frames tell little that is new.
-const PHYSICS_EVERY: u32 = 8;
+/// 64 ms windows overlap four times, so neighbouring frames tell little
+/// that is new.
+const PHYSICS_EVERY: u32 = 4;
+
+/// How far outside the container (mm) an implied air column may fall and
+/// still be read as this container's: the end correction's error.
+const OUT_OF_RANGE_MM: f64 = 10.0;
 
 /// The resonance's witness of one cell's container.
 #[derive(Debug, Clone)]
 pub struct Resonance {
     tube: Option<QuarterWave>,
+    /// The container's height, mm: a resonance implying an air column
+    /// outside it is not this container's (a harmonic, the room, the bottle).
+    height_mm: f64,
     temperature_c: f64,
     updated_frames: u32,
 }
@@ -26,6 +33,7 @@ impl Resonance {
     pub fn new(shape: Option<&ContainerShape>, temperature_c: f64) -> Self {
         let mut r = Self {
             tube: None,
+            height_mm: 0.0,
             temperature_c,
             updated_frames: 0,
         };
@@ -34,6 +42,7 @@ impl Resonance {
     }
 
     pub fn set_shape(&mut self, shape: Option<&ContainerShape>) {
+        self.height_mm = shape.map_or(0.0, |s| s.height_mm);
         self.tube = shape.map(|s| {
             QuarterWave {
                 beta: OPEN_RIM_BETA,
@@ -56,8 +65,12 @@ impl Resonance {
         if !self.updated_frames.is_multiple_of(PHYSICS_EVERY) {
             return None;
         }
+        let air = tube.h_air_mm(f1);
+        if !(-OUT_OF_RANGE_MM..=self.height_mm + OUT_OF_RANGE_MM).contains(&air) {
+            return None;
+        }
         let sigma = tube.h_air_sigma_mm(f1, r.sigma_hz.into());
-        Some((tube.h_air_mm(f1) as f32, sigma as f32))
+        Some((air as f32, sigma as f32))
     }
 }
 

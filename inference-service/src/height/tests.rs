@@ -147,7 +147,11 @@ fn a_model_that_agrees_with_the_scale_is_not_outvoted() {
     assert!((h - truth).abs() < 1.5, "filtered {h}, truth {truth}");
     assert_eq!(f.disagreements(), 0);
     let w = f.weights();
-    assert!(w.model > 0.5 && (w.model + w.scale - 1.0).abs() < 1e-4, "{w:?}");
+    // The two share the estimate.
+    assert!(
+        w.model > 0.3 && (w.model + w.scale - 1.0).abs() < 1e-4,
+        "{w:?}"
+    );
 }
 
 #[test]
@@ -181,7 +185,14 @@ fn guesses_before_the_flow_are_averaged_and_then_forgotten() {
     assert_eq!(f.rate_mm_s(), None);
     // The flow is established: the filter starts from the model.
     assert_eq!(f.update(100 * HOP, 90.0, true), Some(90.0));
-    assert!(f.std_mm().unwrap() <= 4.0);
+    // As uncertain as one estimate and the model's wandering error.
+    let cfg = HeightConfig::default();
+    let onset = cfg.model_noise_mm.hypot(cfg.model_drift_mm);
+    assert!(
+        (f.std_mm().unwrap() - onset).abs() < 0.01,
+        "{:?}",
+        f.std_mm()
+    );
 }
 
 #[test]
@@ -197,4 +208,94 @@ fn the_rate_never_rises_while_flowing_and_bad_estimates_are_skipped() {
     assert!(before.is_finite());
     f.reset();
     assert_eq!(f.value(), None);
+}
+
+/// A pour at 3 mm/s from 120 mm heard without F/T: the model reads
+/// `model_bias(k)` off the truth, the resonance (every 8th frame, 1 mm
+/// sigma) 2 mm long; returns the worst |error| over the last 5 s.
+fn heard_pour(model_bias: impl Fn(i64) -> f32) -> (HeightFilter, f32) {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    f.model_without_ft(true);
+    let mut noise = Noise(5, 3.0);
+    let truth = |k: i64| 120.0 - 3.0 * k as f32 * 0.016;
+    let mut worst = 0.0f32;
+    for k in 0..1200 {
+        if k > 0 && k % 8 == 0 {
+            f.physics_air_mm(truth(k) + 2.0 + noise.next() / 3.0, 1.0);
+        }
+        let h = f
+            .update(k * HOP, truth(k) + model_bias(k) + noise.next(), true)
+            .unwrap();
+        if k >= 900 {
+            worst = worst.max((h - truth(k)).abs());
+        }
+    }
+    (f, worst)
+}
+
+#[test]
+fn a_model_that_hears_only_is_led_by_the_resonance() {
+    // An audio-only model 25 mm long for 10 s (real sound it was not
+    // trained on), then 15 mm short.
+    let (f, worst) = heard_pour(|k| if k < 600 { 25.0 } else { -15.0 });
+    assert!(worst < 4.0, "worst {worst} mm");
+    let w = f.weights();
+    assert!(w.physics > w.model, "{w:?}");
+    // The filter says how well it knows the level: the resonance's offset
+    // is not known to better than the end correction's error.
+    let sigma = f.std_mm().unwrap();
+    assert!((1.0..6.0).contains(&sigma), "sigma {sigma}");
+}
+
+#[test]
+fn a_resonance_that_agrees_with_the_model_is_not_dropped() {
+    let (f, worst) = heard_pour(|_| 0.0);
+    assert!(worst < 4.0, "worst {worst} mm");
+    assert_eq!(f.physics_dropped(), 0);
+}
+
+/// A pour at 3 mm/s from 120 mm whose model reads 40 mm long throughout
+/// and whose resonance, 1 mm long, is heard from the 4th second on: the
+/// worst |error| over the last 4 s.
+fn late_resonance(without_ft: bool, resonance_offset: f32) -> (HeightFilter, f32) {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    f.model_without_ft(without_ft);
+    let mut noise = Noise(7, 2.0);
+    let truth = |k: i64| 120.0 - 3.0 * k as f32 * 0.016;
+    let (model, resonance) = if without_ft {
+        (40.0, resonance_offset)
+    } else {
+        (0.0, resonance_offset)
+    };
+    let mut worst = 0.0f32;
+    for k in 0..1000 {
+        if k >= 250 && k % 4 == 0 {
+            f.physics_air_mm(truth(k) + resonance + noise.next() / 2.0, 1.0);
+        }
+        let h = f
+            .update(k * HOP, truth(k) + model + noise.next(), true)
+            .unwrap();
+        if k >= 750 {
+            worst = worst.max((h - truth(k)).abs());
+        }
+    }
+    (f, worst)
+}
+
+#[test]
+fn a_resonance_heard_late_leads_a_model_that_hears_only() {
+    let (f, worst) = late_resonance(true, 1.0);
+    // Without a third witness the resonance's offset is known only to its
+    // prior (4 mm), and the model pulls on it.
+    assert!(worst < 5.0, "worst {worst} mm");
+    let sigma = f.std_mm().unwrap();
+    assert!(worst < 2.0 * sigma, "worst {worst} mm, sigma {sigma} mm");
+}
+
+#[test]
+fn a_resonance_locked_on_a_harmonic_does_not_outvote_a_model_with_its_ft() {
+    // The tracker follows 3 f1: an air column about a third as long.
+    let (f, worst) = late_resonance(false, -40.0);
+    assert!(worst < 4.0, "worst {worst} mm");
+    assert!(!f.model_outvoted() && f.physics_dropped() > 10);
 }
