@@ -334,7 +334,10 @@ mod tests {
         let full = recipe("train-full", 1, None).unwrap();
         assert_eq!(full.len(), 300);
         let near = full.iter().filter(|p| p.pour_s.is_none()).count();
-        assert!((120..=180).contains(&near), "{near} pours until nearly full");
+        assert!(
+            (120..=180).contains(&near),
+            "{near} pours until nearly full"
+        );
         assert!(
             full.iter()
                 .filter(|p| p.pour_s.is_none())

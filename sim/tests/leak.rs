@@ -75,7 +75,10 @@ fn correlations(name: &str) -> [f64; 3] {
 fn the_training_pours_do_not_encode_the_targets_room() {
     let r = correlations("train");
     println!("train: r(room, source fill / nominal flow / flow duration) = {r:.3?}");
-    for (what, r) in ["source fill", "nominal flow", "flow duration"].iter().zip(r) {
+    for (what, r) in ["source fill", "nominal flow", "flow duration"]
+        .iter()
+        .zip(r)
+    {
         assert!(r.abs() < 0.1, "train: r(room, {what}) = {r:.3}");
     }
 }
@@ -86,6 +89,14 @@ fn the_near_full_recipe_draws_the_bottle_independently_too() {
     // follows the room by design; the bottle and the flow must not.
     let r = correlations("train-full");
     println!("train-full: r(room, source fill / nominal flow / flow duration) = {r:.3?}");
-    assert!(r[0].abs() < 0.1, "train-full: r(room, source fill) = {:.3}", r[0]);
-    assert!(r[1].abs() < 0.1, "train-full: r(room, nominal flow) = {:.3}", r[1]);
+    assert!(
+        r[0].abs() < 0.1,
+        "train-full: r(room, source fill) = {:.3}",
+        r[0]
+    );
+    assert!(
+        r[1].abs() < 0.1,
+        "train-full: r(room, nominal flow) = {:.3}",
+        r[1]
+    );
 }

@@ -21,7 +21,10 @@ fn a_pour_flows_at_the_rate_its_tilt_was_planned_for() {
             let poured = rec.truth.last().unwrap().target_volume_ml - rec.truth[0].target_volume_ml;
             let mean_flow = poured / (t1 - t0);
             let planned = rec.cell.nominal_flow_ml_s();
-            println!("container {n} seed {seed}: {mean_flow:.1} ml/s planned {planned:.1}, {:.1} s", t1 - t0);
+            println!(
+                "container {n} seed {seed}: {mean_flow:.1} ml/s planned {planned:.1}, {:.1} s",
+                t1 - t0
+            );
             assert!((12.0..=24.0).contains(&planned), "{planned}");
             assert!(
                 (mean_flow / planned - 1.0).abs() < 0.2,

@@ -66,7 +66,10 @@ pub struct TrackArgs {
 pub fn track_cmd(a: TrackArgs) -> Result<()> {
     let shape = read_container(&a.container)?;
     let (audio, ft) = match (&a.audio, &a.mcap) {
-        (Some(wav), _) => (read_audio(wav)?, a.ft.as_deref().map(read_ft_csv).transpose()?),
+        (Some(wav), _) => (
+            read_audio(wav)?,
+            a.ft.as_deref().map(read_ft_csv).transpose()?,
+        ),
         (None, Some(mcap)) => read_mcap(mcap)?,
         (None, None) => bail!("give --audio FILE.wav or --mcap FILE.mcap"),
     };
@@ -83,7 +86,11 @@ pub fn track_cmd(a: TrackArgs) -> Result<()> {
         rows.len(),
         rows.last().map_or(0.0, |r| r.t_s),
         a.out.display(),
-        if ft.is_some() { "" } else { " (no F/T: the sound alone)" }
+        if ft.is_some() {
+            ""
+        } else {
+            " (no F/T: the sound alone)"
+        }
     );
     if let Some(png) = &a.plot {
         plot(png, &a.container, &rows)?;
@@ -117,7 +124,11 @@ fn parse_container_json(text: &str) -> Result<ContainerShape> {
     };
     let height = points.last().map_or(0.0, |p| p.0);
     let spec = ContainerSpec {
-        id: v.get("id").and_then(|x| x.as_str()).unwrap_or("recorded").into(),
+        id: v
+            .get("id")
+            .and_then(|x| x.as_str())
+            .unwrap_or("recorded")
+            .into(),
         height_mm: num("height_mm").unwrap_or(height) as f32,
         profile: points
             .iter()
@@ -140,7 +151,8 @@ fn read_audio(path: &Path) -> Result<Vec<f32>> {
 
 /// F/T rows of a CSV file, resampled (linearly) to the service's 500 Hz.
 fn read_ft_csv(path: &Path) -> Result<Vec<[f32; 6]>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut rows: Vec<(f64, [f32; 6])> = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
         let v: Vec<f64> = line
@@ -150,7 +162,11 @@ fn read_ft_csv(path: &Path) -> Result<Vec<[f32; 6]>> {
             .with_context(|| format!("{}:{}: not 7 numbers", path.display(), i + 1))?;
         let [t, w @ ..] = v.as_slice() else { continue };
         if w.len() != 6 || !v.iter().all(|x| x.is_finite()) {
-            bail!("{}:{}: expected t_s and 6 finite values", path.display(), i + 1);
+            bail!(
+                "{}:{}: expected t_s and 6 finite values",
+                path.display(),
+                i + 1
+            );
         }
         rows.push((*t, std::array::from_fn(|j| w[j] as f32)));
     }
@@ -167,8 +183,14 @@ fn read_ft_csv(path: &Path) -> Result<Vec<[f32; 6]>> {
             j += 1;
         }
         let (a, b) = (rows[j], rows[(j + 1).min(rows.len() - 1)]);
-        let u = if b.0 > a.0 { ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0) } else { 0.0 };
-        out.push(std::array::from_fn(|c| a.1[c] + (b.1[c] - a.1[c]) * u as f32));
+        let u = if b.0 > a.0 {
+            ((t - a.0) / (b.0 - a.0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        out.push(std::array::from_fn(|c| {
+            a.1[c] + (b.1[c] - a.1[c]) * u as f32
+        }));
     }
     Ok(out)
 }
@@ -197,7 +219,16 @@ fn read_mcap(path: &Path) -> Result<(Vec<f32>, Option<Vec<[f32; 6]>>)> {
         .ft
         .iter()
         .flat_map(|b| b.samples.iter())
-        .map(|w| [w.force_x_n, w.force_y_n, w.force_z_n, w.torque_x_nm, w.torque_y_nm, w.torque_z_nm])
+        .map(|w| {
+            [
+                w.force_x_n,
+                w.force_y_n,
+                w.force_z_n,
+                w.torque_x_nm,
+                w.torque_y_nm,
+                w.torque_z_nm,
+            ]
+        })
         .collect();
     Ok((audio, (!ft.is_empty()).then_some(ft)))
 }
@@ -206,13 +237,22 @@ fn write_csv(path: &Path, rows: &[TrackRow]) -> Result<()> {
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
     );
-    writeln!(f, "t_s,h_air_mm,sigma_mm,f1_hz,salience,raw_h_air_mm,weight_model,weight_physics")?;
+    writeln!(
+        f,
+        "t_s,h_air_mm,sigma_mm,f1_hz,salience,raw_h_air_mm,weight_model,weight_physics"
+    )?;
     for r in rows {
         writeln!(
             f,
             "{:.3},{:.2},{:.2},{:.1},{:.1},{:.2},{:.3},{:.3}",
-            r.t_s, r.h_air_mm, r.sigma_mm, r.f1_hz, r.salience_db, r.raw_h_air_mm,
-            r.weight_model, r.weight_physics
+            r.t_s,
+            r.h_air_mm,
+            r.sigma_mm,
+            r.f1_hz,
+            r.salience_db,
+            r.raw_h_air_mm,
+            r.weight_model,
+            r.weight_physics
         )?;
     }
     f.flush()?;
@@ -227,12 +267,36 @@ fn plot(path: &Path, title: &str, rows: &[TrackRow]) -> Result<()> {
             .map(|r| (r.t_s, f64::from(f(r))))
             .collect()
     };
-    let banded = |sign: f32| move |r: &TrackRow| if r.sigma_mm > 0.0 { r.h_air_mm + sign * 2.0 * r.sigma_mm } else { f32::NAN };
+    let banded = |sign: f32| {
+        move |r: &TrackRow| {
+            if r.sigma_mm > 0.0 {
+                r.h_air_mm + sign * 2.0 * r.sigma_mm
+            } else {
+                f32::NAN
+            }
+        }
+    };
     let series = [
-        Series { label: "served H_a".into(), points: pts(&|r| r.h_air_mm), emphasised: true },
-        Series { label: "model".into(), points: pts(&|r| r.raw_h_air_mm), emphasised: false },
-        Series { label: "+2 sigma".into(), points: pts(&banded(1.0)), emphasised: false },
-        Series { label: "-2 sigma".into(), points: pts(&banded(-1.0)), emphasised: false },
+        Series {
+            label: "served H_a".into(),
+            points: pts(&|r| r.h_air_mm),
+            emphasised: true,
+        },
+        Series {
+            label: "model".into(),
+            points: pts(&|r| r.raw_h_air_mm),
+            emphasised: false,
+        },
+        Series {
+            label: "+2 sigma".into(),
+            points: pts(&banded(1.0)),
+            emphasised: false,
+        },
+        Series {
+            label: "-2 sigma".into(),
+            points: pts(&banded(-1.0)),
+            emphasised: false,
+        },
     ];
     let top = series
         .iter()
