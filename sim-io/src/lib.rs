@@ -8,6 +8,8 @@
 //! - [`container_file`]: user-defined containers in JSON files.
 //! - [`noise_file`]: recorded noise from WAV files (`wav:PATH`).
 //! - [`wav_file`]: WAV files as mono samples (recordings, noise).
+//! - [`sound_stats`]: the statistics of a pour's sound that matter to the
+//!   estimator, measured alike on real and simulated sound (`compare-real`).
 //! - `src/bin/pour-sim`: the command (`render`, `generate`, `export`).
 
 pub mod container_file;
@@ -15,4 +17,5 @@ pub mod container_file;
 pub mod export;
 pub mod noise_file;
 pub mod record;
+pub mod sound_stats;
 pub mod wav_file;

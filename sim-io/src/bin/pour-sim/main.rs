@@ -5,6 +5,7 @@
 //! - `generate`: a dataset, one MCAP file per pour, from a recipe.
 //! - `export`: any recorded pour as a WAV and a spectrogram PNG.
 
+mod compare;
 mod export;
 mod generate;
 mod render;
@@ -33,6 +34,10 @@ enum Command {
     /// Write a recorded pour (an MCAP file) as a WAV and a spectrogram PNG,
     /// with the true resonance drawn when the file carries ground truth.
     Export(export::ExportArgs),
+    /// Measure real recordings and simulated pours with the same statistics
+    /// (resonance salience, harmonics, tilt, clicks, level) and write a
+    /// markdown report with spectrograms and where real falls outside.
+    CompareReal(compare::CompareArgs),
 }
 
 fn main() -> Result<()> {
@@ -40,5 +45,6 @@ fn main() -> Result<()> {
         Command::Render(a) => render::render(a),
         Command::Generate(a) => generate::generate(a),
         Command::Export(a) => export::export(a),
+        Command::CompareReal(a) => compare::compare(a),
     }
 }
