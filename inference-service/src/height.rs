@@ -136,7 +136,8 @@ pub struct HeightFilter {
     physics_pending: Option<(f32, f32)>,
     /// Resonance readings dropped at the gate during this pour...
     physics_dropped: u32,
-    /// ...and the last of those dropped in a row, with their count.
+    /// ...and the side of the filter on which those dropped in a row
+    /// fell (the sign of their innovation), with their count.
     physics_refused: Option<(f64, u32)>,
     /// The model's F/T input is missing: it hears only.
     model_without_ft: bool,
@@ -507,8 +508,8 @@ impl HeightFilter {
 
     /// One resonance reading `z` (mm) of standard deviation `sigma` (mm):
     /// the air column plus the physics offset. Dropped beyond the gate,
-    /// unless the model hears only and the resonance has said the same
-    /// thing `PHYSICS_OUTVOTE_RUN` times in a row: then the model, off the
+    /// unless the model hears only and the resonance has said so, on the
+    /// same side, `PHYSICS_OUTVOTE_RUN` times in a row: then the model, off the
     /// sounds it was trained on, is outvoted (with a scale or the F/T the
     /// model is the better witness, and a lock on a harmonic is dropped).
     fn physics_reading(&mut self, k: &mut Kalman, z: f64, sigma: f64) {
@@ -523,10 +524,10 @@ impl HeightFilter {
         }
         self.physics_dropped += 1;
         let run = match self.physics_refused {
-            Some((last, n)) if (z - last).abs() <= PHYSICS_AGREE_MM => n + 1,
+            Some((side, n)) if side == nu.signum() => n + 1,
             _ => 1,
         };
-        self.physics_refused = Some((z, run));
+        self.physics_refused = Some((nu.signum(), run));
         if run < PHYSICS_OUTVOTE_RUN || !self.model_without_ft || self.weighed {
             return;
         }
@@ -555,10 +556,9 @@ impl HeightFilter {
 
 /// Time over which the sources' weights are judged, s.
 const INFORMATION_S: f64 = 1.0;
-/// Resonance readings refused in a row, each within `PHYSICS_AGREE_MM` of
-/// the one before, that outvote a model that hears only.
+/// Resonance readings refused in a row, all on one side of the filter,
+/// that outvote a model that hears only.
 const PHYSICS_OUTVOTE_RUN: u32 = 3;
-const PHYSICS_AGREE_MM: f64 = 8.0;
 
 #[cfg(test)]
 mod tests;

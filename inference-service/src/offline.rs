@@ -40,6 +40,9 @@ pub struct TrackRow {
     pub f1_hz: f32,
     /// How far this frame's resonance stands above the background, dB.
     pub salience_db: f32,
+    /// This frame's resonance moved the track (false: it coasted, and
+    /// `f1_hz` is the track's prediction).
+    pub f1_heard: bool,
     /// The sources' shares of the estimate (0 before the flow).
     pub weight_model: f32,
     pub weight_physics: f32,
@@ -125,6 +128,7 @@ pub fn track<M: Model>(
                 raw_h_air_mm: e.h_air_mm,
                 f1_hz: r.and_then(|r| r.f1_hz).unwrap_or(f32::NAN),
                 salience_db: r.map_or(0.0, |r| r.salience_db),
+                f1_heard: r.is_some_and(|r| r.updated),
                 weight_model: w.model,
                 weight_physics: w.physics,
             });

@@ -55,7 +55,9 @@ pub struct TrackArgs {
     /// The ONNX model (ONNX Runtime from ORT_DYLIB_PATH).
     #[arg(long, default_value = "models/mpnet.onnx")]
     model: PathBuf,
-    /// Where the CSV goes: t_s,h_air_mm,sigma_mm,f1_hz,salience,raw_h_air_mm,weight_model,weight_physics.
+    /// Where the CSV goes: t_s,h_air_mm,sigma_mm,f1_hz,salience,f1_heard
+    /// (1: this frame's resonance moved the track; 0: it coasted),
+    /// raw_h_air_mm,weight_model,weight_physics.
     #[arg(long)]
     out: PathBuf,
     /// Also draw the track (PNG).
@@ -239,17 +241,18 @@ fn write_csv(path: &Path, rows: &[TrackRow]) -> Result<()> {
     );
     writeln!(
         f,
-        "t_s,h_air_mm,sigma_mm,f1_hz,salience,raw_h_air_mm,weight_model,weight_physics"
+        "t_s,h_air_mm,sigma_mm,f1_hz,salience,f1_heard,raw_h_air_mm,weight_model,weight_physics"
     )?;
     for r in rows {
         writeln!(
             f,
-            "{:.3},{:.2},{:.2},{:.1},{:.1},{:.2},{:.3},{:.3}",
+            "{:.3},{:.2},{:.2},{:.1},{:.1},{},{:.2},{:.3},{:.3}",
             r.t_s,
             r.h_air_mm,
             r.sigma_mm,
             r.f1_hz,
             r.salience_db,
+            u8::from(r.f1_heard),
             r.raw_h_air_mm,
             r.weight_model,
             r.weight_physics
