@@ -1,11 +1,23 @@
 """docs/results/real-audio.md from the tracks scripts/real-audio.sh wrote."""
 import csv
 import glob
+import json
+import math
 import os
 import statistics
 import sys
 
 out, container = sys.argv[1], sys.argv[2]
+with open(container) as f:
+    spec = json.load(f)
+# The air column a heard f1 implies in the assumed container (quarter wave,
+# end correction 0.6 r, 20 C), as pour_features::resonance::physics has it.
+RIM_MM, HEIGHT_MM = spec["rim_radius_mm"], spec["height_mm"]
+SOUND_MM_S = 331.3e3 * math.sqrt(1 + 20 / 273.15)
+
+
+def resonance_air_mm(f1):
+    return SOUND_MM_S / (4 * f1) - 0.6 * RIM_MM
 
 
 def median(xs):
@@ -32,10 +44,17 @@ for path in sorted(glob.glob(os.path.join(out, "*.csv"))):
     rises = sum(1 for a, b in zip(means, means[1:]) if b > a + 2.0)
     sigma = median([r["sigma_mm"] for r in fused])
     physics = median([r["weight_physics"] for r in fused])
+    heard = [
+        (r["h_air_mm"], resonance_air_mm(r["f1_hz"]))
+        for r in fused
+        if r["f1_heard"] == 1 and r["salience"] >= 15
+    ]
+    heard = [abs(h - a) for h, a in heard if 0 <= a <= HEIGHT_MM]
+    agree = f"{statistics.fmean(heard):.1f} ({len(heard)})" if heard else "-"
     rows_md.append(
         f"| `{name}` | {rows[-1]['t_s']:.1f} | {100 * len(locked) / len(rows):.0f} % "
         f"| {f1_start:.0f} → {f1_end:.0f} | {h_start:.0f} → {h_end:.0f} "
-        f"| {rises} of {max(0, len(means) - 1)} | {sigma:.1f} | {physics:.2f} |"
+        f"| {rises} of {max(0, len(means) - 1)} | {sigma:.1f} | {physics:.2f} | {agree} |"
     )
 
 with open(container) as f:
@@ -50,13 +69,18 @@ one assumed container, `{shape}`: the resonance track is the clip's own, the air
 what it would mean in that container. What can be checked is plausibility: the first resonance
 rises as the container fills, and the served air column shrinks and stays in range.
 
-| clip | s | frames with a locked f1 | f1 first → last fifth (Hz) | served H_a first → last fifth (mm) | seconds in which H_a rose > 2 mm | median sigma (mm) | median weight of the resonance |
-|---|---|---|---|---|---|---|---|""")
+| clip | s | frames with a locked f1 | f1 first → last fifth (Hz) | served H_a first → last fifth (mm) | seconds in which H_a rose > 2 mm | median sigma (mm) | median weight of the resonance | mean \\|served - heard resonance's H_a\\| (mm, frames) |
+|---|---|---|---|---|---|---|---|---|""")
 print("\n".join(rows_md))
 print("""
 Each clip's track (served H_a with its 2-sigma band, and MP-Net's own estimate) is
 `docs/results/real-audio/CLIP.png`; the numbers per frame are `CLIP.csv`
-(t_s, h_air_mm, sigma_mm, f1_hz, salience, raw_h_air_mm, weight_model, weight_physics).
+(t_s, h_air_mm, sigma_mm, f1_hz, salience, f1_heard, raw_h_air_mm, weight_model,
+weight_physics). The last column of the table compares the served air column with the one the
+clip's own first resonance implies in the assumed container, over the frames whose resonance
+the tracker heard (`f1_heard`) at a salience of 15 dB or more and that fall inside it (the
+measure of `model/tests/track.rs`); it says the estimate rests on the physics, not that the
+physics is right about the unknown container.
 """)
 for path in sorted(glob.glob(os.path.join(out, "*.png"))):
     name = os.path.basename(path)
