@@ -59,13 +59,18 @@ pub struct HeightConfig {
     /// mm^2/s.
     pub scale_offset_std_mm: f32,
     pub scale_offset_walk_mm2_s: f32,
-    /// The model's error is not white: it wanders, by this much (mm) over
-    /// about this long (s). A witness (the scale, the resonance) tells it
-    /// from the level; without one it is the filter's honest uncertainty.
+    /// The model's error is not white: once a scale weighs the pour, it is
+    /// a state that wanders by this much (mm) over about this long (s), so
+    /// that a model reading 10 mm long for a whole pour (the retrained
+    /// MP-Net in the mug) is held to the scale instead of overfilling.
     pub model_drift_mm: f32,
     pub model_drift_s: f32,
     /// ...and what is left of it from one hop to the next, mm.
     pub model_white_mm: f32,
+    /// The model's error that no witness tells from the level, as a
+    /// standard deviation, mm: part of the stated sigma then (the served
+    /// model's card: about 92 % of held-out frames within 10 mm).
+    pub model_error_unseen_mm: f32,
     /// How far the error of a model that hears only (its F/T missing)
     /// wanders, mm, over how long, s: an audio-only guess off the sounds
     /// it was trained on is off by tens of mm for much of a pour, so the
@@ -105,9 +110,10 @@ impl Default for HeightConfig {
             scale_noise_mm: 2.0,
             scale_offset_std_mm: 8.0,
             scale_offset_walk_mm2_s: 0.5,
-            model_drift_mm: 5.0,
-            model_drift_s: 3.0,
+            model_drift_mm: 10.0,
+            model_drift_s: 10.0,
             model_white_mm: 2.0,
+            model_error_unseen_mm: 5.0,
             model_drift_without_ft_mm: 20.0,
             model_drift_without_ft_s: 10.0,
             scale_absolute_std_mm: 2.0,
@@ -143,6 +149,8 @@ pub struct HeightFilter {
     model_without_ft: bool,
     /// A scale has weighed this pour.
     weighed: bool,
+    /// ...knowing the container's empty mass: its offset is a constant.
+    weighed_absolutely: bool,
     /// The robot has stopped pouring: the level holds still.
     still: bool,
     /// The model is outvoted: since when its estimates have agreed with
@@ -185,6 +193,7 @@ impl HeightFilter {
             physics_refused: None,
             model_without_ft: false,
             weighed: false,
+            weighed_absolutely: false,
             still: false,
             outvoted: None,
             disagreements: 0,
@@ -220,7 +229,7 @@ impl HeightFilter {
         let unseen = if self.model_error_seen() {
             0.0
         } else {
-            f64::from(self.cfg.model_drift_mm).powi(2)
+            f64::from(self.cfg.model_error_unseen_mm).powi(2)
         };
         self.kalman
             .map(|k| (k.p[(H, H)].max(0.0) + unseen).sqrt() as f32)
@@ -322,6 +331,7 @@ impl HeightFilter {
             // From now on the scale tells the model's wandering error from
             // the level, and the model's estimates count as sharper.
             self.weighed = true;
+            self.weighed_absolutely = absolute;
             if absolute {
                 k.forget(B, self.cfg.scale_absolute_std_mm.into());
             }
@@ -382,6 +392,7 @@ impl HeightFilter {
                 // The level is the model's estimate less its error, which
                 // wanders over seconds: as uncertain as both together.
                 self.weighed = false;
+                self.weighed_absolutely = false;
                 let e = self.model_drift_mm();
                 let mut p = Matrix::from_diagonal(&Vector::from([
                     r * r + e * e,
@@ -422,7 +433,13 @@ impl HeightFilter {
             dt,
             Process {
                 rate_walk: q.into(),
-                scale_offset_walk: cfg.scale_offset_walk_mm2_s.into(),
+                // The offset of an absolute scale is the container's and
+                // the scale's tolerance, which does not move.
+                scale_offset_walk: if self.weighed_absolutely {
+                    0.0
+                } else {
+                    cfg.scale_offset_walk_mm2_s.into()
+                },
                 model_tau: tau,
                 model_sigma: sigma_e,
                 physics_offset_walk: cfg.physics_offset_walk_mm2_s.into(),

@@ -147,9 +147,9 @@ fn a_model_that_agrees_with_the_scale_is_not_outvoted() {
     assert!((h - truth).abs() < 1.5, "filtered {h}, truth {truth}");
     assert_eq!(f.disagreements(), 0);
     let w = f.weights();
-    // The two share the estimate.
+    // The absolute scale leads; the model still counts.
     assert!(
-        w.model > 0.3 && (w.model + w.scale - 1.0).abs() < 1e-4,
+        w.model > 0.1 && (w.model + w.scale - 1.0).abs() < 1e-4,
         "{w:?}"
     );
 }
@@ -187,7 +187,7 @@ fn guesses_before_the_flow_are_averaged_and_then_forgotten() {
     assert_eq!(f.update(100 * HOP, 90.0, true), Some(90.0));
     // As uncertain as one estimate and the model's wandering error.
     let cfg = HeightConfig::default();
-    let onset = cfg.model_noise_mm.hypot(cfg.model_drift_mm);
+    let onset = cfg.model_noise_mm.hypot(cfg.model_error_unseen_mm);
     assert!(
         (f.std_mm().unwrap() - onset).abs() < 0.01,
         "{:?}",
