@@ -33,6 +33,9 @@ pub const CONTAINER_HELP: &str = "A built-in container (c1..c9) or a JSON file: 
 {\"profile\": [[0, 30], [60, 33], [90, 36]]} (height, radius in mm from the inner bottom; \
 the last point is the rim), or a pour-sim container file; \"mass_g\" optional";
 
+/// A recording's audio (16 kHz mono) and F/T samples (500 Hz), if any.
+type Recorded = (Vec<f32>, Option<Vec<[f32; 6]>>);
+
 #[derive(clap::Args, Debug)]
 pub struct TrackArgs {
     /// The pour's sound: a WAV file at any common rate and channel count.
@@ -199,7 +202,7 @@ fn read_ft_csv(path: &Path) -> Result<Vec<[f32; 6]>> {
 
 /// The audio (16 kHz, by sample index) and F/T (500 Hz) of the one cell of
 /// an MCAP recording.
-fn read_mcap(path: &Path) -> Result<(Vec<f32>, Option<Vec<[f32; 6]>>)> {
+fn read_mcap(path: &Path) -> Result<Recorded> {
     let rec = Recording::read(path)?;
     let Some(cell) = rec.cells.values().next() else {
         bail!("{}: no cell in the recording", path.display());
