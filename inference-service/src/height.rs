@@ -62,7 +62,10 @@ pub struct HeightConfig {
     /// The model's error is not white: once a scale weighs the pour, it is
     /// a state that wanders by this much (mm) over about this long (s), so
     /// that a model reading 10 mm long for a whole pour (the retrained
-    /// MP-Net in the mug) is held to the scale instead of overfilling.
+    /// MP-Net in the repeating mug) is held to the scale instead of
+    /// overfilling. `pour-experiments sweep --seeds 30` scores faster, smaller
+    /// wanders higher (issue 25's note); they overfill that mug.
+    /// A bias state beside the wander is the next thing to try.
     pub model_drift_mm: f32,
     pub model_drift_s: f32,
     /// ...and what is left of it from one hop to the next, mm.
