@@ -139,17 +139,7 @@ pub fn track<M: Model>(
 
 fn wrench_batch(samples: &[[f32; 6]], first_index: usize, t_ns: i64) -> WrenchBatch {
     WrenchBatch {
-        samples: samples
-            .iter()
-            .map(|w| Wrench {
-                force_x_n: w[0],
-                force_y_n: w[1],
-                force_z_n: w[2],
-                torque_x_nm: w[3],
-                torque_y_nm: w[4],
-                torque_z_nm: w[5],
-            })
-            .collect(),
+        samples: samples.iter().map(|w| Wrench::from_array(*w)).collect(),
         sample_rate_hz: FT_RATE_HZ as f32,
         first_sample_time_ns: t_ns,
         sequence: (first_index / FT_BATCH) as u64,

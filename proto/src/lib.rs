@@ -23,6 +23,18 @@ pub mod v1 {
 pub use prost::{Message, Name};
 
 impl v1::Wrench {
+    /// From `[Fx, Fy, Fz, Tx, Ty, Tz]` (N, N m), the inverse of [`Self::to_array`].
+    pub fn from_array(w: [f32; 6]) -> Self {
+        Self {
+            force_x_n: w[0],
+            force_y_n: w[1],
+            force_z_n: w[2],
+            torque_x_nm: w[3],
+            torque_y_nm: w[4],
+            torque_z_nm: w[5],
+        }
+    }
+
     /// `[Fx, Fy, Fz, Tx, Ty, Tz]`: the channel order of the model's F/T input.
     pub fn to_array(&self) -> [f32; 6] {
         [

@@ -96,7 +96,7 @@ pub fn write_spectrogram_png(
 }
 
 /// A perceptual-ish colour map from black through purple and orange to yellow.
-fn heat(v: f32) -> RGBColor {
+pub fn heat(v: f32) -> RGBColor {
     let v = v.clamp(0.0, 1.0);
     let r = (255.0 * (1.5 * v).min(1.0)) as u8;
     let g = (255.0 * (v * v)) as u8;

@@ -126,14 +126,7 @@ impl WireEncoder {
         while self.ft.len() - taken >= FT_BATCH {
             let samples = self.ft[taken..taken + FT_BATCH]
                 .iter()
-                .map(|w| Wrench {
-                    force_x_n: w[0],
-                    force_y_n: w[1],
-                    force_z_n: w[2],
-                    torque_x_nm: w[3],
-                    torque_y_nm: w[4],
-                    torque_z_nm: w[5],
-                })
+                .map(|w| Wrench::from_array(*w))
                 .collect();
             emit(WireMessage::Ft(WrenchBatch {
                 samples,

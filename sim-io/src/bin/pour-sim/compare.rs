@@ -8,11 +8,12 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
-use plotters::prelude::{BitMapBackend, IntoDrawingArea, RGBColor};
+use plotters::prelude::{BitMapBackend, IntoDrawingArea};
 use pour_features::contract::{HOP, SAMPLE_RATE_HZ};
 use pour_features::resample::resample;
 use pour_features::stft::{Stft, StftConfig, to_db};
 use pour_sim::{Cell, OpenLoop, Scenario, StepOutput};
+use pour_sim_io::export::heat;
 use pour_sim_io::sound_stats::{ClipStats, StatsConfig, clip_stats};
 use pour_sim_io::wav_file::read_wav_mono;
 
@@ -195,15 +196,6 @@ fn write_spectrogram(path: &Path, signal: &[f32]) -> Result<()> {
         }
     }
     root.present().map_err(|e| err(&e))
-}
-
-/// Black through purple and orange to yellow (as `pour-sim render`'s).
-fn heat(v: f32) -> RGBColor {
-    let v = v.clamp(0.0, 1.0);
-    let r = (255.0 * (1.5 * v).min(1.0)) as u8;
-    let g = (255.0 * (v * v)) as u8;
-    let b = (255.0 * (0.6 * (std::f32::consts::PI * v).sin()).max(0.0)) as u8;
-    RGBColor(r, g, b)
 }
 
 /// A compared statistic, with what to widen when real sound falls below or
