@@ -63,9 +63,8 @@ pub struct HeightConfig {
     /// a state that wanders by this much (mm) over about this long (s), so
     /// that a model reading 10 mm long for a whole pour (the retrained
     /// MP-Net in the repeating mug) is held to the scale instead of
-    /// overfilling. `pour-experiments sweep --seeds 30` scores faster, smaller
-    /// wanders higher (issue 25's note); they overfill that mug.
-    /// A bias state beside the wander is the next thing to try.
+    /// overfilling. `pour-experiments sweep --seeds 30` scores faster,
+    /// smaller wanders higher (issue 25's note); they overfill that mug.
     pub model_drift_mm: f32,
     pub model_drift_s: f32,
     /// ...and what is left of it from one hop to the next, mm.
@@ -113,8 +112,8 @@ impl Default for HeightConfig {
             scale_noise_mm: 2.0,
             scale_offset_std_mm: 8.0,
             scale_offset_walk_mm2_s: 0.5,
-            model_drift_mm: 10.0,
-            model_drift_s: 10.0,
+            model_drift_mm: 8.0,
+            model_drift_s: 6.0,
             model_white_mm: 2.0,
             model_error_unseen_mm: 5.0,
             model_drift_without_ft_mm: 20.0,
