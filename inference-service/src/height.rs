@@ -36,7 +36,7 @@
 
 mod kalman;
 
-use kalman::{B, D, E, H, Kalman, Matrix, N, Process, V, Vector};
+use kalman::{B, E, H, Kalman, Matrix, N, Process, V, Vector};
 
 /// Settings of the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -268,14 +268,6 @@ impl HeightFilter {
     /// Resonance readings dropped at the gate since the flow began.
     pub fn physics_dropped(&self) -> u32 {
         self.physics_dropped
-    }
-
-    /// The physics offset the pour has taught the filter, mm, and its
-    /// standard deviation: the resonance's air column less the truth
-    /// (positive: the assumed end correction is too small).
-    pub fn physics_offset_mm(&self) -> Option<(f32, f32)> {
-        self.kalman
-            .map(|k| (k.x[D] as f32, k.p[(D, D)].max(0.0).sqrt() as f32))
     }
 
     /// The model's F/T input is missing (`true`) or back (`false`). Its

@@ -224,16 +224,7 @@ fn read_mcap(path: &Path) -> Result<Recorded> {
         .ft
         .iter()
         .flat_map(|b| b.samples.iter())
-        .map(|w| {
-            [
-                w.force_x_n,
-                w.force_y_n,
-                w.force_z_n,
-                w.torque_x_nm,
-                w.torque_y_nm,
-                w.torque_z_nm,
-            ]
-        })
+        .map(|w| w.to_array())
         .collect();
     Ok((audio, (!ft.is_empty()).then_some(ft)))
 }
