@@ -7,7 +7,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::study::{self, Job, Outcome};
-use crate::trial::{Condition, Trial};
+use crate::trial::{Condition, FrameScore, Trial};
 
 /// Seeds of the sweep start here: the studies' seeds are below 10^9
 /// (`studies::seed_base`), the tests' below 10^7.
@@ -44,7 +44,7 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
                     model: "model".into(),
                     model_path: model.to_owned(),
                     trial: Trial { condition, seed },
-                    trace: false,
+                    trace: true,
                 });
             }
         }
@@ -53,10 +53,12 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
 }
 
 /// Per container (and over all): pours, bias (reached - target), mean and
-/// worst |error|, the share within 5 mm, as a Markdown table.
+/// worst |error|, the share within 5 mm; and of the frames once flowing,
+/// the share within 5 mm and within 2 sigma of the truth, as a Markdown
+/// table.
 pub fn summary(outcomes: &[Outcome]) -> String {
-    let mut rows: Vec<(String, Vec<f32>)> = Vec::new();
-    let mut all = Vec::new();
+    let mut rows: Vec<(String, Vec<f32>, FrameScore)> = Vec::new();
+    let mut all = (Vec::new(), FrameScore::default());
     let mut failed = 0;
     for o in outcomes {
         let Ok(r) = &o.result else {
@@ -64,17 +66,24 @@ pub fn summary(outcomes: &[Outcome]) -> String {
             continue;
         };
         let name = format!("container {}", o.job.trial.condition.container);
-        match rows.iter_mut().find(|(n, _)| *n == name) {
-            Some((_, e)) => e.push(r.h_error_mm),
-            None => rows.push((name, vec![r.h_error_mm])),
+        let frames = r.frame_score();
+        match rows.iter_mut().find(|(n, ..)| *n == name) {
+            Some((_, e, f)) => {
+                e.push(r.h_error_mm);
+                f.add(frames);
+            }
+            None => rows.push((name, vec![r.h_error_mm], frames)),
         }
-        all.push(r.h_error_mm);
+        all.0.push(r.h_error_mm);
+        all.1.add(frames);
     }
-    rows.push(("all".into(), all));
+    rows.push(("all".into(), all.0, all.1));
     let mut out = String::from(
-        "| | pours | bias mm | mean abs mm | worst abs mm | within 5 mm |\n|---|---|---|---|---|---|\n",
+        "| | pours | bias mm | mean abs mm | worst abs mm | within 5 mm \
+         | frames within 5 mm | frames within 2 sigma |\n|---|---|---|---|---|---|---|---|\n",
     );
-    for (name, e) in &rows {
+    let share = |n: usize, of: usize| 100.0 * n as f64 / of.max(1) as f64;
+    for (name, e, f) in &rows {
         let (bias, _) = study::mean_std(e);
         let abs: Vec<f32> = e.iter().map(|x| x.abs()).collect();
         let (mean_abs, _) = study::mean_std(&abs);
@@ -82,9 +91,12 @@ pub fn summary(outcomes: &[Outcome]) -> String {
         let within = abs.iter().filter(|a| **a <= 5.0).count();
         let _ = writeln!(
             out,
-            "| {name} | {} | {bias:+.2} | {mean_abs:.2} | {worst:.2} | {within} of {} |",
+            "| {name} | {} | {bias:+.2} | {mean_abs:.2} | {worst:.2} | {within} of {} \
+             | {:.1} % | {:.1} % |",
             e.len(),
-            e.len()
+            e.len(),
+            share(f.within_5mm, f.frames),
+            share(f.within_2sigma, f.frames),
         );
     }
     if failed > 0 {

@@ -84,6 +84,16 @@ pub struct TracePoint {
     /// What the stop rule sees (smoothed, held monotone while flowing).
     pub smoothed_mm: f32,
     pub truth_mm: f32,
+    /// The served estimate's standard deviation, mm.
+    pub sigma_mm: f32,
+    /// The share of the filter's information from the model, the scale
+    /// and the resonance over the last second.
+    pub weights: [f32; 3],
+    /// The first resonance the tracker follows, Hz (0 when none).
+    pub resonance_hz: f32,
+    /// The air column the latest scale reading implies for a container of
+    /// known mass, as the simulated scale weighs it (jet and all), mm.
+    pub scale_air_mm: f32,
 }
 
 /// How a trial ended.
@@ -107,6 +117,41 @@ pub struct TrialResult {
     pub profile: Option<ContainerProfile>,
     /// Estimates against truth (empty unless asked for).
     pub trace: Vec<TracePoint>,
+}
+
+/// How the served estimate held against the truth over a pour's frames
+/// once it carried an uncertainty (the flow established).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameScore {
+    pub frames: usize,
+    pub within_5mm: usize,
+    /// |error| <= 2 sigma: an honest sigma holds on about 95 % of frames.
+    pub within_2sigma: usize,
+}
+
+impl FrameScore {
+    pub fn add(&mut self, o: FrameScore) {
+        self.frames += o.frames;
+        self.within_5mm += o.within_5mm;
+        self.within_2sigma += o.within_2sigma;
+    }
+}
+
+impl TrialResult {
+    /// The frames of the trace (kept when asked for) scored against truth.
+    pub fn frame_score(&self) -> FrameScore {
+        let mut s = FrameScore::default();
+        for p in &self.trace {
+            if !(p.sigma_mm > 0.0 && p.truth_mm.is_finite() && p.smoothed_mm.is_finite()) {
+                continue;
+            }
+            let e = (p.smoothed_mm - p.truth_mm).abs();
+            s.frames += 1;
+            s.within_5mm += usize::from(e <= 5.0);
+            s.within_2sigma += usize::from(e <= 2.0 * p.sigma_mm);
+        }
+        s
+    }
 }
 
 impl Trial {
@@ -156,6 +201,7 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
     let mut profile = None;
     let mut points = Vec::new();
     let mut last: Option<PourStatus> = None;
+    let mut scale_air = f32::NAN;
     let mut t = T0;
     while t < T0 + LIMIT_NS {
         t += STEP_NS;
@@ -166,7 +212,11 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
             let inbound = match m {
                 WireMessage::Audio(a) => Inbound::Audio(a.encode_to_vec()),
                 WireMessage::Ft(f) => Inbound::Ft(f.encode_to_vec()),
-                WireMessage::Scale(s) => Inbound::Scale(s.encode_to_vec()),
+                WireMessage::Scale(s) => {
+                    let held = (f64::from(s.mass_g) - container.mass_g).max(0.0);
+                    scale_air = container.air_column_at_volume(held) as f32;
+                    Inbound::Scale(s.encode_to_vec())
+                }
                 WireMessage::Truth(g) => {
                     truth = Some(g);
                     continue;
@@ -186,6 +236,12 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
                     estimate_mm: e.h_air_mm,
                     smoothed_mm: e.h_air_smoothed_mm,
                     truth_mm: truth.map_or(f32::NAN, |g| g.h_air_mm),
+                    sigma_mm: e.sigma_mm,
+                    weights: e
+                        .weights
+                        .map_or([f32::NAN; 3], |w| [w.model, w.scale, w.physics]),
+                    resonance_hz: e.resonance_hz,
+                    scale_air_mm: scale_air,
                 }),
                 Outbound::Status(s) if started => {
                     ended |= matches!(

@@ -330,7 +330,10 @@ impl HeightFilter {
                 k.forget(B, self.cfg.scale_absolute_std_mm.into());
             }
             if !self.model_without_ft {
-                k.forget(E, self.cfg.model_drift_mm.into());
+                // The level so far is the model's: its error, now a state,
+                // is in it (else the first readings would lay the model's
+                // error on the scale's offset, for good once absolute).
+                k.blame(E, self.cfg.model_drift_mm.into());
             }
         }
         self.scale_pending.push((t_ns, air_mm));

@@ -203,11 +203,21 @@ fn main() -> Result<()> {
                 seed: *seed,
             };
             let r = trial::run(&model.path, &trial, true)?;
-            println!("t_s,estimate_mm,smoothed_mm,truth_mm");
+            println!(
+                "t_s,estimate_mm,smoothed_mm,truth_mm,sigma_mm,\
+                 weight_model,weight_scale,weight_physics,resonance_hz,scale_air_mm"
+            );
             for p in &r.trace {
+                let [wm, ws, wp] = p.weights;
                 println!(
-                    "{:.3},{:.2},{:.2},{:.2}",
-                    p.t_s, p.estimate_mm, p.smoothed_mm, p.truth_mm
+                    "{:.3},{:.2},{:.2},{:.2},{:.2},{wm:.2},{ws:.2},{wp:.2},{:.1},{:.2}",
+                    p.t_s,
+                    p.estimate_mm,
+                    p.smoothed_mm,
+                    p.truth_mm,
+                    p.sigma_mm,
+                    p.resonance_hz,
+                    p.scale_air_mm
                 );
             }
             let title = format!("Container {container}, target {target} mm, seed {seed}");

@@ -77,6 +77,17 @@ impl Kalman {
         self.p[(i, i)] = std * std;
     }
 
+    /// What is known of the level came from a witness whose error `e` is
+    /// now a state: the level is that estimate less the error (of standard
+    /// deviation `std`), so the level is as uncertain as both together
+    /// while their sum stays as sharp as it was.
+    pub fn blame(&mut self, e: usize, std: f64) {
+        self.forget(e, std);
+        self.p[(H, H)] += std * std;
+        self.p[(H, e)] = -std * std;
+        self.p[(e, H)] = -std * std;
+    }
+
     /// One measurement `z` = h . x with variance `r`; the rate then held at
     /// or below zero (the air column cannot grow while liquid flows in).
     pub fn correct(&mut self, h: [f64; N], z: f64, r: f64) {
