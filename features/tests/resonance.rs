@@ -358,3 +358,51 @@ fn a_lone_loud_fundamental_is_not_taken_for_the_third_mode_of_f1_over_3() {
         assert!(worst <= 0.10, "{f} Hz: {:.1} %", 100.0 * worst);
     }
 }
+
+#[test]
+fn a_band_moves_the_track_off_a_steady_tone_to_the_pour() {
+    // A motor's 3.6 kHz whine throughout; from 2 s on, a pour rising from
+    // 600 to 900 Hz, quieter than the whine.
+    let seconds = 6.0;
+    let n = (seconds * FS) as usize;
+    let whine = pour_sound(seconds, |_| 3600.0, |_| [1.0, 0.0, 0.0], 21);
+    let pour_f1 = |t: f64| linear_period(600.0, 900.0, 4.0)(t - 2.0);
+    let pour = pour_sound(
+        seconds,
+        pour_f1,
+        |t| [f64::from(t >= 2.0) * 0.5, 0.2, 0.1],
+        22,
+    );
+    let mut x: Vec<f32> = whine.iter().zip(&pour).map(|(a, b)| a + b).collect();
+    add_noise(&mut x, 20.0, 23);
+    let run = |band: Option<(f32, f32)>| {
+        let mut tracker = ResonanceTracker::new(&plan());
+        let mut late = Vec::new();
+        for (k, hop) in x[..n - n % HOP].chunks(HOP).enumerate() {
+            if k * HOP >= 2 * SAMPLE_RATE_HZ as usize {
+                tracker.set_band(band);
+            }
+            if let Some(f) = tracker.push_hop(hop) {
+                let t = frame_time(f.frame as usize);
+                if t > 3.0 {
+                    late.push(rel_error(&f, pour_f1(t)) <= 0.1);
+                }
+            }
+        }
+        late.iter().filter(|ok| **ok).count() as f64 / late.len() as f64
+    };
+    let without = run(None);
+    let with = run(Some((400.0, 1500.0)));
+    println!(
+        "on the pour within 10 %: {:.1} % without the band, {:.1} % with",
+        100.0 * without,
+        100.0 * with
+    );
+    assert!(
+        without < 0.5,
+        "the whine should hold an unbanded track: {without}"
+    );
+    // Not every frame: while the pour's 5th tooth crosses the whine
+    // (f1 near 720 Hz) the comb leans on it and the track lags.
+    assert!(with >= 0.75, "{with}");
+}

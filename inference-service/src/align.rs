@@ -262,6 +262,11 @@ impl Aligner {
         }
     }
 
+    /// Where the resonance tracker looks for f1 from now on, Hz.
+    pub fn set_resonance_band(&mut self, band: Option<(f32, f32)>) {
+        self.tracker.set_band(band);
+    }
+
     fn check_time(&self, t_ns: i64, now_ns: i64) -> Result<(), Reject> {
         let offset = t_ns.saturating_sub(now_ns);
         if offset.abs() > self.cfg.max_clock_offset_ns {

@@ -386,9 +386,16 @@ impl CellPipeline {
             .height
             .update(frame.t_ns, h_raw_mm, established)
             .unwrap_or(h_raw);
+        let band = self
+            .resonance
+            .band_hz(self.height.value(), self.height.std_mm());
+        self.aligner.set_resonance_band(band);
         let status = self.controller.status();
+        // The level holds still once the flow is heard to end, or a
+        // stopping latency after the stop.
         if status.stop_sent_ns > 0
-            && frame.t_ns - status.stop_sent_ns >= self.controller.stop_latency_ns()
+            && (self.controller.flow_ended_ns().is_some()
+                || frame.t_ns - status.stop_sent_ns >= self.controller.stop_latency_ns())
         {
             self.height.hold_still();
         }
@@ -429,6 +436,7 @@ impl CellPipeline {
                 flowing: established,
                 poured_g: self.poured_g().map(|g| g as f32),
                 arrived_g: self.scale_poured_g().map(|g| g as f32),
+                loudness: loudness(&frame.audio),
             },
             &mut out.actions,
         );
@@ -562,4 +570,12 @@ fn slope_per_s(points: &VecDeque<(i64, f32)>) -> f32 {
         return 0.0;
     }
     ((n * sxy - sx * sy) / denom) as f32
+}
+
+/// How loud a frame is: the mean of its normalised log-spectrum bins.
+fn loudness(bins: &[f32]) -> f32 {
+    if bins.is_empty() {
+        return f32::NAN;
+    }
+    bins.iter().sum::<f32>() / bins.len() as f32
 }

@@ -16,8 +16,12 @@
 //! its target whatever the container held at the start, and it is stopped
 //! however late the estimate is. Time is always an argument.
 
+mod flow_end;
+
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
+
+use flow_end::FlowEnd;
 
 const MS: i64 = 1_000_000;
 
@@ -139,6 +143,9 @@ pub struct Observation {
     /// Mass the scale under the target gained since the pour started, g;
     /// `None` in a cell without a scale.
     pub arrived_g: Option<f32>,
+    /// How loud the frame is (the mean of the model's normalised audio
+    /// bins; NaN when unknown): the flow's end is heard.
+    pub loudness: f32,
 }
 
 /// What the controller asks of the world.
@@ -170,6 +177,8 @@ pub struct Controller {
     /// While stopping: since when, and from what mass, the bottle has not
     /// lost more than `settled_mass_g`.
     mass_quiet: Option<(i64, f32)>,
+    /// The pour's loudness, which hears when the flow ended after the stop.
+    flow_end: FlowEnd,
     last_observation: Option<Observation>,
     /// Measured stopping latencies (stop sent to flow ended), newest last.
     latencies_ns: Vec<i64>,
@@ -199,6 +208,7 @@ impl Controller {
             flowing_since: None,
             quiet_since: None,
             mass_quiet: None,
+            flow_end: FlowEnd::default(),
             last_observation: None,
             latencies_ns: Vec::new(),
             next_pour_id: 1,
@@ -222,6 +232,11 @@ impl Controller {
     pub fn set_shape(&mut self, shape: Option<ContainerShape>) {
         self.status.container_id = shape.as_ref().map(|s| s.id.clone()).unwrap_or_default();
         self.shape = shape;
+    }
+
+    /// When the flow was heard to end after the stop, if it was.
+    pub fn flow_ended_ns(&self) -> Option<i64> {
+        self.flow_end.ended_ns()
     }
 
     /// The stopping latency used by the stop rule: the mean of the last
@@ -324,6 +339,7 @@ impl Controller {
                 self.history.clear();
                 self.agreeing = 0;
                 self.quiet_since = None;
+                self.flow_end = FlowEnd::default();
                 // A stall is measured from the start, not from old data.
                 self.last_audio_ns = self.last_audio_ns.map(|t| t.max(now_ns));
                 self.last_ft_ns = self.last_ft_ns.map(|t| t.max(now_ns));
@@ -438,6 +454,11 @@ impl Controller {
     pub fn observe(&mut self, obs: Observation, actions: &mut Vec<Action>) {
         self.last_observation = Some(obs);
         let now = obs.t_ns;
+        let stopping = self.state() == PourState::Stopping;
+        if stopping || self.state() == PourState::Pouring {
+            self.flow_end
+                .observe(now, obs.loudness, obs.flowing, stopping);
+        }
         match self.state() {
             PourState::Pouring => {
                 let consistent = self.consistent(obs);
@@ -508,7 +529,11 @@ impl Controller {
                 if let Some(since) = quiet_from
                     && now - since >= self.cfg.settled_for_ns
                 {
-                    self.latencies_ns.push(since - self.status.stop_sent_ns);
+                    // The flow's end as heard, when it was: the F/T's quiet
+                    // comes once the arm is still, and the level stops only
+                    // once the liquid in flight has landed.
+                    let ended = self.flow_end.ended_ns().unwrap_or(since);
+                    self.latencies_ns.push(ended - self.status.stop_sent_ns);
                     self.status.stop_latency_ms = self.stop_latency_ns() as f32 / 1e6;
                     self.status.settled_ns = since;
                     // Once the flow stops, nothing excites the air column:

@@ -153,6 +153,8 @@ pub struct HeightFilter {
     weighed: bool,
     /// ...knowing the container's empty mass: its offset is a constant.
     weighed_absolutely: bool,
+    /// The resonance has been heard this pour (a reading passed the gate).
+    heard: bool,
     /// The robot has stopped pouring: the level holds still.
     still: bool,
     /// The model is outvoted: since when its estimates have agreed with
@@ -196,6 +198,7 @@ impl HeightFilter {
             model_without_ft: false,
             weighed: false,
             weighed_absolutely: false,
+            heard: false,
             still: false,
             outvoted: None,
             disagreements: 0,
@@ -282,11 +285,11 @@ impl HeightFilter {
         }
     }
 
-    /// The model's wandering error is a state of the filter: a scale
-    /// tells it from the level, or the model hears only (and the resonance
-    /// may tell it).
+    /// The model's wandering error is a state of the filter: a scale or
+    /// the resonance tells it from the level, or the model hears only (and
+    /// the resonance may tell it).
     fn model_error_seen(&self) -> bool {
-        self.weighed || self.model_without_ft
+        self.weighed || self.heard || self.model_without_ft
     }
 
     /// How far the model's error wanders in its present mode, as a state
@@ -315,6 +318,7 @@ impl HeightFilter {
     /// `absolute`: the reading was converted with the container's known
     /// empty mass, so it needs no offset of what the container held.
     pub fn scale_air_mm(&mut self, t_ns: i64, air_mm: f32, absolute: bool) {
+        let seen = self.model_error_seen();
         let Some(k) = &mut self.kalman else {
             return;
         };
@@ -329,7 +333,7 @@ impl HeightFilter {
             if absolute {
                 k.forget(B, self.cfg.scale_absolute_std_mm.into());
             }
-            if !self.model_without_ft {
+            if !seen {
                 // The level so far is the model's: its error, now a state,
                 // is in it (else the first readings would lay the model's
                 // error on the scale's offset, for good once absolute).
@@ -390,6 +394,7 @@ impl HeightFilter {
                 // wanders over seconds: as uncertain as both together.
                 self.weighed = false;
                 self.weighed_absolutely = false;
+                self.heard = false;
                 let e = self.model_drift_mm();
                 let mut p = Matrix::from_diagonal(&Vector::from([
                     r * r + e * e,
@@ -467,7 +472,7 @@ impl HeightFilter {
         let cfg = self.cfg;
         let r = if self.model_without_ft {
             cfg.model_noise_without_ft_mm
-        } else if self.weighed {
+        } else if self.model_error_seen() {
             cfg.model_white_mm
         } else {
             cfg.model_noise_mm
@@ -530,8 +535,16 @@ impl HeightFilter {
         let cfg = self.cfg;
         let h = [1.0, 0.0, 0.0, 0.0, 1.0];
         let r = sigma.hypot(cfg.physics_noise_floor_mm.into()).powi(2);
-        let (nu, s) = k.innovation(h, z, r);
+        // The first reading heard makes the model's error a state, as the
+        // scale's does (the level so far is the model's, error and all).
+        let mut heard = *k;
+        if !self.model_error_seen() {
+            heard.blame(E, cfg.model_drift_mm.into());
+        }
+        let (nu, s) = heard.innovation(h, z, r);
         if nu * nu <= f64::from(cfg.physics_gate).powi(2) * s {
+            *k = heard;
+            self.heard = true;
             self.physics_refused = None;
             self.correct(k, Source::Physics, h, z, r);
             return;

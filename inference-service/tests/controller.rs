@@ -119,6 +119,7 @@ impl Sim {
                     flowing: self.flowing(),
                     poured_g: None,
                     arrived_g: self.scale.then_some((110.0 - self.h) * CYLINDER_ML_PER_MM),
+                    loudness: f32::NAN,
                 },
                 &mut a,
             );

@@ -192,6 +192,13 @@ impl ResonanceTracker {
         self.core.reset();
     }
 
+    /// Narrows the search to f1 in `band` Hz from the next frame on (None:
+    /// the whole range): a caller that knows roughly how long the air
+    /// column is keeps the track off tones that cannot be its resonance.
+    pub fn set_band(&mut self, band: Option<(f32, f32)>) {
+        self.core.track.set_band(band);
+    }
+
     /// Appends samples (any number) and calls `on_frame` with every frame
     /// they complete.
     pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(&ResonanceFrame)) {

@@ -14,6 +14,12 @@
 //! track holds instead of wandering. A salient comb that stays outside the
 //! gate for `reacquire_frames` consistent frames moves the track there (a
 //! new pour, or a lock taken on the wrong harmonic).
+//!
+//! A caller that knows roughly where f1 must be (the service: from its
+//! estimate of the air column) narrows the search to a band: combs outside
+//! it are not candidates, and a track outside it is dropped, so a lock on a
+//! steady tone (a motor's whine) before the pour gives way to the air
+//! column's resonance as soon as the pour sounds.
 
 use super::spectrum::Comb;
 
@@ -89,6 +95,8 @@ pub(crate) struct F1Track {
     ratio: [f64; 3],
     /// How far a ratio may stray from 1 (the comb's tooth tolerance).
     max_inharmonicity: f64,
+    /// Where f1 may be, Hz (None: anywhere in the spectrum's range).
+    band: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -108,7 +116,29 @@ impl F1Track {
             challenger: None,
             ratio: [1.0; 3],
             max_inharmonicity: f64::from(max_inharmonicity),
+            band: None,
         }
+    }
+
+    /// Narrows the search to f1 in `band` Hz (None: no narrowing) from the
+    /// next frame on.
+    pub(crate) fn set_band(&mut self, band: Option<(f32, f32)>) {
+        self.band = band
+            .filter(|(lo, hi)| lo.is_finite() && hi.is_finite() && lo < hi)
+            .map(|(lo, hi)| (f64::from(lo), f64::from(hi)));
+    }
+
+    /// A comb the track may take: salient, and in the band; with a band,
+    /// only one that hears its first tooth there (a comb on a tone's
+    /// third tooth, the tone being out of the band, is not f1 in it).
+    fn candidate(&self, c: &Comb) -> bool {
+        c.salience_db >= self.config.min_salience_db
+            && (self.band.is_none() || c.tooth_f1_hz[0].is_some())
+            && self.in_band(self.measured_f1(c))
+    }
+
+    fn in_band(&self, f1_hz: f64) -> bool {
+        self.band.is_none_or(|(lo, hi)| (lo..=hi).contains(&f1_hz))
     }
 
     pub(crate) fn reset(&mut self) {
@@ -151,11 +181,13 @@ impl F1Track {
     /// One frame: predict, then update from the best comb in the gate, or
     /// coast; `combs` are sorted best first.
     pub(crate) fn step(&mut self, combs: &[Comb]) -> TrackState {
-        let min_salience = self.config.min_salience_db;
-        let salient = |c: &&Comb| c.salience_db >= min_salience;
+        if self.state.is_some_and(|k| !self.in_band(1000.0 / k.u)) {
+            self.state = None;
+            self.challenger = None;
+        }
         let updated = match self.state {
             None => {
-                if let Some(best) = combs.iter().find(salient)
+                if let Some(best) = combs.iter().find(|c| self.candidate(c))
                     && self.challenge(best) >= self.config.acquire_frames
                 {
                     self.state = Some(self.start(best));
@@ -167,7 +199,7 @@ impl F1Track {
                 self.predict(&mut k);
                 let gated = combs
                     .iter()
-                    .filter(salient)
+                    .filter(|c| self.candidate(c))
                     .find(|c| self.innovation(&k, c).0.abs() <= f64::from(self.config.gate_sigmas));
                 let updated = if let Some(c) = gated {
                     self.update(&mut k, c);
@@ -180,7 +212,7 @@ impl F1Track {
                 };
                 self.state = Some(k);
                 if !updated
-                    && let Some(best) = combs.iter().find(salient)
+                    && let Some(best) = combs.iter().find(|c| self.candidate(c))
                     && self.challenge(best) >= self.config.reacquire_frames
                 {
                     self.reset();

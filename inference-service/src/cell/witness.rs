@@ -16,6 +16,13 @@ const PHYSICS_EVERY: u32 = 4;
 /// still be read as this container's: the end correction's error.
 const OUT_OF_RANGE_MM: f64 = 10.0;
 
+/// The tracker looks for f1 where an air column within this many of the
+/// filter's sigmas, and this many mm more, would put it...
+const BAND_SIGMAS: f64 = 4.0;
+const BAND_SLACK_MM: f64 = 15.0;
+/// ...with an end correction anywhere in this range (rim radii).
+const BAND_BETA: (f64, f64) = (0.4, 0.8);
+
 /// The resonance's witness of one cell's container.
 #[derive(Debug, Clone)]
 pub struct Resonance {
@@ -50,6 +57,26 @@ impl Resonance {
             }
             .at_temperature(self.temperature_c)
         });
+    }
+
+    /// Where the tracker should look for f1, Hz: where the air columns
+    /// within [`BAND_SIGMAS`] of the filter's `estimate_mm` (and `sigma_mm`)
+    /// put it; without an estimate, anywhere the container's can. None
+    /// without a container.
+    pub fn band_hz(&self, estimate_mm: Option<f32>, sigma_mm: Option<f32>) -> Option<(f32, f32)> {
+        let tube = self.tube?;
+        let (mut lo, mut hi) = (-OUT_OF_RANGE_MM, self.height_mm + OUT_OF_RANGE_MM);
+        if let (Some(h), Some(s)) = (estimate_mm, sigma_mm)
+            && h.is_finite()
+            && s.is_finite()
+        {
+            let reach = BAND_SIGMAS * f64::from(s) + BAND_SLACK_MM;
+            lo = lo.max(f64::from(h) - reach);
+            hi = hi.min(f64::from(h) + reach);
+        }
+        let at = |h: f64, beta: f64| QuarterWave { beta, ..tube }.f1_hz(h.max(0.0));
+        let band = (at(hi, BAND_BETA.1) as f32, at(lo, BAND_BETA.0) as f32);
+        (band.0 < band.1).then_some(band)
     }
 
     /// The air column (mm) and its sigma (mm) that `frame`'s resonance
@@ -149,5 +176,24 @@ mod tests {
             scale_air_mm(&unknown, 1.0, 300.0, Some(250.0), Some((0.0, 250.0))).unwrap();
         assert!(!absolute);
         assert_eq!(scale_air_mm(&unknown, 1.0, 300.0, Some(250.0), None), None);
+    }
+
+    #[test]
+    fn the_band_follows_the_estimate_and_without_one_spans_the_container() {
+        let c = cylinder(0.0);
+        let r = Resonance::new(Some(&c), 20.0);
+        let tube = QuarterWave::new(30.0);
+        let (lo, hi) = r.band_hz(None, None).unwrap();
+        // Anywhere from a full container to an empty one, any end correction.
+        assert!(f64::from(lo) < tube.f1_hz(100.0) && f64::from(hi) > tube.f1_hz(0.0));
+        let (lo, hi) = r.band_hz(Some(60.0), Some(2.0)).unwrap();
+        let (lo, hi) = (f64::from(lo), f64::from(hi));
+        assert!(lo < tube.f1_hz(60.0) && tube.f1_hz(60.0) < hi);
+        // 60 mm +- (4 sigma + 15 mm): columns of 30 or 90 mm are out.
+        assert!(tube.f1_hz(90.0) < lo && hi < tube.f1_hz(30.0), "{lo} {hi}");
+        assert_eq!(
+            Resonance::new(None, 20.0).band_hz(Some(60.0), Some(2.0)),
+            None
+        );
     }
 }

@@ -299,3 +299,39 @@ fn a_resonance_locked_on_a_harmonic_does_not_outvote_a_model_with_its_ft() {
     assert!(worst < 4.0, "worst {worst} mm");
     assert!(!f.model_outvoted() && f.physics_dropped() > 10);
 }
+
+/// A pour at 3 mm/s from 90 mm whose model (with its F/T) reads 15 mm
+/// long for its first 5 s and then right, its resonance heard from the
+/// onset (every 4th frame, 1 mm), an absolute scale from the first second:
+/// the worst |error| over the last 3 s.
+fn long_at_the_onset() -> f32 {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut noise = Noise(17, 1.0);
+    let truth = |k: i64| 90.0 - 3.0 * k as f32 * 0.016;
+    let mut worst = 0.0f32;
+    for k in 0..700 {
+        let t = k * HOP;
+        if k > 0 && k % 4 == 0 {
+            f.physics_air_mm(truth(k) + noise.next(), 1.0);
+        }
+        if k >= 50 && k % 62 == 0 {
+            f.scale_air_mm(t, truth(k - 50) + noise.next(), true);
+        }
+        let bias = if k < 312 { 15.0 } else { 0.0 };
+        let h = f.update(t, truth(k) + bias + noise.next(), true).unwrap();
+        if k >= 512 {
+            worst = worst.max((h - truth(k)).abs());
+        }
+    }
+    worst
+}
+
+#[test]
+fn a_model_long_at_the_onset_is_not_laid_on_the_other_witnesses() {
+    // The level the model led before the resonance and the scale spoke is
+    // its own error: blamed on the resonance's and the scale's offsets
+    // instead (an absolute scale's for good), it stayed 8 mm off in the
+    // repeating mug.
+    let worst = long_at_the_onset();
+    assert!(worst < 2.0, "worst {worst} mm");
+}
