@@ -213,7 +213,7 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
                 WireMessage::Audio(a) => Inbound::Audio(a.encode_to_vec()),
                 WireMessage::Ft(f) => Inbound::Ft(f.encode_to_vec()),
                 WireMessage::Scale(s) => {
-                    let held = (f64::from(s.mass_g) - container.mass_g).max(0.0);
+                    let held = (s.mass_g - container.mass_g).max(0.0);
                     scale_air = container.air_column_at_volume(held) as f32;
                     Inbound::Scale(s.encode_to_vec())
                 }
