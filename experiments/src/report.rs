@@ -10,7 +10,7 @@ use pour_sim::container::Container;
 use crate::shape::{self, BANDS};
 use crate::studies::Study;
 use crate::study::{ModelRef, Outcome, mean_std};
-use crate::trial::TrialResult;
+use crate::trial::{FrameScore, TrialResult};
 
 /// The paper's MP-Net volume errors at H_a = 60 mm, containers 1-9 (mean, std), ml.
 pub const PAPER_MPNET_VOLUME_ML: [(f32, f32); 9] = [
@@ -140,6 +140,45 @@ pub fn study_table(study: &Study, outcomes: &[Outcome], models: &[ModelRef]) -> 
                 " {} | {} |",
                 pm(PAPER_MPNET_VOLUME_ML[i]),
                 pm(PAPER_APNET_VOLUME_ML[i])
+            );
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// The served estimate frame by frame in `study`, per condition and model:
+/// the share of frames (once it carries a sigma) within 5 mm of the truth
+/// and within 2 sigma of it (an honest sigma: 90-98 %).
+pub fn frame_table(study: &Study, outcomes: &[Outcome], models: &[ModelRef]) -> String {
+    let models: Vec<&ModelRef> = models
+        .iter()
+        .filter(|m| m.takes_part_in(study.id))
+        .collect();
+    let mut s = format!("| {} |", study.varies);
+    let mut rule = String::from("|---|");
+    for m in &models {
+        let _ = write!(s, " {0} within 5 mm | {0} within 2 sigma |", m.name);
+        rule += "---|---|";
+    }
+    s += &format!("\n{rule}\n");
+    for (label, _) in &study.conditions {
+        let _ = write!(s, "| {label} |");
+        for m in &models {
+            let mut f = FrameScore::default();
+            outcomes
+                .iter()
+                .filter(|o| {
+                    o.job.study == study.id && o.job.label == *label && o.job.model == m.name
+                })
+                .filter_map(|o| o.result.as_ref().ok())
+                .for_each(|r| f.add(r.frame_score()));
+            let share = |n: usize| 100.0 * n as f64 / f.frames.max(1) as f64;
+            let _ = write!(
+                s,
+                " {:.1} % | {:.1} % |",
+                share(f.within_5mm),
+                share(f.within_2sigma)
             );
         }
         s += "\n";

@@ -61,8 +61,9 @@ pub fn jobs(study: &Study, models: &[ModelRef], trials: usize) -> Vec<Job> {
                 model: m.name.clone(),
                 model_path: m.path.clone(),
                 trial: t.clone(),
-                // The first trial of the first condition: the figure of a pour.
-                trace: i == 0,
+                // The first trial of the first condition: the figure of a
+                // pour; every containers trial: the frame-by-frame table.
+                trace: i == 0 || study.id == "containers",
             })
         })
         .collect()

@@ -40,14 +40,20 @@ pub fn verdicts(studies: &[Study], outcomes: &[Outcome], models: &[ModelRef]) ->
     if let Some(study) = studies.iter().find(|s| s.id == "containers") {
         for (i, (label, _)) in study.conditions.iter().enumerate() {
             let c = report::cell(outcomes, study.id, label, &mpnet.name);
+            let (m, s) = c.h_abs;
             if i < 3 {
-                let (m, s) = c.h_abs;
                 v.push(Verdict {
                     target: format!(
-                        "container {label} (known): mean |ΔH_a| ≤ 3 mm, std ≤ 2 mm, every trial Done"
+                        "container {label} (known): mean |ΔH_a| ≤ 2 mm, std ≤ 1.5 mm, every trial Done"
                     ),
                     measured: format!("{m:.1} ± {s:.1} mm, {} failed", c.failures.len()),
-                    met: m <= 3.0 && s <= 2.0 && c.failures.is_empty(),
+                    met: m <= 2.0 && s <= 1.5 && c.failures.is_empty(),
+                });
+            } else {
+                v.push(Verdict {
+                    target: format!("container {label} (unseen): mean |ΔH_a| ≤ 3 mm"),
+                    measured: format!("{m:.1} ± {s:.1} mm, {} failed", c.failures.len()),
+                    met: m <= 3.0 && c.failures.is_empty(),
                 });
             }
             let paper = PAPER_MPNET_VOLUME_ML[i].0;
@@ -58,6 +64,26 @@ pub fn verdicts(studies: &[Study], outcomes: &[Outcome], models: &[ModelRef]) ->
             });
         }
     }
+    if let Some(study) = studies.iter().find(|s| s.id == "containers") {
+        let mut f = crate::trial::FrameScore::default();
+        outcomes
+            .iter()
+            .filter(|o| o.job.study == study.id && o.job.model == mpnet.name)
+            .filter(|o| o.job.trial.condition.container <= 3)
+            .filter_map(|o| o.result.as_ref().ok())
+            .for_each(|r| f.add(r.frame_score()));
+        let share = |n: usize| 100.0 * n as f64 / f.frames.max(1) as f64;
+        v.push(Verdict {
+            target: "containers 1-3: the served estimate within 5 mm on ≥ 92 % of frames".into(),
+            measured: format!("{:.1} % of {} frames", share(f.within_5mm), f.frames),
+            met: share(f.within_5mm) >= 92.0,
+        });
+        v.push(Verdict {
+            target: "containers 1-3: within 2 sigma on 90-98 % of frames".into(),
+            measured: format!("{:.1} %", share(f.within_2sigma)),
+            met: (90.0..=98.0).contains(&share(f.within_2sigma)),
+        });
+    }
     if let Some(study) = studies.iter().find(|s| s.shape) {
         for (label, condition) in &study.conditions {
             let Ok(container) = Container::builtin(condition.container) else {
@@ -67,9 +93,9 @@ pub fn verdicts(studies: &[Study], outcomes: &[Outcome], models: &[ModelRef]) ->
             let means: Vec<f32> = errors.iter().map(|e| e.mean_mm).collect();
             let (m, _) = crate::study::mean_std(&means);
             v.push(Verdict {
-                target: format!("shape of container {label}: mean radius error ≤ 3 mm (10-90 %)"),
+                target: format!("shape of container {label}: mean radius error ≤ 1.5 mm (10-90 %)"),
                 measured: format!("{m:.1} mm over {} profiles", errors.len()),
-                met: m <= 3.0,
+                met: m <= 1.5,
             });
         }
     }
@@ -222,6 +248,14 @@ pub fn document(
             continue;
         }
         s += &report::study_table(study, outcomes, models);
+        if study.id == "containers" {
+            let _ = writeln!(
+                s,
+                "\nThe served estimate frame by frame, once it carries a sigma \
+                 (the flow established), against the simulator's truth:\n"
+            );
+            s += &report::frame_table(study, outcomes, models);
+        }
         let x: Option<(&str, XOf)> = match study.id {
             "containers" => Some(("container", |c| c.container as f64)),
             "heights" => Some(("pouring height (mm)", |c| c.pour_height_mm)),
