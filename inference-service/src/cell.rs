@@ -19,8 +19,10 @@ use crate::height::{HeightConfig, HeightFilter};
 use crate::model::LstmState;
 use crate::profile::{ProfileBuilder, ProfileConfig};
 
+mod calibration;
 mod profile_feed;
 mod witness;
+pub use calibration::{Calibration, EndCorrection};
 use witness::{Resonance, scale_air_mm};
 
 const GRAVITY: f64 = 9.80665;
@@ -97,6 +99,8 @@ pub struct CellPipeline {
     height: HeightFilter,
     /// The first resonance's witness of the air column.
     resonance: Resonance,
+    /// The container's end correction learnt in earlier pours.
+    calibration: Calibration,
     /// What the container held when the flow was established (ml, by the
     /// filter) and the scale's reading then (g): the scale's gains since
     /// become air columns for the filter.
@@ -143,6 +147,7 @@ impl CellPipeline {
             hops_since_window: 0,
             height: HeightFilter::new(cfg.height),
             resonance,
+            calibration: Calibration::default(),
             scale_ref: None,
             onset_since_ns: None,
             recent: VecDeque::new(),
@@ -504,7 +509,15 @@ impl CellPipeline {
             // pour did: what the model remembers is an earlier container.
             self.state.h.fill(0.0);
             self.state.c.fill(0.0);
+            // What the last pour learnt of the container's end correction
+            // is where this one starts.
+            let container = self.controller.shape().map(|s| s.id.clone());
+            if let (Some(id), Some(fit)) = (&container, self.height.physics_offset()) {
+                self.calibration.learn(id, fit);
+            }
             self.height.reset();
+            self.height
+                .set_physics_prior(container.and_then(|id| self.calibration.prior(&id)));
             self.profile.clear();
             self.profiled_reading = None;
             self.profile_pending.clear();
@@ -512,6 +525,11 @@ impl CellPipeline {
             self.scale_at_start = self.last_scale.map(|s| s.mass_g);
         }
         Ok(())
+    }
+
+    /// The container's end correction as learnt so far, if any.
+    pub fn calibration(&self) -> Option<&EndCorrection> {
+        self.calibration.current()
     }
 
     pub fn set_target(

@@ -34,101 +34,12 @@
 //! filter finds impossible is dropped (a lock on a harmonic, a noise); the
 //! physics does not outvote the model on its own.
 
+mod config;
 mod kalman;
 
-use kalman::{B, E, H, Kalman, Matrix, N, Process, V, Vector};
+pub use config::HeightConfig;
 
-/// Settings of the filter.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HeightConfig {
-    /// Time constant of the average before the flow is established, s.
-    pub guess_smoothing_s: f32,
-    /// Standard deviation of one raw estimate about the truth, mm.
-    pub model_noise_mm: f32,
-    /// How fast the fill rate may change: the spectral density of its
-    /// random walk, mm^2/s^3 (a bottle tilting on, a container widening).
-    pub rate_walk_mm2_s3: f32,
-    /// Standard deviation of the rate when the flow is established, mm/s.
-    pub initial_rate_std_mm_s: f32,
-    /// The scale's air column: its delay (display and load-cell filter), s...
-    pub scale_delay_s: f32,
-    /// ...its noise (accuracy, the delay's spread times the rate), mm...
-    pub scale_noise_mm: f32,
-    /// ...and its offset: the standard deviation at the flow's onset (what
-    /// the container held is known only from the model), mm, and its walk,
-    /// mm^2/s.
-    pub scale_offset_std_mm: f32,
-    pub scale_offset_walk_mm2_s: f32,
-    /// The model's error is not white: once a scale weighs the pour, it is
-    /// a state that wanders by this much (mm) over about this long (s), so
-    /// that a model reading 10 mm long for a whole pour (the retrained
-    /// MP-Net in the repeating mug) is held to the scale instead of
-    /// overfilling. `pour-experiments sweep --seeds 30` scores faster,
-    /// smaller wanders higher (issue 25's note); they overfill that mug.
-    pub model_drift_mm: f32,
-    pub model_drift_s: f32,
-    /// ...and what is left of it from one hop to the next, mm.
-    pub model_white_mm: f32,
-    /// The model's error that no witness tells from the level, as a
-    /// standard deviation, mm: part of the stated sigma then (the served
-    /// model's card: about 92 % of held-out frames within 10 mm).
-    pub model_error_unseen_mm: f32,
-    /// How far the error of a model that hears only (its F/T missing)
-    /// wanders, mm, over how long, s: an audio-only guess off the sounds
-    /// it was trained on is off by tens of mm for much of a pour, so the
-    /// resonance leads then.
-    pub model_drift_without_ft_mm: f32,
-    pub model_drift_without_ft_s: f32,
-    /// The scale's offset when it weighs a container of known mass: the
-    /// container's and the scale's tolerances, as an air column, mm.
-    pub scale_absolute_std_mm: f32,
-    /// A scale reading this many standard deviations off outvotes the model.
-    pub outvote_gate: f32,
-    /// The model's noise when its F/T input is missing (held): a model
-    /// trained on both senses guesses from sound alone, mm.
-    pub model_noise_without_ft_mm: f32,
-    /// The resonance's air column: the error of the assumed end
-    /// correction at the flow's onset (0.1 r for a 35 mm rim), mm...
-    pub physics_offset_std_mm: f32,
-    /// ...its walk, mm^2/s...
-    pub physics_offset_walk_mm2_s: f32,
-    /// ...the least noise of one reading, mm (added to the tracker's)...
-    pub physics_noise_floor_mm: f32,
-    /// ...and the gate beyond which a reading is dropped, in sigmas.
-    pub physics_gate: f32,
-    /// An outvoted model is not listened to until its estimates have
-    /// agreed with the filter (within 2 standard deviations) this long, s.
-    pub rejoin_s: f32,
-}
-
-impl Default for HeightConfig {
-    fn default() -> Self {
-        Self {
-            guess_smoothing_s: 0.15,
-            model_noise_mm: 4.0,
-            rate_walk_mm2_s3: 4.0,
-            initial_rate_std_mm_s: 5.0,
-            scale_delay_s: 0.8,
-            scale_noise_mm: 2.0,
-            scale_offset_std_mm: 8.0,
-            scale_offset_walk_mm2_s: 0.5,
-            model_drift_mm: 8.0,
-            model_drift_s: 6.0,
-            model_white_mm: 2.0,
-            model_error_unseen_mm: 5.0,
-            model_drift_without_ft_mm: 20.0,
-            model_drift_without_ft_s: 10.0,
-            scale_absolute_std_mm: 2.0,
-            outvote_gate: 4.0,
-            model_noise_without_ft_mm: 60.0,
-            physics_offset_std_mm: 4.0,
-            physics_offset_walk_mm2_s: 0.2,
-            physics_noise_floor_mm: 1.0,
-            physics_gate: 4.0,
-            rejoin_s: 1.0,
-        }
-    }
-}
+use kalman::{B, D, E, H, Kalman, Matrix, N, Process, V, Vector};
 
 /// The filter's state for one pour.
 #[derive(Debug, Clone)]
@@ -162,6 +73,9 @@ pub struct HeightFilter {
     outvoted: Option<Option<i64>>,
     /// Scale readings that outvoted the model during this pour.
     disagreements: u32,
+    /// The resonance's offset at the onset (mm, and its standard
+    /// deviation): learnt in earlier pours of this container, else none.
+    physics_prior: Option<(f64, f64)>,
     /// What each source has told the filter about H_a lately (the
     /// variance it removed, decayed over a second), by [`Source`].
     information: [f64; SOURCES],
@@ -203,13 +117,33 @@ impl HeightFilter {
             outvoted: None,
             disagreements: 0,
             information: [0.0; SOURCES],
+            physics_prior: None,
             last_t_ns: None,
         }
     }
 
-    /// Forgets the pour (a new one starts from the model's next estimate).
+    /// Forgets the pour (a new one starts from the model's next estimate);
+    /// the container's calibration stays.
     pub fn reset(&mut self) {
+        let prior = self.physics_prior;
         *self = Self::new(self.cfg);
+        self.physics_prior = prior;
+    }
+
+    /// The resonance's offset (mm; the end correction's error times the rim
+    /// radius) and its standard deviation learnt in earlier pours of this
+    /// container, for the next pour's onset (None: the default's).
+    pub fn set_physics_prior(&mut self, prior: Option<(f32, f32)>) {
+        self.physics_prior = prior
+            .filter(|(o, s)| o.is_finite() && s.is_finite() && *s > 0.0)
+            .map(|(o, s)| (f64::from(o), f64::from(s)));
+    }
+
+    /// What this pour learnt of the resonance's offset (mm, standard
+    /// deviation mm), when it heard the resonance.
+    pub fn physics_offset(&self) -> Option<(f32, f32)> {
+        let k = self.kalman.as_ref().filter(|_| self.heard)?;
+        Some((k.x[D] as f32, k.p[(D, D)].max(0.0).sqrt() as f32))
     }
 
     /// The filtered air column, if any estimate has come.
@@ -389,7 +323,9 @@ impl HeightFilter {
                 });
                 let s = f64::from(cfg.initial_rate_std_mm_s);
                 let b = f64::from(cfg.scale_offset_std_mm);
-                let d = f64::from(cfg.physics_offset_std_mm);
+                let (d0, d) = self
+                    .physics_prior
+                    .unwrap_or((0.0, f64::from(cfg.physics_offset_std_mm)));
                 // The level is the model's estimate less its error, which
                 // wanders over seconds: as uncertain as both together.
                 self.weighed = false;
@@ -406,7 +342,7 @@ impl HeightFilter {
                 p[(H, E)] = -e * e;
                 p[(E, H)] = -e * e;
                 self.kalman = Some(Kalman {
-                    x: Vector::from([f64::from(raw_mm), 0.0, 0.0, 0.0, 0.0]),
+                    x: Vector::from([f64::from(raw_mm), 0.0, 0.0, 0.0, d0]),
                     p,
                 });
                 self.physics_dropped = 0;

@@ -335,3 +335,38 @@ fn a_model_long_at_the_onset_is_not_laid_on_the_other_witnesses() {
     let worst = long_at_the_onset();
     assert!(worst < 2.0, "worst {worst} mm");
 }
+
+/// A pour at 3 mm/s from 100 mm, no scale, the model (with its F/T) 6 mm
+/// long, the resonance 5 mm long (every 4th frame): |error| at the end.
+fn resonance_5_mm_long(prior: Option<(f32, f32)>) -> f32 {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    f.set_physics_prior(prior);
+    f.reset();
+    let mut noise = Noise(23, 1.0);
+    let truth = |k: i64| 100.0 - 3.0 * k as f32 * 0.016;
+    let mut h = 0.0;
+    for k in 0..600 {
+        if k > 0 && k % 4 == 0 {
+            f.physics_air_mm(truth(k) + 5.0 + noise.next(), 1.0);
+        }
+        h = f
+            .update(k * HOP, truth(k) + 6.0 + noise.next(), true)
+            .unwrap();
+    }
+    if prior.is_some() {
+        let (offset, _) = f.physics_offset().unwrap();
+        assert!((offset - 5.0).abs() < 1.0, "learnt offset {offset}");
+    }
+    (h - truth(599)).abs()
+}
+
+#[test]
+fn a_learnt_end_correction_carries_the_next_pour() {
+    let without = resonance_5_mm_long(None);
+    let with = resonance_5_mm_long(Some((5.0, 0.7)));
+    assert!(with < 1.5, "with the calibration {with} mm");
+    assert!(
+        without > 3.0,
+        "without it {without} mm: the test shows nothing"
+    );
+}
