@@ -76,7 +76,7 @@ print("""
 Each clip's track (served H_a with its 2-sigma band, and MP-Net's own estimate) is
 `docs/results/real-audio/CLIP.png`; the numbers per frame are `CLIP.csv`
 (t_s, h_air_mm, sigma_mm, f1_hz, salience, f1_heard, raw_h_air_mm, weight_model,
-weight_physics). The last column of the table compares the served air column with the one the
+weight_physics, loudness). The last column of the table compares the served air column with the one the
 clip's own first resonance implies in the assumed container, over the frames whose resonance
 the tracker heard (`f1_heard`) at a salience of 15 dB or more and that fall inside it (the
 measure of `model/tests/track.rs`); it says the estimate rests on the physics, not that the

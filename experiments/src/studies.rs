@@ -7,7 +7,7 @@
 use pour_sim::material::Liquid;
 use pour_sim::source::SourceKind;
 
-use crate::trial::{Condition, Trial};
+use crate::trial::{Condition, Senses, Trial};
 
 /// One study: labelled conditions, run for each model.
 #[derive(Debug, Clone)]
@@ -73,6 +73,7 @@ pub fn all() -> Vec<Study> {
         initial_fill(),
         liquids(),
         noise_kinds(),
+        senses(),
         shape(),
     ]
 }
@@ -90,6 +91,30 @@ pub fn containers() -> Study {
         varies: "container",
         conditions: (1..=9)
             .map(|n| (n.to_string(), vary(|c| c.container = n)))
+            .collect(),
+        shape: false,
+    }
+}
+
+/// Not the paper's: the trained containers with a sensor lost before the
+/// pour (the F/T unplugged; or the sound alone, no F/T and no scale).
+pub fn senses() -> Study {
+    Study {
+        id: "senses",
+        title: "Lost sensors",
+        setup: "H_a = 60 mm, robot ego-noise at 5 dB, S1 from 310 mm, water; the F/T's messages (and, sound only, the scale's) never reach the service",
+        varies: "container, sensors",
+        conditions: [Senses::FtDead, Senses::SoundOnly]
+            .into_iter()
+            .flat_map(|senses| {
+                (1..=3).map(move |n| {
+                    let c = vary(|c| {
+                        c.container = n;
+                        c.senses = senses;
+                    });
+                    (format!("{n}, {}", senses.label()), c)
+                })
+            })
             .collect(),
         shape: false,
     }

@@ -84,6 +84,21 @@ pub fn verdicts(studies: &[Study], outcomes: &[Outcome], models: &[ModelRef]) ->
             met: (90.0..=98.0).contains(&share(f.within_2sigma)),
         });
     }
+    if let Some(study) = studies.iter().find(|s| s.id == "senses") {
+        for (label, condition) in &study.conditions {
+            let c = report::cell(outcomes, study.id, label, &mpnet.name);
+            let (m, s) = c.h_abs;
+            let bound = match condition.senses {
+                crate::trial::Senses::FtDead => 4.0,
+                _ => 6.0,
+            };
+            v.push(Verdict {
+                target: format!("container {label}: mean |ΔH_a| ≤ {bound} mm"),
+                measured: format!("{m:.1} ± {s:.1} mm, {} failed", c.failures.len()),
+                met: m <= bound && c.failures.is_empty(),
+            });
+        }
+    }
     if let Some(study) = studies.iter().find(|s| s.shape) {
         for (label, condition) in &study.conditions {
             let Ok(container) = Container::builtin(condition.container) else {

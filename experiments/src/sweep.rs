@@ -22,6 +22,7 @@ pub struct Sweep {
     pub seeds: usize,
     pub noise: String,
     pub snr_db: f64,
+    pub stop_probability: f32,
 }
 
 /// The jobs of a sweep with the model at `model`.
@@ -36,6 +37,7 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
                     target_h_air_mm: target,
                     noise: sweep.noise.clone(),
                     snr_db: sweep.snr_db,
+                    stop_probability: sweep.stop_probability,
                     ..Condition::default()
                 };
                 jobs.push(Job {

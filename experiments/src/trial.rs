@@ -49,6 +49,31 @@ pub struct Condition {
     /// Liquid in the target before the pour, mm.
     pub initial_fill_mm: f64,
     pub liquid: Liquid,
+    /// The controller's stop rule: P(H_a <= target) a stopping latency
+    /// ahead at which it stops.
+    pub stop_probability: f32,
+    /// Which of the cell's sensors reach the service.
+    pub senses: Senses,
+}
+
+/// Which sensors reach the service: a dead F/T sensor (unplugged before the
+/// pour), or the sound alone (no F/T and no scale, as in a recording).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Senses {
+    #[default]
+    All,
+    FtDead,
+    SoundOnly,
+}
+
+impl Senses {
+    pub fn label(self) -> &'static str {
+        match self {
+            Senses::All => "all",
+            Senses::FtDead => "F/T dead",
+            Senses::SoundOnly => "sound only",
+        }
+    }
 }
 
 impl Default for Condition {
@@ -65,6 +90,9 @@ impl Default for Condition {
             pour_height_mm: 310.0,
             initial_fill_mm: 0.0,
             liquid: Liquid::WATER,
+            stop_probability: pour_inference::controller::ControllerConfig::default()
+                .stop_probability,
+            senses: Senses::All,
         }
     }
 }
@@ -188,7 +216,9 @@ impl Trial {
 /// Runs `trial` with the model at `model_path`; `trace` keeps the course.
 pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<TrialResult> {
     let model = OnnxModel::load(model_path)?;
-    let mut engine = Engine::new(EngineConfig::default(), model);
+    let mut engine_cfg = EngineConfig::default();
+    engine_cfg.cell.controller.stop_probability = trial.condition.stop_probability;
+    let mut engine = Engine::new(engine_cfg, model);
     let (cfg, staging) = trial.cell_config()?;
     let container = cfg.container.clone();
     let mut sim = SimCell::staged(cfg, staging, T0)?;
@@ -208,9 +238,12 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
         let mut msgs = Vec::new();
         sim.advance_to(t, |m| msgs.push(m))?;
         let arrival = t + TRANSIT_NS;
+        let senses = trial.condition.senses;
         for m in msgs {
             let inbound = match m {
                 WireMessage::Audio(a) => Inbound::Audio(a.encode_to_vec()),
+                WireMessage::Ft(_) if senses != Senses::All => continue,
+                WireMessage::Scale(_) if senses == Senses::SoundOnly => continue,
                 WireMessage::Ft(f) => Inbound::Ft(f.encode_to_vec()),
                 WireMessage::Scale(s) => {
                     let held = (s.mass_g - container.mass_g).max(0.0);

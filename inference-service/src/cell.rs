@@ -13,7 +13,7 @@ use pour_proto::v1::{
 
 use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
 use crate::controller::{
-    Action, CommandError, Controller, ControllerConfig, Observation, TargetError,
+    Action, CommandError, Controller, ControllerConfig, Observation, TargetError, loudness,
 };
 use crate::height::{HeightConfig, HeightFilter};
 use crate::model::LstmState;
@@ -21,8 +21,12 @@ use crate::profile::{ProfileBuilder, ProfileConfig};
 
 mod calibration;
 mod profile_feed;
+mod quiet;
+mod rate;
 mod witness;
-pub use calibration::{Calibration, EndCorrection};
+pub use calibration::{Calibrations, EndCorrection, SharedCalibrations};
+use quiet::Quiet;
+use rate::slope_per_s;
 use witness::{Resonance, scale_air_mm};
 
 const GRAVITY: f64 = 9.80665;
@@ -99,8 +103,11 @@ pub struct CellPipeline {
     height: HeightFilter,
     /// The first resonance's witness of the air column.
     resonance: Resonance,
-    /// The container's end correction learnt in earlier pours.
-    calibration: Calibration,
+    /// Whether a pour heard only has fallen quiet.
+    quiet: Quiet,
+    /// The container's end correction learnt in earlier pours, as the
+    /// engine's book told it (for the next Start).
+    calibration: Option<EndCorrection>,
     /// What the container held when the flow was established (ml, by the
     /// filter) and the scale's reading then (g): the scale's gains since
     /// become air columns for the filter.
@@ -147,7 +154,8 @@ impl CellPipeline {
             hops_since_window: 0,
             height: HeightFilter::new(cfg.height),
             resonance,
-            calibration: Calibration::default(),
+            quiet: Quiet::default(),
+            calibration: None,
             scale_ref: None,
             onset_since_ns: None,
             recent: VecDeque::new(),
@@ -384,6 +392,11 @@ impl CellPipeline {
             .onset_since_ns
             .is_some_and(|t| frame.t_ns - t >= self.cfg.onset_hold_ns);
         self.height.model_without_ft(frame.ft_held);
+        // Heard only, a quiet pour is not filling (and its model hears
+        // silence): the level holds until the jet is heard again.
+        let quiet = self.quiet.observe(frame.t_ns, loudness(&frame.audio), established);
+        self.height
+            .pause(quiet && frame.ft_held && self.last_scale.is_none());
         if let Some((air, sigma)) = self.resonance.reading(frame) {
             self.height.physics_air_mm(air, sigma);
         }
@@ -442,6 +455,10 @@ impl CellPipeline {
                 poured_g: self.poured_g().map(|g| g as f32),
                 arrived_g: self.scale_poured_g().map(|g| g as f32),
                 loudness: loudness(&frame.audio),
+                sigma_ahead_mm: self
+                    .height
+                    .std_ahead_mm(self.controller.stop_latency_ns() as f32 / 1e9)
+                    .unwrap_or(0.0),
             },
             &mut out.actions,
         );
@@ -509,15 +526,16 @@ impl CellPipeline {
             // pour did: what the model remembers is an earlier container.
             self.state.h.fill(0.0);
             self.state.c.fill(0.0);
-            // What the last pour learnt of the container's end correction
+            // What earlier pours learnt of the container's end correction
             // is where this one starts.
-            let container = self.controller.shape().map(|s| s.id.clone());
-            if let (Some(id), Some(fit)) = (&container, self.height.physics_offset()) {
-                self.calibration.learn(id, fit);
-            }
+            let container = self.controller.shape().map(|s| s.id.as_str());
+            let prior = self
+                .calibration
+                .as_ref()
+                .filter(|c| Some(c.container_id.as_str()) == container)
+                .map(EndCorrection::prior);
             self.height.reset();
-            self.height
-                .set_physics_prior(container.and_then(|id| self.calibration.prior(&id)));
+            self.height.set_physics_prior(prior);
             self.profile.clear();
             self.profiled_reading = None;
             self.profile_pending.clear();
@@ -527,9 +545,16 @@ impl CellPipeline {
         Ok(())
     }
 
-    /// The container's end correction as learnt so far, if any.
-    pub fn calibration(&self) -> Option<&EndCorrection> {
-        self.calibration.current()
+    /// What earlier pours learnt of the container's end correction, for
+    /// the next Start (the engine's book; `None`: the open rim's default).
+    pub fn set_calibration(&mut self, learnt: Option<EndCorrection>) {
+        self.calibration = learnt;
+    }
+
+    /// What this pour learnt of its container's resonance offset (mm,
+    /// standard deviation mm), when it heard the resonance.
+    pub fn end_correction_fit(&self) -> Option<(f32, f32)> {
+        self.height.physics_offset()
     }
 
     pub fn set_target(
@@ -565,35 +590,4 @@ impl CellPipeline {
             mean_radius_error_mm: shape.map(|s| fit.mean_error_against(s) as f32),
         })
     }
-}
-
-/// Least-squares slope of (t ns, value) in value per second.
-fn slope_per_s(points: &VecDeque<(i64, f32)>) -> f32 {
-    if points.len() < 3 {
-        return 0.0;
-    }
-    let t0 = points[0].0;
-    let n = points.len() as f64;
-    let (mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0);
-    for &(t, v) in points {
-        let x = (t - t0) as f64 / 1e9;
-        let y = f64::from(v);
-        sx += x;
-        sy += y;
-        sxx += x * x;
-        sxy += x * y;
-    }
-    let denom = n * sxx - sx * sx;
-    if denom <= 1e-12 {
-        return 0.0;
-    }
-    ((n * sxy - sx * sy) / denom) as f32
-}
-
-/// How loud a frame is: the mean of its normalised log-spectrum bins.
-fn loudness(bins: &[f32]) -> f32 {
-    if bins.is_empty() {
-        return f32::NAN;
-    }
-    bins.iter().sum::<f32>() / bins.len() as f32
 }

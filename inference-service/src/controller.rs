@@ -6,7 +6,8 @@
 //!   any active state --abort--> Aborted;  Pouring --sensor stall--> Fault
 //! ```
 //! The stop rule fires when the smoothed air column, advanced by the measured
-//! stopping latency times dH/dt, reaches the target, and only on estimates
+//! stopping latency times dH/dt, reaches the target with the configured
+//! probability under the filter's sigma (`stop_rule`), and only on estimates
 //! that pass the outlier check (the paper's: no more than 8 mm away from the
 //! estimate ~160 ms earlier; here it must also hold on 3 consecutive hops).
 //! While pouring the robot gets a heartbeat at least every 50 ms (its agent
@@ -17,11 +18,14 @@
 //! however late the estimate is. Time is always an argument.
 
 mod flow_end;
+mod stop_rule;
 
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
 
 use flow_end::FlowEnd;
+pub use flow_end::loudness;
+pub use stop_rule::{Predicted, normal_quantile};
 
 const MS: i64 = 1_000_000;
 
@@ -54,6 +58,10 @@ pub struct ControllerConfig {
     /// fall is the estimate converging, not the liquid (tens of ml/s into
     /// a cup move the surface by about 10 mm/s).
     pub max_lead_mm: f32,
+    /// The stop goes out once the air column a stopping latency ahead is
+    /// at or below the target with this probability (the filter's sigma;
+    /// [`stop_rule`]). 0.5: where the predicted level meets it.
+    pub stop_probability: f32,
     /// The flow counts as ended when the mass out of the bottle (F/T) grows
     /// by less than this...
     pub settled_mass_g: f32,
@@ -89,6 +97,7 @@ impl Default for ControllerConfig {
             max_pour_ns: 75_000_000_000,
             rate_trust_ns: 1_000_000_000,
             max_lead_mm: 10.0,
+            stop_probability: 0.5,
             settled_mass_g: 3.0,
             settled_rate_mm_s: 1.5,
             settled_for_ns: 400 * MS,
@@ -146,6 +155,9 @@ pub struct Observation {
     /// How loud the frame is (the mean of the model's normalised audio
     /// bins; NaN when unknown): the flow's end is heard.
     pub loudness: f32,
+    /// The standard deviation of the air column a stopping latency ahead,
+    /// mm (0: the estimate states none).
+    pub sigma_ahead_mm: f32,
 }
 
 /// What the controller asks of the world.
@@ -486,10 +498,14 @@ impl Controller {
                 };
                 let lead_s = self.stop_latency_ns() as f32 / 1e9;
                 let lead_mm = (rate * lead_s).max(-self.cfg.max_lead_mm);
-                let predicted = obs.h_air_smoothed_mm + lead_mm;
+                let ahead = Predicted {
+                    h_air_mm: obs.h_air_smoothed_mm + lead_mm,
+                    sigma_mm: obs.sigma_ahead_mm,
+                };
                 let trusted =
                     obs.flowing || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
-                if consistent && trusted && predicted <= self.status.target_h_air_mm {
+                let reached = ahead.reached(self.status.target_h_air_mm, self.cfg.stop_probability);
+                if consistent && trusted && reached {
                     self.agreeing += 1;
                 } else {
                     self.agreeing = 0;

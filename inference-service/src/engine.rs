@@ -10,14 +10,14 @@ use std::collections::HashMap;
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate, PourCommand,
+    CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate, PourCommand, PourState,
     PourStatus, TargetReply, TargetRequest,
 };
 
 mod slot;
 
 use self::slot::{CellSlot, Described};
-use crate::cell::{CellConfig, CellPipeline, Mode};
+use crate::cell::{CellConfig, CellPipeline, Mode, SharedCalibrations};
 use crate::controller::Action;
 use crate::model::{LstmState, Model};
 use crate::runner::OnnxModel;
@@ -77,6 +77,9 @@ pub struct PourSummary {
     pub estimated_volume_ml: Option<f64>,
     /// The air column the scale's volume gives through the container shape, mm.
     pub scale_h_air_mm: Option<f64>,
+    /// What a Done pour that heard its resonance fitted of its container's
+    /// end correction (offset, standard deviation; mm).
+    pub end_correction_fit: Option<(f32, f32)>,
 }
 
 /// Engine settings.
@@ -112,6 +115,9 @@ pub struct Engine<M: Model = OnnxModel> {
     containers: HashMap<CellId, Described>,
     /// The worker id on every status (empty when unsharded).
     worker: String,
+    /// The containers' end corrections, shared with the service's other
+    /// workers and kept by its pour log.
+    calibrations: SharedCalibrations,
 }
 
 impl<M: Model> std::fmt::Debug for Engine<M> {
@@ -134,7 +140,15 @@ impl<M: Model> Engine<M> {
             slots_made: 0,
             containers: HashMap::new(),
             worker: String::new(),
+            calibrations: SharedCalibrations::default(),
         }
+    }
+
+    /// Shares the service's book of end corrections (else the engine keeps
+    /// its own, for as long as it runs).
+    pub fn with_calibrations(mut self, book: SharedCalibrations) -> Self {
+        self.calibrations = book;
+        self
     }
 
     /// Names the worker on every status this engine publishes.
@@ -195,7 +209,13 @@ impl<M: Model> Engine<M> {
         out: &mut Vec<(CellId, Outbound)>,
     ) {
         let chosen = self.containers.get(cell).is_some_and(|d| d.chosen);
+        let starts = matches!(msg, Inbound::Target(..) | Inbound::Command(..));
+        let learnt = if starts { self.learnt(cell) } else { None };
         let slot = self.slot(cell);
+        if starts {
+            // A pour that starts now starts from what the book knows.
+            slot.pipe.set_calibration(learnt);
+        }
         slot.stats.messages += 1;
         if !matches!(msg, Inbound::Audio(_) | Inbound::Ft(_) | Inbound::Scale(_)) {
             // Word about a cell keeps it, as data does (which stamps it itself).
@@ -223,6 +243,15 @@ impl<M: Model> Engine<M> {
             self.containers.insert(cell.clone(), d);
         }
         self.apply(cell, actions, now_ns, out);
+    }
+
+    /// What the book knows of the container in `cell`.
+    fn learnt(&self, cell: &CellId) -> Option<crate::cell::EndCorrection> {
+        let id = match self.cells.get(cell).and_then(|s| s.pipe.shape()) {
+            Some(shape) => shape.id.clone(),
+            None => self.containers.get(cell)?.shape.id.clone(),
+        };
+        self.calibrations.lock().ok()?.get(&id).cloned()
     }
 
     /// Cells with a frame waiting.
@@ -380,6 +409,11 @@ impl<M: Model> Engine<M> {
                     slot.last_status_ns = now_ns;
                     slot.status_seq += 1;
                     let mut s = slot.pipe.status().clone();
+                    s.end_correction = slot.pipe.shape().and_then(|shape| {
+                        let book = self.calibrations.lock().ok()?;
+                        let c = book.get(&shape.id)?;
+                        Some(c.to_proto(Some(shape.rim_radius_mm())))
+                    });
                     s.sequence = slot.status_seq;
                     s.time_ns = now_ns;
                     s.worker.clone_from(&self.worker);
@@ -399,12 +433,24 @@ impl<M: Model> Engine<M> {
                     let scale_h_air_mm = shape
                         .zip(scale_volume_ml)
                         .map(|(s, v)| s.air_column_at_volume(v));
+                    // A pour that ended as planned teaches the book its
+                    // container's end correction.
+                    let end_correction_fit = slot
+                        .pipe
+                        .end_correction_fit()
+                        .filter(|_| status.state == PourState::Done as i32);
+                    if let (Some(fit), Some(shape), Ok(mut book)) =
+                        (end_correction_fit, shape, self.calibrations.lock())
+                    {
+                        book.learn(&shape.id, fit);
+                    }
                     out.push((
                         id.clone(),
                         Outbound::PourEnded(PourSummary {
                             scale_volume_ml,
                             scale_h_air_mm,
                             estimated_volume_ml,
+                            end_correction_fit,
                             status,
                             profile,
                         }),

@@ -68,11 +68,17 @@ pub struct HeightFilter {
     heard: bool,
     /// The robot has stopped pouring: the level holds still.
     still: bool,
+    /// A pour heard only has fallen quiet: the level holds, and the model
+    /// (hearing silence) is not listened to, until it is loud again.
+    paused: bool,
     /// The model is outvoted: since when its estimates have agreed with
     /// the filter (ns), if they have.
     outvoted: Option<Option<i64>>,
     /// Scale readings that outvoted the model during this pour.
     disagreements: u32,
+    /// What this pour learnt of the resonance's offset (mm, standard
+    /// deviation mm), kept when the flow ends and the filter goes.
+    physics_learnt: Option<(f32, f32)>,
     /// The resonance's offset at the onset (mm, and its standard
     /// deviation): learnt in earlier pours of this container, else none.
     physics_prior: Option<(f64, f64)>,
@@ -114,10 +120,12 @@ impl HeightFilter {
             weighed_absolutely: false,
             heard: false,
             still: false,
+            paused: false,
             outvoted: None,
             disagreements: 0,
             information: [0.0; SOURCES],
             physics_prior: None,
+            physics_learnt: None,
             last_t_ns: None,
         }
     }
@@ -142,8 +150,10 @@ impl HeightFilter {
     /// What this pour learnt of the resonance's offset (mm, standard
     /// deviation mm), when it heard the resonance.
     pub fn physics_offset(&self) -> Option<(f32, f32)> {
-        let k = self.kalman.as_ref().filter(|_| self.heard)?;
-        Some((k.x[D] as f32, k.p[(D, D)].max(0.0).sqrt() as f32))
+        match self.kalman.as_ref().filter(|_| self.heard) {
+            Some(k) => Some((k.x[D] as f32, k.p[(D, D)].max(0.0).sqrt() as f32)),
+            None => self.physics_learnt,
+        }
     }
 
     /// The filtered air column, if any estimate has come.
@@ -172,6 +182,16 @@ impl HeightFilter {
         };
         self.kalman
             .map(|k| (k.p[(H, H)].max(0.0) + unseen).sqrt() as f32)
+    }
+
+    /// The standard deviation of H_a `lead_s` ahead along the filter's
+    /// rate, mm: the level's, the rate's over the lead, and what they share.
+    pub fn std_ahead_mm(&self, lead_s: f32) -> Option<f32> {
+        let now = self.std_mm()?;
+        let k = self.kalman.as_ref()?;
+        let t = f64::from(lead_s.max(0.0));
+        let extra = 2.0 * t * k.p[(H, V)] + t * t * k.p[(V, V)];
+        Some((f64::from(now).powi(2) + extra).max(0.0).sqrt() as f32)
     }
 
     /// The model is outvoted: a witness contradicts it.
@@ -293,6 +313,26 @@ impl HeightFilter {
         }
     }
 
+    /// A pour heard only is quiet (`true`: it holds its level, and the model
+    /// hearing silence is not listened to) or loud again (its rate is open).
+    pub fn pause(&mut self, quiet: bool) {
+        if quiet == self.paused {
+            return;
+        }
+        self.paused = quiet;
+        if let Some(k) = &mut self.kalman {
+            if quiet {
+                k.x[V] = 0.0;
+                for i in 0..N {
+                    k.p[(V, i)] = 0.0;
+                    k.p[(i, V)] = 0.0;
+                }
+            } else if !self.still {
+                k.p[(V, V)] = f64::from(self.cfg.initial_rate_std_mm_s).powi(2);
+            }
+        }
+    }
+
     /// One raw estimate `raw_mm` for the frame acquired at `t_ns`; `flowing`:
     /// the flow into the container is established. A non-finite estimate
     /// only advances the filter. Returns the filtered value.
@@ -303,6 +343,10 @@ impl HeightFilter {
         self.last_t_ns = Some(t_ns);
         let physics = self.physics_pending.take();
         if !flowing {
+            // The pour is over (or not begun): what it learnt stays.
+            if self.kalman.is_some() {
+                self.physics_learnt = self.physics_offset();
+            }
             self.kalman = None;
             self.scale_pending.clear();
             if raw_mm.is_finite() {
@@ -362,7 +406,7 @@ impl HeightFilter {
             cfg.model_drift_s
         });
         let sigma_e = self.model_drift_mm();
-        let q = if self.still {
+        let q = if self.still || self.paused {
             0.0
         } else {
             cfg.rate_walk_mm2_s3
@@ -385,7 +429,7 @@ impl HeightFilter {
         );
         let fade = (-dt / INFORMATION_S).exp();
         self.information.iter_mut().for_each(|i| *i *= fade);
-        if raw_mm.is_finite() {
+        if raw_mm.is_finite() && !self.paused {
             self.model_estimate(&mut k, t_ns, f64::from(raw_mm));
         }
         if let Some((z, sigma)) = physics {

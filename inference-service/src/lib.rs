@@ -36,6 +36,8 @@
 //!   description and has its keys declared (`declared`).
 //! - [`queries`]: the queryables and their answers (targets, commands,
 //!   container choices, pour history).
+//! - [`calibrations`]: the containers' end corrections, from the pour log
+//!   to the workers' engines, and the queryable that reads or resets them.
 //! - `router`: which worker thread hears a cell (ownership, then a hash of
 //!   its id); the only way in to the workers.
 //! - `worker`: the worker threads, each looping over one [`engine::Engine`].
@@ -47,6 +49,7 @@
 //!   site's live workers and the shared pour records.
 
 pub mod align;
+pub mod calibrations;
 pub mod cell;
 mod config;
 pub mod controller;

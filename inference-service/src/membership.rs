@@ -12,6 +12,7 @@ use pour_zenoh::zenoh::Session;
 use pour_zenoh::zenoh::liveliness::LivelinessToken;
 use pour_zenoh::zenoh::sample::SampleKind;
 
+use crate::cell::SharedCalibrations;
 use crate::error::{ServiceError, zerr};
 use crate::handover::Ownership;
 use crate::pourlog::{PourLog, from_record};
@@ -28,12 +29,13 @@ impl std::fmt::Debug for Membership {
 }
 
 /// Declares this worker, and follows the site's workers, their statuses and
-/// their pour records.
+/// their pour records (folding their end corrections into `book`).
 pub async fn join(
     session: &Session,
     site: &str,
     shard: Arc<Mutex<Ownership>>,
     log: Arc<Mutex<PourLog>>,
+    book: SharedCalibrations,
 ) -> Result<Membership, ServiceError> {
     let me = shard.lock().map(|s| s.me().to_owned()).map_err(zerr)?;
     // Follow the live set first, so this worker sees its own token arrive.
@@ -111,7 +113,15 @@ pub async fn join(
             };
             if let Ok(log) = log.lock() {
                 match log.record(&cell.to_string(), &summary, ended_ns) {
-                    Ok(true) => tracing::debug!(%cell, "pour record copied"),
+                    Ok(true) => {
+                        tracing::debug!(%cell, "pour record copied");
+                        // Another worker's pour taught the log; the engines
+                        // here learn the same.
+                        if let (Some(fit), Ok(mut book)) = (summary.end_correction_fit, book.lock())
+                        {
+                            book.learn(&summary.status.container_id, fit);
+                        }
+                    }
                     Ok(false) => {}
                     Err(e) => tracing::error!(%cell, "pour log: {e}"),
                 }

@@ -46,6 +46,9 @@ pub struct TrackRow {
     /// The sources' shares of the estimate (0 before the flow).
     pub weight_model: f32,
     pub weight_physics: f32,
+    /// How loud the frame is: the mean of its normalised log-spectrum bins
+    /// (the pour's jet is its loudest sound).
+    pub loudness: f32,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -131,6 +134,7 @@ pub fn track<M: Model>(
                 f1_heard: r.is_some_and(|r| r.updated),
                 weight_model: w.model,
                 weight_physics: w.physics,
+                loudness: crate::controller::loudness(&frame.audio),
             });
         }
     }

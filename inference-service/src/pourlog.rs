@@ -7,6 +7,7 @@ use pour_proto::v1::{ContainerProfile, PourRecord, PourState};
 use prost::Message;
 use rusqlite::{Connection, params};
 
+use crate::cell::EndCorrection;
 use crate::engine::PourSummary;
 
 /// The record a worker publishes for the other workers' logs.
@@ -18,6 +19,15 @@ pub fn to_record(s: &PourSummary, ended_ns: i64) -> PourRecord {
         estimated_volume_ml: s.estimated_volume_ml,
         scale_h_air_mm: s.scale_h_air_mm,
         ended_ns,
+        end_correction_fit: s.end_correction_fit.map(|(offset_mm, std_mm)| {
+            pour_proto::v1::EndCorrection {
+                container_id: s.status.container_id.clone(),
+                offset_mm,
+                std_mm,
+                pours: 1,
+                beta: 0.0,
+            }
+        }),
     }
 }
 
@@ -30,6 +40,7 @@ pub fn from_record(r: PourRecord) -> Option<(PourSummary, i64)> {
             scale_volume_ml: r.scale_volume_ml,
             estimated_volume_ml: r.estimated_volume_ml,
             scale_h_air_mm: r.scale_h_air_mm,
+            end_correction_fit: r.end_correction_fit.map(|c| (c.offset_mm, c.std_mm)),
         },
         r.ended_ns,
     ))
@@ -104,6 +115,13 @@ CREATE TABLE IF NOT EXISTS pours (
 );
 CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
 CREATE UNIQUE INDEX IF NOT EXISTS pours_once ON pours (cell, pour_id, started_ns);
+CREATE TABLE IF NOT EXISTS calibrations (
+    container_id TEXT PRIMARY KEY,
+    offset_mm REAL NOT NULL,
+    std_mm REAL NOT NULL,
+    pours INTEGER NOT NULL,
+    updated_ns INTEGER NOT NULL
+);
 ";
 
 /// Columns added after the first release, for logs written before them.
@@ -179,7 +197,71 @@ impl PourLog {
                 st.stop_cause_label(),
             ],
         )?;
+        if inserted == 1
+            && let Some(fit) = s.end_correction_fit
+        {
+            self.learn(&st.container_id, fit, ended_ns)?;
+        }
         Ok(inserted == 1)
+    }
+
+    /// Folds one pour's end-correction fit into its container's calibration.
+    fn learn(&self, container_id: &str, fit: (f32, f32), now_ns: i64) -> Result<(), LogError> {
+        let previous = self.calibration(container_id)?;
+        let Some(c) = EndCorrection::fold(previous.as_ref(), container_id, fit) else {
+            return Ok(());
+        };
+        self.conn.execute(
+            "INSERT OR REPLACE INTO calibrations (container_id, offset_mm, std_mm, pours, updated_ns)
+             VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![
+                c.container_id,
+                f64::from(c.offset_mm),
+                f64::from(c.std_mm),
+                c.pours,
+                now_ns
+            ],
+        )?;
+        Ok(())
+    }
+
+    /// What the logged pours taught of `container_id`'s end correction.
+    pub fn calibration(&self, container_id: &str) -> Result<Option<EndCorrection>, LogError> {
+        Ok(self
+            .calibrations_where(Some(container_id))?
+            .into_iter()
+            .next())
+    }
+
+    /// Every container's calibration, by id.
+    pub fn calibrations(&self) -> Result<Vec<EndCorrection>, LogError> {
+        self.calibrations_where(None)
+    }
+
+    fn calibrations_where(&self, id: Option<&str>) -> Result<Vec<EndCorrection>, LogError> {
+        let mut stmt = self.conn.prepare(
+            "SELECT container_id, offset_mm, std_mm, pours FROM calibrations
+             WHERE (?1 IS NULL OR container_id = ?1) ORDER BY container_id",
+        )?;
+        let rows = stmt.query_map(params![id], |r| {
+            Ok(EndCorrection {
+                container_id: r.get(0)?,
+                offset_mm: r.get::<_, f64>(1)? as f32,
+                std_mm: r.get::<_, f64>(2)? as f32,
+                pours: r.get(3)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Forgets `container_id`'s calibration (an operator's reset); whether
+    /// there was one.
+    pub fn reset_calibration(&self, container_id: &str) -> Result<bool, LogError> {
+        let n = self.conn.execute(
+            "DELETE FROM calibrations WHERE container_id = ?1",
+            params![container_id],
+        )?;
+        Ok(n > 0)
     }
 
     /// Pours of `cell` (all cells when `None`) that ended in `[from_ns, to_ns)`,
@@ -266,6 +348,7 @@ mod tests {
             scale_volume_ml: Some(210.0),
             estimated_volume_ml: Some(205.0),
             scale_h_air_mm: Some(50.5),
+            end_correction_fit: None,
         }
     }
 
@@ -319,6 +402,37 @@ mod tests {
         let c2 = log.query(Some("lab/c2"), 0, i64::MAX, 100).unwrap();
         assert_eq!(c2[0].outcome, "aborted");
         assert_eq!(c2[0].stop_cause, None);
+    }
+
+    #[test]
+    fn a_containers_calibration_survives_a_restart_folds_each_pour_once_and_resets() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("pours.db");
+        let heard = |pour_id, offset| PourSummary {
+            end_correction_fit: Some((offset, 1.0)),
+            ..summary(pour_id, PourState::Done)
+        };
+        {
+            let log = PourLog::open(&path).unwrap();
+            log.record("lab/c1", &heard(1, 4.0), 20_000_000_000)
+                .unwrap();
+            log.record("lab/c2", &heard(1, 2.0), 21_000_000_000)
+                .unwrap();
+            // Another worker's record of the second pour: folded once.
+            let (again, ended) = from_record(to_record(&heard(1, 2.0), 21_000_000_000)).unwrap();
+            log.record("lab/c2", &again, ended).unwrap();
+        }
+        let log = PourLog::open(&path).unwrap();
+        let c1 = log.calibration("c1").unwrap().unwrap();
+        assert_eq!(c1.pours, 2);
+        // 4 (widened by a pour's drift) and 2 mm, precision-weighted.
+        assert!((2.85..2.95).contains(&c1.offset_mm), "{c1:?}");
+        assert_eq!(log.calibrations().unwrap(), vec![c1]);
+        assert!(log.reset_calibration("c1").unwrap());
+        drop(log);
+        let log = PourLog::open(&path).unwrap();
+        assert_eq!(log.calibration("c1").unwrap(), None);
+        assert!(!log.reset_calibration("c1").unwrap());
     }
 
     #[test]

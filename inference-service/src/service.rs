@@ -16,6 +16,7 @@ use pour_zenoh::zenoh::Session;
 
 pub use crate::config::ServiceConfig;
 pub use crate::error::ServiceError;
+use crate::error::zerr;
 use crate::handover::Ownership;
 use crate::membership::Membership;
 use crate::pourlog::PourLog;
@@ -23,7 +24,7 @@ use crate::report::Report;
 use crate::router::Router;
 use crate::stats::ServiceSnapshot;
 use crate::worker::Snapshots;
-use crate::{ingest, membership, publish, queries, worker};
+use crate::{calibrations, ingest, membership, publish, queries, worker};
 
 /// A running service; dropping it stops the workers.
 #[derive(Debug)]
@@ -58,11 +59,15 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel();
     let workers = cfg.workers.max(1);
     let parts: Snapshots = Arc::new(Mutex::new(vec![ServiceSnapshot::default(); workers]));
-    let queues = worker::spawn(&cfg, &out_tx, &parts)?;
+    let book = log
+        .lock()
+        .map_err(zerr)
+        .and_then(|log| calibrations::load(&log))?;
+    let queues = worker::spawn(&cfg, &out_tx, &parts, &book)?;
     let router = Arc::new(Router::new(queues, shard.clone()));
     let membership = match (sharded, shard) {
         (Some((site, _)), Some(shard)) => {
-            Some(membership::join(&session, site, shard, log.clone()).await?)
+            Some(membership::join(&session, site, shard, log.clone(), book.clone()).await?)
         }
         _ => None,
     };
@@ -75,6 +80,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     }));
     if let Some(site) = site {
         tasks.push(queries::serve_pours(&session, site, log.clone()).await?);
+        tasks.push(calibrations::serve(&session, site, log.clone(), book).await?);
     }
     let (s, l, r) = (session.clone(), log.clone(), router.clone());
     tasks.push(publish::spawn(s, l, r, sharded.is_some(), out_rx));

@@ -15,6 +15,7 @@ use pour_proto::v1::PourState;
 use pour_zenoh::now_ns;
 use tokio::sync::mpsc::UnboundedSender;
 
+use crate::cell::SharedCalibrations;
 use crate::config::ServiceConfig;
 use crate::engine::{Engine, Outbound};
 use crate::error::{ServiceError, zerr};
@@ -34,6 +35,7 @@ pub(crate) fn spawn(
     cfg: &ServiceConfig,
     out: &Outputs,
     snapshots: &Snapshots,
+    book: &SharedCalibrations,
 ) -> Result<Vec<SyncSender<Routed>>, ServiceError> {
     let count = snapshots.lock().map(|s| s.len()).map_err(zerr)?;
     let mut queues = Vec::new();
@@ -44,6 +46,7 @@ pub(crate) fn spawn(
         let (ok_tx, ok_rx) = std::sync::mpsc::channel();
         ready.push(ok_rx);
         let (cfg, out, snapshots) = (cfg.clone(), out.clone(), snapshots.clone());
+        let book = book.clone();
         std::thread::Builder::new()
             .name(format!("pour-worker-{index}"))
             .spawn(move || {
@@ -66,7 +69,8 @@ pub(crate) fn spawn(
                         name.unwrap_or("all"),
                         now_ns() / 1_000_000
                     ))
-                    .with_worker(name.unwrap_or_default());
+                    .with_worker(name.unwrap_or_default())
+                    .with_calibrations(book);
                 let timers = Timers {
                     tick: cfg.tick,
                     batch_window: cfg.batch_window,

@@ -58,6 +58,8 @@ struct Sim {
     states: Vec<(i64, PourState)>,
     sensors: bool,
     scale: bool,
+    /// The sigma the estimate states a stopping latency ahead, mm.
+    sigma: f32,
 }
 
 impl Sim {
@@ -73,6 +75,7 @@ impl Sim {
             states: Vec::new(),
             sensors: true,
             scale: true,
+            sigma: 0.0,
         }
     }
 
@@ -120,6 +123,7 @@ impl Sim {
                     poured_g: None,
                     arrived_g: self.scale.then_some((110.0 - self.h) * CYLINDER_ML_PER_MM),
                     loudness: f32::NAN,
+                    sigma_ahead_mm: self.sigma,
                 },
                 &mut a,
             );
@@ -182,6 +186,28 @@ fn a_pour_stops_ahead_of_the_target_by_the_stopping_latency() {
     let second = sim.ctl.status().final_h_air_mm;
     assert!((second - 40.0).abs() < 0.5, "second {second}");
     assert_eq!(sim.ctl.status().pour_id, 2);
+}
+
+#[test]
+fn a_surer_stop_rule_stops_later_by_its_quantile_of_the_sigma() {
+    let final_at = |p: f32| {
+        let mut sim = Sim::new();
+        sim.ctl = Controller::new(
+            ControllerConfig {
+                stop_probability: p,
+                ..ControllerConfig::default()
+            },
+            Some(cylinder()),
+        );
+        sim.sigma = 2.0;
+        sim.start(mm(40.0));
+        sim.run_until_done();
+        sim.h
+    };
+    let (median, sure) = (final_at(0.5), final_at(0.95));
+    // 1.645 sigma = 3.3 mm fuller, within a hop's fall (6 mm/s).
+    let fuller = median - sure;
+    assert!((3.0..3.8).contains(&fuller), "0.5: {median}, 0.95: {sure}");
 }
 
 #[test]

@@ -297,6 +297,14 @@ pub fn service_pours(site: &str) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{site}/_inference/pours"))
 }
 
+/// The inference service's book of containers' end corrections (JSON).
+/// Selector parameters: `container` (an id; all when absent) and `reset`
+/// (`reset=true` forgets that container's calibration).
+pub fn service_calibrations(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/calibrations"))
+}
+
 /// The liveliness token of one inference worker: the live set of these is
 /// what the workers of a site share the cells by.
 pub fn worker_liveliness(site: &str, worker: &str) -> Result<String, KeyError> {

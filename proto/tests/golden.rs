@@ -191,6 +191,7 @@ fn control_messages() {
         // existed still hold.
         worker: String::new(),
         stop_cause: 0,
+        end_correction: None,
     });
     pin(PourCommand {
         kind: CommandKind::Heartbeat as i32,

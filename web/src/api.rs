@@ -25,8 +25,8 @@ use crate::auth::{Auth, Denied, RateLimiter, Role};
 use crate::catalogue::{ContainerView, catalogue};
 use crate::error::{ApiError, ErrorBody};
 use crate::link::{Link, LinkError};
-use crate::sse;
 use crate::view::{CellDetail, CellSummary};
+use crate::{calibration, sse};
 use pour_zenoh::now_ns;
 
 /// Largest accepted request body.
@@ -68,7 +68,11 @@ where
     }
 }
 
-fn authorize(state: &AppState, headers: &HeaderMap, role: Role) -> Result<String, ApiError> {
+pub(crate) fn authorize(
+    state: &AppState,
+    headers: &HeaderMap,
+    role: Role,
+) -> Result<String, ApiError> {
     let h = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
@@ -108,7 +112,7 @@ fn known_cell(state: &AppState, cell: &str) -> Result<CellId, ApiError> {
     }
 }
 
-fn link_error(e: LinkError) -> ApiError {
+pub(crate) fn link_error(e: LinkError) -> ApiError {
     match e {
         LinkError::NoAnswer(_) | LinkError::Zenoh(_) => ApiError::unavailable(e.to_string()),
         LinkError::Decode(d) => ApiError::unavailable(format!("bad answer: {d}")),
@@ -372,6 +376,8 @@ async fn model(
         choose_container,
         command,
         containers,
+        calibration::get_calibration,
+        calibration::reset_calibration,
         pours,
         model,
         sse::overview,
@@ -384,7 +390,10 @@ async fn model(
         ContainerBody,
         Accepted,
         ErrorBody,
-        ContainerView
+        ContainerView,
+        calibration::CalibrationBody,
+        calibration::ResetBody,
+        crate::view::EndCorrectionView
     ))
 )]
 #[derive(Debug)]
@@ -409,6 +418,10 @@ pub fn router(state: Shared, http: &HttpConfig) -> Router {
         .route("/api/cells/{cell}/events", get(sse::cell_events))
         .route("/api/cells/{cell}/{action}", post(command))
         .route("/api/containers", get(containers))
+        .route(
+            "/api/containers/{id}/calibration",
+            get(calibration::get_calibration).delete(calibration::reset_calibration),
+        )
         .route("/api/model", get(model))
         .route("/api/events", get(sse::overview))
         .route("/api/openapi.json", get(openapi))

@@ -9,10 +9,12 @@
 //!   inference service and the agents.
 //! - [`api`]: routes, handlers, layers and the OpenAPI document;
 //!   [`sse`]: live streams; [`error`]: JSON errors;
-//!   [`catalogue`]: the container catalogue.
+//!   [`catalogue`]: the container catalogue; [`calibration`]: containers'
+//!   end corrections, read and reset.
 
 pub mod api;
 pub mod auth;
+pub mod calibration;
 pub mod catalogue;
 pub mod error;
 pub mod history;

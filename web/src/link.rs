@@ -274,6 +274,46 @@ impl Link {
         }
         crate::history::merge(bodies, limit).ok_or(LinkError::NoAnswer(key))
     }
+
+    /// The containers' end corrections (all, or `container`'s), or, with
+    /// `reset`, whether the site's inference services had one of
+    /// `container` to forget: every service of the site is asked.
+    pub async fn calibrations(
+        &self,
+        container: Option<&str>,
+        reset: bool,
+    ) -> Result<Vec<serde_json::Value>, LinkError> {
+        use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
+        let key =
+            keys::service_calibrations(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
+        let mut params = Vec::new();
+        if let Some(id) = container {
+            params.push(format!("container={id}"));
+        }
+        if reset {
+            params.push("reset=true".to_owned());
+        }
+        let replies = self
+            .session
+            .get(format!("{key}?{}", params.join(";")))
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .timeout(QUERY_TIMEOUT)
+            .await
+            .map_err(|e| LinkError::Zenoh(e.to_string()))?;
+        let mut bodies = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                let body: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())
+                    .map_err(|e| LinkError::Zenoh(format!("calibrations: {e}")))?;
+                bodies.push(body);
+            }
+        }
+        if bodies.is_empty() {
+            return Err(LinkError::NoAnswer(key));
+        }
+        Ok(bodies)
+    }
 }
 
 /// The subscribers of one watched cell's raw signals; dropping it stops them.

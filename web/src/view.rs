@@ -115,7 +115,23 @@ pub struct CellSummary {
     /// `overfill guard` (the scale weighed the target's volume first) or
     /// `fault`; absent before a stop.
     pub stop_cause: Option<String>,
+    /// What pours have taught of the container's end correction.
+    pub end_correction: Option<EndCorrectionView>,
     pub health: Health,
+}
+
+/// A container's end correction as pours taught it (the service's
+/// calibration; reset with `DELETE /api/containers/{id}/calibration`).
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct EndCorrectionView {
+    pub container_id: String,
+    /// In rim radii (an open rim's 0.6 until pours say otherwise); 0 when
+    /// the container's rim is not known.
+    pub beta: f32,
+    /// The resonance's air column less the true one, mm, and its sigma.
+    pub offset_mm: f32,
+    pub std_mm: f32,
+    pub pours: u32,
 }
 
 /// A reconstructed container profile.
@@ -257,6 +273,17 @@ impl View {
                 .as_ref()
                 .and_then(|s| s.stop_cause_label())
                 .map(str::to_owned),
+            end_correction: c
+                .status
+                .as_ref()
+                .and_then(|s| s.end_correction.as_ref())
+                .map(|e| EndCorrectionView {
+                    container_id: e.container_id.clone(),
+                    beta: e.beta,
+                    offset_mm: e.offset_mm,
+                    std_mm: e.std_mm,
+                    pours: e.pours,
+                }),
             health: Health {
                 agents: c.agents.iter().cloned().collect(),
                 degraded: e.is_some_and(|e| e.degraded),

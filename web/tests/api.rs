@@ -48,6 +48,10 @@ fn tokens(open_read: bool) -> Auth {
 }
 
 async fn site(auth: Auth, limiter: RateLimiter) -> Site {
+    site_with_log(auth, limiter, None).await
+}
+
+async fn site_with_log(auth: Auth, limiter: RateLimiter, pour_log: Option<PathBuf>) -> Site {
     let (gw_session, cell_session) = pour_zenoh::loopback_pair().await.unwrap();
     let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
     let svc = service::start(
@@ -55,6 +59,7 @@ async fn site(auth: Auth, limiter: RateLimiter) -> Site {
         ServiceConfig {
             site: Some("lab".into()),
             model,
+            pour_log,
             ..ServiceConfig::default()
         },
     )
@@ -348,4 +353,76 @@ async fn closed_reading_rate_limits_and_live_events() {
     assert!(text.contains("lab/c1"), "{text}");
     let (st, _) = call(app, "GET", "/api/cells/ghost/events", Some("v-token"), None).await;
     assert_eq!(st, StatusCode::NOT_FOUND);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_containers_calibration_is_read_and_reset_by_an_operator() {
+    use pour_inference::engine::PourSummary;
+    use pour_inference::pourlog::PourLog;
+    use pour_proto::v1::{PourState, PourStatus};
+    // A log in which a pour of container 3 heard its resonance 2 mm long.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pours.db");
+    let pour = PourSummary {
+        status: PourStatus {
+            state: PourState::Done as i32,
+            pour_id: 1,
+            container_id: "c3".into(),
+            ..PourStatus::default()
+        },
+        profile: None,
+        scale_volume_ml: None,
+        estimated_volume_ml: None,
+        scale_h_air_mm: None,
+        end_correction_fit: Some((2.0, 1.0)),
+    };
+    PourLog::open(&path)
+        .unwrap()
+        .record("lab/c1", &pour, 5)
+        .unwrap();
+    let s = site_with_log(tokens(true), RateLimiter::new(10, 5.0), Some(path)).await;
+    let app = &s.app;
+    let uri = "/api/containers/c3/calibration";
+
+    let (st, c) = call(app, "GET", uri, None, None).await;
+    assert_eq!(st, StatusCode::OK, "{c}");
+    assert_eq!(c["calibration"]["pours"], 1, "{c}");
+    assert_eq!(c["calibration"]["offset_mm"], 2.0);
+    let beta = c["calibration"]["beta"].as_f64().unwrap();
+    assert!(
+        (0.62..0.7).contains(&beta),
+        "2 mm on a rim of 30-40 mm: {beta}"
+    );
+
+    let (st, _) = call(app, "DELETE", uri, None, None).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+    let (st, _) = call(app, "DELETE", uri, Some("v-token"), None).await;
+    assert_eq!(st, StatusCode::FORBIDDEN);
+    let (st, r) = call(app, "DELETE", uri, Some("o-token"), None).await;
+    assert_eq!(
+        (st, r["reset"].clone()),
+        (StatusCode::OK, true.into()),
+        "{r}"
+    );
+    let (st, c) = call(app, "GET", uri, None, None).await;
+    assert_eq!(
+        (st, c["calibration"].clone()),
+        (StatusCode::OK, serde_json::Value::Null)
+    );
+    let (st, r) = call(app, "DELETE", uri, Some("o-token"), None).await;
+    assert_eq!(
+        (st, r["reset"].clone()),
+        (StatusCode::OK, false.into()),
+        "{r}"
+    );
+
+    let (st, e) = call(
+        app,
+        "GET",
+        "/api/containers/c1;reset=true/calibration",
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::BAD_REQUEST, "{e}");
 }

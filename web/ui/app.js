@@ -152,6 +152,7 @@ function onCell(msg) {
     ["model", d.model_outvoted ? "outvoted by the scale" : "listened to"],
     ["latency", fmt(d.latency_ms) + " ms"], ["truth", fmt(d.true_h_air_mm) + " mm"],
     ["stopped by", d.fault_reason || d.stop_cause || "–"],
+    ["end correction", endCorrection(d.end_correction)],
   ].map(([k, v]) => `<div><span class="muted">${k}</span><b>${esc(v)}</b></div>`).join("");
   if (d.estimate_time_ns) {
     const t = d.estimate_time_ns / 1e9;
@@ -168,6 +169,21 @@ function onCell(msg) {
   profileChart.setData(profileData(d));
   if (d.state !== current) { current = d.state; loadHistory(d.cell); }
   if (d.container_id !== shownContainer) { shownContainer = d.container_id; fillContainers(d.container_id); }
+}
+
+/** The container's end correction as pours taught it, or the open rim's. */
+function endCorrection(e) {
+  if (!e) return "β 0.6 r (open rim, not learnt yet)";
+  const beta = e.beta > 0 ? `β ${fmt(e.beta, 3)} r` : `${fmt(e.offset_mm)} mm`;
+  return `${beta} ± ${fmt(e.std_mm)} mm, ${e.pours} pour${e.pours === 1 ? "" : "s"}`;
+}
+
+async function resetCalibration() {
+  const id = shownContainer;
+  if (!id) { $("result").textContent = "no container in the cell"; return; }
+  const r = await fetch(`/api/containers/${encodeURIComponent(id)}/calibration`, { method: "DELETE", headers: headers(false) });
+  const j = await r.json().catch(() => ({}));
+  $("result").textContent = r.ok ? `calibration of ${id} ${j.reset ? "reset" : "was not learnt yet"}` : `refused (${r.status}): ${j.error}`;
 }
 
 async function loadHistory(cell) {
@@ -220,6 +236,7 @@ function showCell(cell) {
     e.preventDefault();
     act(cell, "container", "PUT", { container: $("container-choice").value });
   };
+  $("calibration-reset").onclick = resetCalibration;
   fillContainers(null);
   document.querySelectorAll("[data-action]").forEach((b) => { b.onclick = () => act(cell, b.dataset.action, "POST"); });
   listen(`/api/cells/${encodeURIComponent(cell)}/events`, "cell", onCell);

@@ -72,6 +72,9 @@ enum Command {
         noise: String,
         #[arg(long, default_value_t = 5.0)]
         snr: f64,
+        /// The stop rule's P(H_a <= target) a stopping latency ahead.
+        #[arg(long, default_value_t = Condition::default().stop_probability)]
+        stop_probability: f32,
     },
     /// One pour with the first model: its course as CSV on stdout
     /// (time, estimate, truth) and as a PNG.
@@ -163,6 +166,7 @@ fn main() -> Result<()> {
             seeds,
             noise,
             snr,
+            stop_probability,
         } => {
             let sweep = Sweep {
                 containers: containers.clone(),
@@ -170,6 +174,7 @@ fn main() -> Result<()> {
                 seeds: *seeds,
                 noise: noise.clone(),
                 snr_db: *snr,
+                stop_probability: *stop_probability,
             };
             let model = models(&cli.models)?
                 .into_iter()

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use pour_inference::cell::Mode;
+use pour_inference::controller::ControllerConfig;
 use pour_inference::service::{self, ServiceConfig};
 use pour_zenoh::ZenohArgs;
 
@@ -45,6 +46,20 @@ struct Cli {
     /// (the behaviour without `--site`).
     #[arg(long)]
     unsharded: bool,
+    /// Stop once the air column a stopping latency ahead is at or below the
+    /// target with this probability under the estimate's sigma: 0.5 stops
+    /// where the predicted level meets the target (no bias); 0.95 seldom
+    /// leaves a pour short of its target but overfills by about 1.6 sigma
+    /// (docs/inference.md).
+    #[arg(long, default_value_t = ControllerConfig::default().stop_probability, value_parser = probability)]
+    stop_probability: f32,
+}
+
+fn probability(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(p) if p > 0.0 && p < 1.0 => Ok(p),
+        _ => Err(format!("{s:?} is not a probability in (0, 1)")),
+    }
 }
 
 /// `{hostname}-{pid}`: unique on a site unless two machines share a name.
@@ -75,6 +90,7 @@ async fn main() -> Result<()> {
         },
         ..ServiceConfig::default()
     };
+    cfg.engine.cell.controller.stop_probability = cli.stop_probability;
     cfg.engine.cell.mode = match cli.inference.as_str() {
         "streaming" => Mode::Streaming,
         "window" => Mode::Window { every_hops: 5 },

@@ -89,6 +89,14 @@ impl FlowEnd {
     }
 }
 
+/// How loud a frame is: the mean of its normalised log-spectrum bins.
+pub fn loudness(bins: &[f32]) -> f32 {
+    if bins.is_empty() {
+        return f32::NAN;
+    }
+    bins.iter().sum::<f32>() / bins.len() as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

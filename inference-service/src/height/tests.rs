@@ -356,6 +356,12 @@ fn resonance_5_mm_long(prior: Option<(f32, f32)>) -> f32 {
     if prior.is_some() {
         let (offset, _) = f.physics_offset().unwrap();
         assert!((offset - 5.0).abs() < 1.0, "learnt offset {offset}");
+        // The pour is over and its filter gone: what it learnt is kept
+        // for the book (the engine asks once the pour has ended).
+        f.update(600 * HOP, truth(599), false);
+        assert_eq!(f.physics_offset().map(|o| o.0), Some(offset));
+        f.reset();
+        assert_eq!(f.physics_offset(), None);
     }
     (h - truth(599)).abs()
 }
@@ -369,4 +375,30 @@ fn a_learnt_end_correction_carries_the_next_pour() {
         without > 3.0,
         "without it {without} mm: the test shows nothing"
     );
+}
+
+#[test]
+fn a_quiet_pour_heard_only_holds_its_level_while_the_model_drifts() {
+    // Heard only, from 100 mm at 3 mm/s, with the resonance every 4th
+    // frame; the pour pauses at 6 s, and the model, hearing silence, goes
+    // back toward where it began (140 mm).
+    let run = |pause: bool| {
+        let mut f = HeightFilter::new(HeightConfig::default());
+        f.model_without_ft(true);
+        let truth = |k: i64| 100.0 - 3.0 * (k.min(375)) as f32 * 0.016;
+        let mut h = 0.0;
+        for k in 0..1200 {
+            let quiet = k >= 375;
+            if !quiet && k % 4 == 0 {
+                f.physics_air_mm(truth(k), 1.0);
+            }
+            f.pause(pause && quiet);
+            let raw = if quiet { 140.0 } else { truth(k) + 5.0 };
+            h = f.update(k * HOP, raw, true).unwrap();
+        }
+        (h - truth(1199)).abs()
+    };
+    let (held, drifted) = (run(true), run(false));
+    assert!(held < 1.0, "held {held} mm off");
+    assert!(drifted > 5.0, "without the pause {drifted} mm: the test shows nothing");
 }

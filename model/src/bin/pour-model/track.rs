@@ -60,7 +60,7 @@ pub struct TrackArgs {
     model: PathBuf,
     /// Where the CSV goes: t_s,h_air_mm,sigma_mm,f1_hz,salience,f1_heard
     /// (1: this frame's resonance moved the track; 0: it coasted),
-    /// raw_h_air_mm,weight_model,weight_physics.
+    /// raw_h_air_mm,weight_model,weight_physics,loudness.
     #[arg(long)]
     out: PathBuf,
     /// Also draw the track (PNG).
@@ -235,12 +235,12 @@ fn write_csv(path: &Path, rows: &[TrackRow]) -> Result<()> {
     );
     writeln!(
         f,
-        "t_s,h_air_mm,sigma_mm,f1_hz,salience,f1_heard,raw_h_air_mm,weight_model,weight_physics"
+        "t_s,h_air_mm,sigma_mm,f1_hz,salience,f1_heard,raw_h_air_mm,weight_model,weight_physics,loudness"
     )?;
     for r in rows {
         writeln!(
             f,
-            "{:.3},{:.2},{:.2},{:.1},{:.1},{},{:.2},{:.3},{:.3}",
+            "{:.3},{:.2},{:.2},{:.1},{:.1},{},{:.2},{:.3},{:.3},{:.3}",
             r.t_s,
             r.h_air_mm,
             r.sigma_mm,
@@ -249,7 +249,8 @@ fn write_csv(path: &Path, rows: &[TrackRow]) -> Result<()> {
             u8::from(r.f1_heard),
             r.raw_h_air_mm,
             r.weight_model,
-            r.weight_physics
+            r.weight_physics,
+            r.loudness
         )?;
     }
     f.flush()?;

@@ -1,0 +1,126 @@
+//! The stop rule on the estimate's posterior. Sans-IO.
+//!
+//! The robot stops pouring a stopping latency after the stop is sent, so the
+//! rule judges the air column then: the filter's level advanced along its
+//! rate by the latency, with the standard deviation the filter states for
+//! that instant. The stop goes out once the air column then is at or below
+//! the target with the configured probability (`stop_probability`): at 0.5
+//! the predicted level meets the target; above it, the rule stops
+//! `z sigma` earlier in level, trading a fill that is short of the target
+//! on average for one that seldom stays above it.
+
+/// The air column a stopping latency ahead, as the filter sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Predicted {
+    /// Its mean, mm.
+    pub h_air_mm: f32,
+    /// Its standard deviation, mm (0 when the estimate states none).
+    pub sigma_mm: f32,
+}
+
+impl Predicted {
+    /// P(H_a <= `target_mm`) >= `probability`.
+    pub fn reached(&self, target_mm: f32, probability: f32) -> bool {
+        let sigma = if self.sigma_mm.is_finite() {
+            self.sigma_mm.max(0.0)
+        } else {
+            0.0
+        };
+        self.h_air_mm + normal_quantile(probability) * sigma <= target_mm
+    }
+}
+
+/// The standard normal quantile (Acklam's rational approximation, relative
+/// error below 1.2e-9), for p in (0, 1); clamped to +-8 outside it.
+pub fn normal_quantile(p: f32) -> f32 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    let p = f64::from(p);
+    if p.is_nan() {
+        return 0.0;
+    }
+    if p <= 0.0 || p >= 1.0 {
+        return if p <= 0.0 { -8.0 } else { 8.0 };
+    }
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    let z = if p < 0.02425 {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - 0.02425 {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    };
+    z.clamp(-8.0, 8.0) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_quantile_is_the_normal_ones() {
+        for (p, z) in [
+            (0.5, 0.0),
+            (0.95, 1.644_853_6),
+            (0.975, 1.959_964),
+            (0.01, -2.326_348),
+        ] {
+            assert!(
+                (normal_quantile(p) - z).abs() < 1e-5,
+                "{p}: {}",
+                normal_quantile(p)
+            );
+        }
+        assert_eq!(normal_quantile(1.0), 8.0);
+        assert_eq!(normal_quantile(f32::NAN), 0.0);
+    }
+
+    #[test]
+    fn a_surer_rule_stops_a_sigma_multiple_earlier() {
+        let at = |h, sigma| Predicted {
+            h_air_mm: h,
+            sigma_mm: sigma,
+        };
+        // Median: the predicted level meets the target.
+        assert!(at(60.0, 2.0).reached(60.0, 0.5));
+        // 95 %: only 1.645 sigma below it.
+        assert!(!at(58.0, 2.0).reached(60.0, 0.95));
+        assert!(at(56.7, 2.0).reached(60.0, 0.95));
+        // No stated sigma: the level alone.
+        assert!(at(60.0, 0.0).reached(60.0, 0.95));
+        assert!(at(60.0, f32::NAN).reached(60.0, 0.95));
+    }
+}
