@@ -394,7 +394,9 @@ impl CellPipeline {
         self.height.model_without_ft(frame.ft_held);
         // Heard only, a quiet pour is not filling (and its model hears
         // silence): the level holds until the jet is heard again.
-        let quiet = self.quiet.observe(frame.t_ns, loudness(&frame.audio), established);
+        let quiet = self
+            .quiet
+            .observe(frame.t_ns, loudness(&frame.audio), established);
         self.height
             .pause(quiet && frame.ft_held && self.last_scale.is_none());
         if let Some((air, sigma)) = self.resonance.reading(frame) {

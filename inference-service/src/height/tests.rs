@@ -400,5 +400,8 @@ fn a_quiet_pour_heard_only_holds_its_level_while_the_model_drifts() {
     };
     let (held, drifted) = (run(true), run(false));
     assert!(held < 1.0, "held {held} mm off");
-    assert!(drifted > 5.0, "without the pause {drifted} mm: the test shows nothing");
+    assert!(
+        drifted > 5.0,
+        "without the pause {drifted} mm: the test shows nothing"
+    );
 }
