@@ -293,6 +293,7 @@ mod tests {
                 ("initial-fill", 5),
                 ("liquids", 3),
                 ("noise-kinds", 4),
+                ("senses", 6),
                 ("shape", 6),
             ]
         );

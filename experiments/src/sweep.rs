@@ -23,6 +23,7 @@ pub struct Sweep {
     pub noise: String,
     pub snr_db: f64,
     pub stop_probability: f32,
+    pub senses: crate::trial::Senses,
 }
 
 /// The jobs of a sweep with the model at `model`.
@@ -38,6 +39,7 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
                     noise: sweep.noise.clone(),
                     snr_db: sweep.snr_db,
                     stop_probability: sweep.stop_probability,
+                    senses: sweep.senses,
                     ..Condition::default()
                 };
                 jobs.push(Job {

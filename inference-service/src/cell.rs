@@ -374,9 +374,14 @@ impl CellPipeline {
                 PourState::Pouring | PourState::Stopping
             );
         // Without F/T (and no scale), the sound is the evidence: the
-        // tracker has locked on an air column's resonance.
+        // tracker has locked on an air column's resonance, and the frames
+        // are louder than the room was since the start (a motor's whine
+        // locks the tracker too, before any liquid flows; a recording may
+        // begin mid-pour, with no room before it).
+        self.quiet.listen(frame.t_ns, loudness(&frame.audio));
         let heard = frame.ft_held
             && self.scale_at_start.is_none()
+            && (self.pour_throughout || self.quiet.loud())
             && frame.resonance.is_some_and(|r| r.f1_hz.is_some());
         let onset = active
             && (heard
@@ -394,9 +399,7 @@ impl CellPipeline {
         self.height.model_without_ft(frame.ft_held);
         // Heard only, a quiet pour is not filling (and its model hears
         // silence): the level holds until the jet is heard again.
-        let quiet = self
-            .quiet
-            .observe(frame.t_ns, loudness(&frame.audio), established);
+        let quiet = self.quiet.observe(established);
         self.height
             .pause(quiet && frame.ft_held && self.last_scale.is_none());
         if let Some((air, sigma)) = self.resonance.reading(frame) {
@@ -538,6 +541,8 @@ impl CellPipeline {
                 .map(EndCorrection::prior);
             self.height.reset();
             self.height.set_physics_prior(prior);
+            self.height.expect_scale(self.last_scale.is_some());
+            self.quiet.reset();
             self.profile.clear();
             self.profiled_reading = None;
             self.profile_pending.clear();

@@ -5,6 +5,8 @@
 //!   Stopping --flow ended--> Settling --stable--> Done --target--> Armed ...
 //!   any active state --abort--> Aborted;  Pouring --sensor stall--> Fault
 //! ```
+//! (A pour started without F/T runs on the sound and the scale: only a
+//! sensor lost while pouring is a stall.)
 //! The stop rule fires when the smoothed air column, advanced by the measured
 //! stopping latency times dH/dt, reaches the target with the configured
 //! probability under the filter's sigma (`stop_rule`), and only on estimates
@@ -62,6 +64,14 @@ pub struct ControllerConfig {
     /// at or below the target with this probability (the filter's sigma;
     /// [`stop_rule`]). 0.5: where the predicted level meets it.
     pub stop_probability: f32,
+    /// ...and also once it is within this of the target (mm) with 95 %
+    /// assurance: a stop on an estimate this unsure is a guess.
+    pub stop_tolerance_mm: f32,
+    /// A pour whose estimate (a stopping latency ahead) stays this unsure
+    /// (sigma, mm) for `uncertain_for_ns` once the flow is established is
+    /// stopped as a fault: no sensor left tells its level.
+    pub max_sigma_mm: f32,
+    pub uncertain_for_ns: i64,
     /// The flow counts as ended when the mass out of the bottle (F/T) grows
     /// by less than this...
     pub settled_mass_g: f32,
@@ -98,6 +108,9 @@ impl Default for ControllerConfig {
             rate_trust_ns: 1_000_000_000,
             max_lead_mm: 10.0,
             stop_probability: 0.5,
+            stop_tolerance_mm: 10.0,
+            max_sigma_mm: 15.0,
+            uncertain_for_ns: 3_000_000_000,
             settled_mass_g: 3.0,
             settled_rate_mm_s: 1.5,
             settled_for_ns: 400 * MS,
@@ -180,6 +193,11 @@ pub struct Controller {
     last_heartbeat_ns: i64,
     last_audio_ns: Option<i64>,
     last_ft_ns: Option<i64>,
+    /// The pour started without F/T (unplugged before it): it runs on the
+    /// sound and the scale, and a silent F/T is no stall.
+    without_ft: bool,
+    /// Since when the estimate has been too unsure to pour on.
+    unsure_since: Option<i64>,
     /// Recent (t, smoothed estimate), for the outlier check.
     history: std::collections::VecDeque<(i64, f32)>,
     agreeing: u32,
@@ -215,6 +233,8 @@ impl Controller {
             last_heartbeat_ns: i64::MIN,
             last_audio_ns: None,
             last_ft_ns: None,
+            without_ft: false,
+            unsure_since: None,
             history: Default::default(),
             agreeing: 0,
             flowing_since: None,
@@ -352,6 +372,13 @@ impl Controller {
                 self.agreeing = 0;
                 self.quiet_since = None;
                 self.flow_end = FlowEnd::default();
+                self.unsure_since = None;
+                self.without_ft = self
+                    .last_ft_ns
+                    .is_none_or(|t| now_ns - t > self.cfg.stall_ns);
+                if self.without_ft {
+                    tracing::warn!("pour {} starts without F/T", self.status.pour_id);
+                }
                 // A stall is measured from the start, not from old data.
                 self.last_audio_ns = self.last_audio_ns.map(|t| t.max(now_ns));
                 self.last_ft_ns = self.last_ft_ns.map(|t| t.max(now_ns));
@@ -472,54 +499,7 @@ impl Controller {
                 .observe(now, obs.loudness, obs.flowing, stopping);
         }
         match self.state() {
-            PourState::Pouring => {
-                let consistent = self.consistent(obs);
-                self.history.push_back((obs.t_ns, obs.h_air_smoothed_mm));
-                while self
-                    .history
-                    .front()
-                    .is_some_and(|(t, _)| obs.t_ns - t > 2 * self.cfg.outlier_lag_ns)
-                {
-                    self.history.pop_front();
-                }
-                self.flowing_since = match (obs.flowing, self.flowing_since) {
-                    (true, None) => Some(now),
-                    (true, since) => since,
-                    (false, _) => None,
-                };
-                let rate_trusted = self
-                    .flowing_since
-                    .is_some_and(|t| now - t >= self.cfg.rate_trust_ns)
-                    || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
-                let rate = if rate_trusted {
-                    obs.dh_dt_mm_s.min(0.0)
-                } else {
-                    0.0
-                };
-                let lead_s = self.stop_latency_ns() as f32 / 1e9;
-                let lead_mm = (rate * lead_s).max(-self.cfg.max_lead_mm);
-                let ahead = Predicted {
-                    h_air_mm: obs.h_air_smoothed_mm + lead_mm,
-                    sigma_mm: obs.sigma_ahead_mm,
-                };
-                let trusted =
-                    obs.flowing || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
-                let reached = ahead.reached(self.status.target_h_air_mm, self.cfg.stop_probability);
-                if consistent && trusted && reached {
-                    self.agreeing += 1;
-                } else {
-                    self.agreeing = 0;
-                }
-                let overfilled = obs
-                    .arrived_g
-                    .zip(self.overfill_limit_g)
-                    .is_some_and(|(g, limit)| g >= limit);
-                if overfilled {
-                    self.send_stop(StopCause::OverfillGuard, now, actions);
-                } else if self.agreeing >= self.cfg.confirm {
-                    self.send_stop(StopCause::Target, now, actions);
-                }
-            }
+            PourState::Pouring => self.observe_pouring(obs, actions),
             PourState::Stopping => {
                 // The flow ended when the bottle stopped losing mass; the
                 // model's estimate drifts in the silence after a pour, so
@@ -595,7 +575,7 @@ impl Controller {
                 } else if since_start > self.cfg.stall_ns {
                     if stalled(self.last_audio_ns) {
                         self.fault("audio stalled while pouring".into(), now_ns, actions);
-                    } else if stalled(self.last_ft_ns) {
+                    } else if !self.without_ft && stalled(self.last_ft_ns) {
                         self.fault("F/T stalled while pouring".into(), now_ns, actions);
                     }
                 }

@@ -60,8 +60,10 @@ pub struct HeightFilter {
     physics_refused: Option<(f64, u32)>,
     /// The model's F/T input is missing: it hears only.
     model_without_ft: bool,
-    /// A scale has weighed this pour.
+    /// A scale has weighed this pour...
     weighed: bool,
+    /// ...or will: the cell has one (it weighs a second or so late).
+    scale_expected: bool,
     /// ...knowing the container's empty mass: its offset is a constant.
     weighed_absolutely: bool,
     /// The resonance has been heard this pour (a reading passed the gate).
@@ -117,6 +119,7 @@ impl HeightFilter {
             physics_refused: None,
             model_without_ft: false,
             weighed: false,
+            scale_expected: false,
             weighed_absolutely: false,
             heard: false,
             still: false,
@@ -295,6 +298,14 @@ impl HeightFilter {
             }
         }
         self.scale_pending.push((t_ns, air_mm));
+    }
+
+    /// The cell has a scale under the target: until it weighs, the
+    /// resonance is not read for a model that hears only (a motor's whine
+    /// locks the tracker as well as a pour does, and the model's guess
+    /// admits anything; the scale will tell), nor does it outvote one.
+    pub fn expect_scale(&mut self, expected: bool) {
+        self.scale_expected = expected;
     }
 
     /// The robot stopped pouring a stopping latency ago: from now on the
@@ -512,6 +523,11 @@ impl HeightFilter {
     /// sounds it was trained on, is outvoted (with a scale or the F/T the
     /// model is the better witness, and a lock on a harmonic is dropped).
     fn physics_reading(&mut self, k: &mut Kalman, z: f64, sigma: f64) {
+        if self.model_without_ft && self.scale_expected && !self.weighed {
+            // Nothing tells a whine from the air column yet: the model's
+            // guess without its F/T admits any reading. The scale will.
+            return;
+        }
         let cfg = self.cfg;
         let h = [1.0, 0.0, 0.0, 0.0, 1.0];
         let r = sigma.hypot(cfg.physics_noise_floor_mm.into()).powi(2);
@@ -535,7 +551,11 @@ impl HeightFilter {
             _ => 1,
         };
         self.physics_refused = Some((nu.signum(), run));
-        if run < PHYSICS_OUTVOTE_RUN || !self.model_without_ft || self.weighed {
+        if run < PHYSICS_OUTVOTE_RUN
+            || !self.model_without_ft
+            || self.weighed
+            || self.scale_expected
+        {
             return;
         }
         self.physics_refused = None;

@@ -249,29 +249,11 @@ impl Link {
             .map_err(|e| LinkError::Zenoh(e.to_string()))
     }
 
-    /// Pour-log rows (JSON) from the inference service.
     /// Pour history from every inference worker of the site, merged
     /// ([`crate::history`]).
     pub async fn pours(&self, params: &str, limit: usize) -> Result<serde_json::Value, LinkError> {
-        use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
         let key = keys::service_pours(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
-        let selector = format!("{key}?{params}");
-        let replies = self
-            .session
-            .get(&selector)
-            .target(QueryTarget::All)
-            .consolidation(ConsolidationMode::None)
-            .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(|e| LinkError::Zenoh(e.to_string()))?;
-        let mut bodies = Vec::new();
-        while let Ok(reply) = replies.recv_async().await {
-            if let Ok(sample) = reply.result() {
-                let body = serde_json::from_slice(&sample.payload().to_bytes())
-                    .map_err(|e| LinkError::Zenoh(format!("pour history: {e}")))?;
-                bodies.push(body);
-            }
-        }
+        let bodies = self.ask_every_service(&key, params, "pour history").await?;
         crate::history::merge(bodies, limit).ok_or(LinkError::NoAnswer(key))
     }
 
@@ -283,7 +265,6 @@ impl Link {
         container: Option<&str>,
         reset: bool,
     ) -> Result<Vec<serde_json::Value>, LinkError> {
-        use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
         let key =
             keys::service_calibrations(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
         let mut params = Vec::new();
@@ -293,9 +274,27 @@ impl Link {
         if reset {
             params.push("reset=true".to_owned());
         }
+        let bodies = self
+            .ask_every_service(&key, &params.join(";"), "calibrations")
+            .await?;
+        if bodies.is_empty() {
+            return Err(LinkError::NoAnswer(key));
+        }
+        Ok(bodies)
+    }
+
+    /// The JSON answers of every inference service of the site to a query
+    /// on `key` with selector parameters `params`.
+    async fn ask_every_service(
+        &self,
+        key: &str,
+        params: &str,
+        what: &str,
+    ) -> Result<Vec<serde_json::Value>, LinkError> {
+        use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
         let replies = self
             .session
-            .get(format!("{key}?{}", params.join(";")))
+            .get(format!("{key}?{params}"))
             .target(QueryTarget::All)
             .consolidation(ConsolidationMode::None)
             .timeout(QUERY_TIMEOUT)
@@ -304,13 +303,10 @@ impl Link {
         let mut bodies = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
-                let body: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())
-                    .map_err(|e| LinkError::Zenoh(format!("calibrations: {e}")))?;
+                let body = serde_json::from_slice(&sample.payload().to_bytes())
+                    .map_err(|e| LinkError::Zenoh(format!("{what}: {e}")))?;
                 bodies.push(body);
             }
-        }
-        if bodies.is_empty() {
-            return Err(LinkError::NoAnswer(key));
         }
         Ok(bodies)
     }

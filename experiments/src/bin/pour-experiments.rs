@@ -10,7 +10,7 @@ use pour_experiments::studies::{self, Study};
 use pour_experiments::study::{self, ModelRef};
 use pour_experiments::suite::{self, RunInfo};
 use pour_experiments::sweep::{self, Sweep};
-use pour_experiments::trial::{self, Condition, Trial};
+use pour_experiments::trial::{self, Condition, Senses, Trial};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -75,6 +75,9 @@ enum Command {
         /// The stop rule's P(H_a <= target) a stopping latency ahead.
         #[arg(long, default_value_t = Condition::default().stop_probability)]
         stop_probability: f32,
+        /// Which sensors reach the service: all, ft-dead, sound-only.
+        #[arg(long, default_value = "all", value_parser = senses)]
+        senses: Senses,
     },
     /// One pour with the first model: its course as CSV on stdout
     /// (time, estimate, truth) and as a PNG.
@@ -91,7 +94,19 @@ enum Command {
         snr: f64,
         #[arg(long, default_value = "trace.png")]
         png: PathBuf,
+        /// Which sensors reach the service: all, ft-dead, sound-only.
+        #[arg(long, default_value = "all", value_parser = senses)]
+        senses: Senses,
     },
+}
+
+fn senses(s: &str) -> Result<Senses, String> {
+    match s {
+        "all" => Ok(Senses::All),
+        "ft-dead" => Ok(Senses::FtDead),
+        "sound-only" => Ok(Senses::SoundOnly),
+        other => Err(format!("{other:?}: one of all, ft-dead, sound-only")),
+    }
 }
 
 fn models(specs: &[String]) -> Result<Vec<ModelRef>> {
@@ -167,6 +182,7 @@ fn main() -> Result<()> {
             noise,
             snr,
             stop_probability,
+            senses,
         } => {
             let sweep = Sweep {
                 containers: containers.clone(),
@@ -175,6 +191,7 @@ fn main() -> Result<()> {
                 noise: noise.clone(),
                 snr_db: *snr,
                 stop_probability: *stop_probability,
+                senses: *senses,
             };
             let model = models(&cli.models)?
                 .into_iter()
@@ -194,6 +211,7 @@ fn main() -> Result<()> {
             noise,
             snr,
             png,
+            senses,
         } => {
             let models = models(&cli.models)?;
             let model = models.first().context("--models: name a model")?;
@@ -203,6 +221,7 @@ fn main() -> Result<()> {
                     target_h_air_mm: *target,
                     noise: noise.clone(),
                     snr_db: *snr,
+                    senses: *senses,
                     ..Condition::default()
                 },
                 seed: *seed,

@@ -18,44 +18,76 @@ const DROP: f32 = 0.8;
 /// ...for this many frames in a row.
 const FRAMES: u32 = 3;
 
+/// The room before the flow: the least of its average over this long, s...
+const ROOM_S: f64 = 0.25;
+/// ...which the pour's sound must exceed by this much for its onset to be
+/// heard (a steady whine or hum is in the room's level; a jet is louder).
+const ONSET: f32 = 0.4;
+
 #[derive(Debug, Clone, Default)]
 pub struct Quiet {
     last_ns: Option<i64>,
     pour: Option<f32>,
     now: Option<f32>,
     below: u32,
+    /// The room's short average, and its least value, before the flow.
+    room_avg: Option<f32>,
+    room: Option<f32>,
+    /// The pour's level after this frame, if the pour is loud.
+    learn_pour: Option<f32>,
 }
 
 impl Quiet {
-    /// One frame at `t_ns` of `loudness`; `flowing`: the flow is
-    /// established. Returns whether the pour is quiet now.
-    pub fn observe(&mut self, t_ns: i64, loudness: f32, flowing: bool) -> bool {
+    /// Forgets the room (a pour starts: its room is the one from now on).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// One frame at `t_ns` of `loudness`, before the flow is judged.
+    pub fn listen(&mut self, t_ns: i64, loudness: f32) {
         let dt = self
             .last_ns
             .map_or(0.016, |t| ((t_ns - t).max(0) as f64 / 1e9).min(1.0));
         self.last_ns = Some(t_ns);
-        if !flowing {
-            *self = Self {
-                last_ns: self.last_ns,
-                ..Self::default()
-            };
-            return false;
-        }
         if !loudness.is_finite() {
-            return self.quiet();
+            return;
         }
         let ema = |avg: Option<f32>, tau: f64| {
             let alpha = (1.0 - (-dt / tau).exp()) as f32;
             avg.map_or(loudness, |a| a + alpha * (loudness - a))
         };
-        let now = ema(self.now, NOW_S);
-        self.now = Some(now);
+        self.now = Some(ema(self.now, NOW_S));
+        if self.pour.is_none() {
+            let room = ema(self.room_avg, ROOM_S);
+            self.room_avg = Some(room);
+            self.room = Some(self.room.map_or(room, |r| r.min(room)));
+        }
+        self.learn_pour = Some(ema(self.pour, POUR_S));
+    }
+
+    /// The frames are a pour's: louder than the room was before it.
+    pub fn loud(&self) -> bool {
+        matches!((self.now, self.room), (Some(n), Some(r)) if n >= r + ONSET)
+    }
+
+    /// After [`Self::listen`]: `flowing`, the flow is established. Returns
+    /// whether the pour is quiet now.
+    pub fn observe(&mut self, flowing: bool) -> bool {
+        let next_pour = self.learn_pour.take();
+        if !flowing {
+            self.pour = None;
+            self.below = 0;
+            return false;
+        }
+        let Some(now) = self.now else {
+            return self.quiet();
+        };
         self.below = match self.pour {
             Some(p) if now < p - DROP => self.below + 1,
             _ => 0,
         };
         if !self.quiet() {
-            self.pour = Some(ema(self.pour, POUR_S));
+            self.pour = next_pour.or(self.pour);
         }
         self.quiet()
     }
@@ -80,7 +112,8 @@ mod tests {
             let t = k as f64 * 0.016;
             let wobble = 0.4 * ((k * 7919 % 13) as f32 / 6.0 - 1.0);
             let level = if (4.0..6.0).contains(&t) { -0.9 } else { 0.8 };
-            if q.observe(k * FRAME, level + wobble, t >= 1.0) {
+            q.listen(k * FRAME, level + wobble);
+            if q.observe(t >= 1.0) {
                 quiet.push(t);
             }
         }
@@ -95,5 +128,22 @@ mod tests {
         assert!((5.95..6.15).contains(&last), "quiet until {last}");
         // The wobble of the pour itself is never quiet.
         assert!(quiet.iter().all(|t| (4.0..6.2).contains(t)), "{quiet:?}");
+    }
+    #[test]
+    fn a_steady_whine_is_the_room_and_a_jet_is_a_pour() {
+        let mut q = Quiet::default();
+        let mut loud_at = None;
+        for k in 0..500_i64 {
+            let t = k as f64 * 0.016;
+            // A whine at -0.5 from the start; the jet adds 0.8 from 4 s.
+            let level = -0.5 + if t >= 4.0 { 0.8 } else { 0.0 };
+            q.listen(k * 16_000_000, level);
+            if q.loud() && loud_at.is_none() {
+                loud_at = Some(t);
+            }
+            q.observe(false);
+        }
+        let at = loud_at.expect("the jet is heard");
+        assert!((4.0..4.1).contains(&at), "heard at {at}");
     }
 }

@@ -7,7 +7,14 @@
 //! the target with the configured probability (`stop_probability`): at 0.5
 //! the predicted level meets the target; above it, the rule stops
 //! `z sigma` earlier in level, trading a fill that is short of the target
-//! on average for one that seldom stays above it.
+//! on average for one that seldom stays above it. Whatever the probability,
+//! the air column must also be within a tolerance of the target with 95 %
+//! assurance, so an estimate too unsure to pour on never stops a pour (the
+//! controller faults one that stays so).
+
+use pour_proto::v1::StopCause;
+
+use super::{Action, Controller, Observation};
 
 /// The air column a stopping latency ahead, as the filter sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,15 +25,23 @@ pub struct Predicted {
     pub sigma_mm: f32,
 }
 
+/// However the probability is set, a stop also needs this assurance that
+/// the air column is no more than the tolerance above the target: an
+/// estimate that merely guesses low (a model that hears only, its F/T
+/// unplugged, before any witness) must not stop a pour.
+const ASSURANCE: f32 = 0.95;
+
 impl Predicted {
-    /// P(H_a <= `target_mm`) >= `probability`.
-    pub fn reached(&self, target_mm: f32, probability: f32) -> bool {
+    /// P(H_a <= `target_mm`) >= `probability`, and P(H_a <= `target_mm` +
+    /// `tolerance_mm`) >= 0.95.
+    pub fn reached(&self, target_mm: f32, probability: f32, tolerance_mm: f32) -> bool {
         let sigma = if self.sigma_mm.is_finite() {
             self.sigma_mm.max(0.0)
         } else {
             0.0
         };
-        self.h_air_mm + normal_quantile(probability) * sigma <= target_mm
+        let at = |p: f32| self.h_air_mm + normal_quantile(p) * sigma;
+        at(probability) <= target_mm && at(ASSURANCE) <= target_mm + tolerance_mm
     }
 }
 
@@ -86,6 +101,79 @@ pub fn normal_quantile(p: f32) -> f32 {
     z.clamp(-8.0, 8.0) as f32
 }
 
+impl Controller {
+    /// One estimate while pouring: the outlier check, the rate's lead, the
+    /// stop rule on the posterior, the unsure-estimate fault and the
+    /// overfill guard.
+    pub(super) fn observe_pouring(&mut self, obs: Observation, actions: &mut Vec<Action>) {
+        let now = obs.t_ns;
+        let consistent = self.consistent(obs);
+        self.history.push_back((obs.t_ns, obs.h_air_smoothed_mm));
+        while self
+            .history
+            .front()
+            .is_some_and(|(t, _)| obs.t_ns - t > 2 * self.cfg.outlier_lag_ns)
+        {
+            self.history.pop_front();
+        }
+        self.flowing_since = match (obs.flowing, self.flowing_since) {
+            (true, None) => Some(now),
+            (true, since) => since,
+            (false, _) => None,
+        };
+        let rate_trusted = self
+            .flowing_since
+            .is_some_and(|t| now - t >= self.cfg.rate_trust_ns)
+            || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
+        let rate = if rate_trusted {
+            obs.dh_dt_mm_s.min(0.0)
+        } else {
+            0.0
+        };
+        let lead_s = self.stop_latency_ns() as f32 / 1e9;
+        let lead_mm = (rate * lead_s).max(-self.cfg.max_lead_mm);
+        let ahead = Predicted {
+            h_air_mm: obs.h_air_smoothed_mm + lead_mm,
+            sigma_mm: obs.sigma_ahead_mm,
+        };
+        let trusted = obs.flowing || now - self.status.pour_started_ns >= self.cfg.guess_grace_ns;
+        let reached = ahead.reached(
+            self.status.target_h_air_mm,
+            self.cfg.stop_probability,
+            self.cfg.stop_tolerance_mm,
+        );
+        self.unsure_since = match (obs.flowing, ahead.sigma_mm > self.cfg.max_sigma_mm) {
+            (true, true) => self.unsure_since.or(Some(now)),
+            _ => None,
+        };
+        if self
+            .unsure_since
+            .is_some_and(|t| now - t >= self.cfg.uncertain_for_ns)
+        {
+            let reason = format!(
+                "the estimate stayed too unsure to pour on (sigma {:.0} mm): no sensor tells the level",
+                ahead.sigma_mm
+            );
+            self.fault(reason, now, actions);
+            return;
+        }
+        if consistent && trusted && reached {
+            self.agreeing += 1;
+        } else {
+            self.agreeing = 0;
+        }
+        let overfilled = obs
+            .arrived_g
+            .zip(self.overfill_limit_g)
+            .is_some_and(|(g, limit)| g >= limit);
+        if overfilled {
+            self.send_stop(StopCause::OverfillGuard, now, actions);
+        } else if self.agreeing >= self.cfg.confirm {
+            self.send_stop(StopCause::Target, now, actions);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -115,12 +203,15 @@ mod tests {
             sigma_mm: sigma,
         };
         // Median: the predicted level meets the target.
-        assert!(at(60.0, 2.0).reached(60.0, 0.5));
+        assert!(at(60.0, 2.0).reached(60.0, 0.5, 5.0));
         // 95 %: only 1.645 sigma below it.
-        assert!(!at(58.0, 2.0).reached(60.0, 0.95));
-        assert!(at(56.7, 2.0).reached(60.0, 0.95));
+        assert!(!at(58.0, 2.0).reached(60.0, 0.95, 5.0));
+        assert!(at(56.7, 2.0).reached(60.0, 0.95, 5.0));
         // No stated sigma: the level alone.
-        assert!(at(60.0, 0.0).reached(60.0, 0.95));
-        assert!(at(60.0, f32::NAN).reached(60.0, 0.95));
+        assert!(at(60.0, 0.0).reached(60.0, 0.95, 5.0));
+        assert!(at(60.0, f32::NAN).reached(60.0, 0.95, 5.0));
+        // A guess far below the target but 20 mm unsure does not stop.
+        assert!(!at(40.0, 20.0).reached(60.0, 0.5, 5.0));
+        assert!(at(40.0, 2.0).reached(60.0, 0.5, 5.0));
     }
 }

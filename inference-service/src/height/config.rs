@@ -78,7 +78,7 @@ impl Default for HeightConfig {
             model_drift_s: 6.0,
             model_white_mm: 2.0,
             model_error_unseen_mm: 5.0,
-            model_drift_without_ft_mm: 20.0,
+            model_drift_without_ft_mm: 50.0,
             model_drift_without_ft_s: 10.0,
             scale_absolute_std_mm: 2.0,
             outvote_gate: 4.0,
