@@ -60,6 +60,8 @@ struct Sim {
     scale: bool,
     /// The sigma the estimate states a stopping latency ahead, mm.
     sigma: f32,
+    /// The F/T is heard (with `sensors`).
+    ft: bool,
 }
 
 impl Sim {
@@ -76,6 +78,7 @@ impl Sim {
             sensors: true,
             scale: true,
             sigma: 0.0,
+            ft: true,
         }
     }
 
@@ -111,7 +114,9 @@ impl Sim {
         self.h -= rate * 0.016;
         if self.sensors {
             self.ctl.saw_audio(self.now);
-            self.ctl.saw_ft(self.now);
+            if self.ft {
+                self.ctl.saw_ft(self.now);
+            }
             let mut a = Vec::new();
             self.ctl.observe(
                 Observation {
@@ -208,6 +213,59 @@ fn a_surer_stop_rule_stops_later_by_its_quantile_of_the_sigma() {
     // 1.645 sigma = 3.3 mm fuller, within a hop's fall (6 mm/s).
     let fuller = median - sure;
     assert!((3.0..3.8).contains(&fuller), "0.5: {median}, 0.95: {sure}");
+}
+
+#[test]
+fn a_pour_started_without_ft_runs_and_one_that_loses_it_faults() {
+    // Unplugged before the start: the pour runs on the other senses.
+    let mut sim = Sim::new();
+    sim.ft = false;
+    sim.start(mm(40.0));
+    sim.run_until_done();
+    assert_eq!(sim.ctl.status().stop_cause, StopCause::Target as i32);
+    // Lost while pouring: a stall, stopped within a tick or two.
+    let mut sim = Sim::new();
+    for _ in 0..5 {
+        sim.hop(0.0);
+    }
+    sim.start(mm(40.0));
+    for _ in 0..100 {
+        sim.hop(0.0);
+    }
+    sim.ft = false;
+    let lost = sim.now;
+    for _ in 0..20 {
+        sim.hop(0.0);
+    }
+    assert_eq!(sim.ctl.state(), PourState::Fault);
+    assert!(sim.ctl.status().fault_reason.contains("F/T"));
+    let stop = sim.stop_at.expect("the robot was stopped");
+    assert!(
+        stop - lost <= 200 * MS,
+        "stopped {} ms after",
+        (stop - lost) / MS
+    );
+}
+
+#[test]
+fn an_estimate_too_unsure_to_pour_on_never_stops_and_faults_the_pour() {
+    let mut sim = Sim::new();
+    sim.scale = false;
+    sim.sigma = 40.0;
+    sim.start(mm(100.0));
+    let started = sim.now;
+    for _ in 0..400 {
+        sim.hop(0.0);
+        if sim.ctl.state() != PourState::Pouring {
+            break;
+        }
+    }
+    // It fell past 100 mm at once, but a guess that unsure is no stop.
+    assert_eq!(sim.ctl.state(), PourState::Fault, "{:?}", sim.states);
+    assert_ne!(sim.ctl.status().stop_cause, StopCause::Target as i32);
+    assert!(sim.ctl.status().fault_reason.contains("unsure"));
+    let after = (sim.stop_at.unwrap() - started) / MS;
+    assert!((3000..3400).contains(&after), "faulted after {after} ms");
 }
 
 #[test]
