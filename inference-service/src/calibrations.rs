@@ -80,20 +80,27 @@ fn answer(
     book: &Mutex<Calibrations>,
     q: &CalibrationQuery,
 ) -> Result<serde_json::Value, String> {
-    let mut book = book.lock().map_err(|_| "calibrations unavailable")?;
-    match (&q.container, q.reset) {
-        (Some(id), true) => {
-            let log = log.lock().map_err(|_| "pour log unavailable")?;
-            let kept = log.reset_calibration(id).map_err(|e| e.to_string())?;
-            let held = book.reset(id);
-            tracing::info!(container = %id, "end correction reset");
-            Ok(serde_json::json!({ "container_id": id, "reset": kept || held }))
-        }
-        (Some(id), false) => Ok(
+    // One lock at a time: the pour records' task takes the log, then the book.
+    if let (Some(id), true) = (&q.container, q.reset) {
+        let kept = log
+            .lock()
+            .map_err(|_| "pour log unavailable")?
+            .reset_calibration(id)
+            .map_err(|e| e.to_string())?;
+        let held = book
+            .lock()
+            .map_err(|_| "calibrations unavailable")?
+            .reset(id);
+        tracing::info!(container = %id, "end correction reset");
+        return Ok(serde_json::json!({ "container_id": id, "reset": kept || held }));
+    }
+    let book = book.lock().map_err(|_| "calibrations unavailable")?;
+    match &q.container {
+        Some(id) => Ok(
             serde_json::to_value(book.get(id).into_iter().collect::<Vec<_>>())
                 .map_err(|e| e.to_string())?,
         ),
-        (None, _) => Ok(serde_json::to_value(book.all()).map_err(|e| e.to_string())?),
+        None => Ok(serde_json::to_value(book.all()).map_err(|e| e.to_string())?),
     }
 }
 
