@@ -57,15 +57,18 @@ start() { # name, then the command
   printf '%-12s pid %-7s %s\n' "$name" "$!" "$logs/$name.log"
 }
 
+names=$(seq -s, -f 'c%g' 1 "$cells")
+keys="$logs/command.keys"
+rm -f "$keys"
+"$bin/pour-edge" keygen --site lab --cells "$names" --out "$keys" > /dev/null
 start zenohd "$zenohd" -c deploy/zenoh/site-router.json5 -l "$router"
 sleep 1
 for i in $(seq 1 "$workers"); do
   start "worker-$i" "$bin/pour-inference" "${client[@]}" --site lab --worker-id "w-$i" \
-    --pour-log "$logs/pours-w-$i.db"
+    --pour-log "$logs/pours-w-$i.db" --command-keys "$keys"
 done
-names=$(seq -s, -f 'c%g' 1 "$cells")
 start cells "$bin/pour-edge" sim "${client[@]}" --site lab --cells "$names" \
-  --containers 1,2,3,4,5,6,7,8,9 --noise ego --snr 5 --repeat-after 2
+  --containers 1,2,3,4,5,6,7,8,9 --noise ego --snr 5 --repeat-after 2 --command-keys "$keys"
 start gateway "$bin/pour-web" "${client[@]}" --site lab --http "$http"
 if [ "$autopilot" = 1 ]; then
   start autopilot "$bin/pour-demo" "${client[@]}" --site lab autopilot

@@ -9,10 +9,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
-use pour_edge::bridge::BridgeConfig;
+use pour_edge::bridge::{BridgeConfig, CommandAuth};
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container, noise_config};
 use pour_inference::service::{self, Service, ServiceConfig};
+use pour_proto::auth::{CommandKey, Keyring};
 use pour_proto::keys::CellId;
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter};
@@ -99,12 +100,19 @@ fn concrete(listen: &str) -> Result<String> {
     Ok(listen.to_owned())
 }
 
-fn sim_cells(cfg: &DemoConfig) -> Result<Vec<(CellId, SimCell)>> {
+/// The simulated cells, each bridge holding its cell's key from `keys`.
+fn sim_cells(cfg: &DemoConfig, keys: &mut Keyring) -> Result<Vec<(CellId, SimCell)>> {
     let noise = noise_config(&cfg.noise, cfg.snr_db)?;
     let liquid = pour_sim::material::Liquid::by_name(&cfg.liquid)?;
     let mut cells = Vec::new();
     for (i, (cell, spec)) in cfg.cells.iter().enumerate() {
         let id = CellId::new(&cfg.site, cell)?;
+        let key = CommandKey::generate();
+        keys.insert(id.clone(), key.clone());
+        let auth = CommandAuth::Key {
+            cell: id.clone(),
+            key,
+        };
         let sim = SimCell::new(
             SimCellConfig {
                 container: container(spec).with_context(|| format!("container {spec:?}"))?,
@@ -112,7 +120,10 @@ fn sim_cells(cfg: &DemoConfig) -> Result<Vec<(CellId, SimCell)>> {
                 noise: noise.clone(),
                 seed: cfg.seed.wrapping_add(i as u64 * 1_000_003),
                 repeat_after_s: Some(cfg.repeat_after_s),
-                bridge: BridgeConfig::default(),
+                bridge: BridgeConfig {
+                    auth,
+                    ..BridgeConfig::default()
+                },
             },
             pour_zenoh::now_ns(),
         )?;
@@ -128,7 +139,10 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
         "no model at {} (run from the repository's root, or give --model)",
         cfg.model.display()
     );
-    let cells = sim_cells(&cfg)?;
+    // Fresh keys every run, held in memory: only this service's commands
+    // move the demo's robots, whoever else reaches its Zenoh port.
+    let mut keys = Keyring::default();
+    let cells = sim_cells(&cfg, &mut keys)?;
     let ids: Vec<CellId> = cells.iter().map(|(id, _)| id.clone()).collect();
     let mut hub_args = cfg.zenoh.clone();
     let first = hub_args
@@ -154,6 +168,7 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
             site: Some(cfg.site.clone()),
             model: cfg.model.clone(),
             pour_log: cfg.pour_log.clone(),
+            command_keys: Some(Arc::new(keys)),
             ..ServiceConfig::default()
         },
     )

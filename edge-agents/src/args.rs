@@ -1,6 +1,9 @@
 //! Flags every agent shares: the Zenoh options of every binary of the
 //! product, and the site the agent's cells belong to.
 
+use std::path::PathBuf;
+
+use pour_proto::auth::{CommandKey, Keyring};
 use pour_proto::keys::{CellId, IdKind, KeyError, validate_id};
 use pour_zenoh::ZenohArgs;
 
@@ -22,6 +25,34 @@ impl SiteArgs {
 
     pub fn validate(&self) -> Result<(), KeyError> {
         validate_id(IdKind::Site, &self.site)
+    }
+}
+
+/// The flags of `pour-edge keygen`.
+#[derive(clap::Args, Debug)]
+pub struct KeygenArgs {
+    /// Site id of the cells.
+    #[arg(long, default_value = "lab")]
+    pub site: String,
+    /// Cell ids, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub cells: Vec<String>,
+    /// The key file to create (mode 0600; an existing file is never replaced).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl KeygenArgs {
+    /// `pour-edge keygen`: a fresh random key per cell. The inference
+    /// workers take the whole file; each robot host needs only its cell's line.
+    pub fn execute(self) -> anyhow::Result<()> {
+        let mut ring = Keyring::default();
+        for cell in &self.cells {
+            ring.insert(CellId::new(&self.site, cell)?, CommandKey::generate());
+        }
+        pour_zenoh::keyfile::create(&self.out, &ring)?;
+        println!("{} command keys in {}", ring.len(), self.out.display());
+        Ok(())
     }
 }
 

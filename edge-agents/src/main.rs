@@ -5,6 +5,7 @@
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use pour_edge::args::KeygenArgs;
 use pour_edge::load::LoadArgs;
 use pour_edge::mic_agent::MicArgs;
 use pour_edge::netft_agent::NetFtArgs;
@@ -59,6 +60,10 @@ enum Command {
     /// Many live cells replayed from a few pours, to load an inference service
     /// (capacity and latency measurements). Cells are named `{prefix}-0000`...
     Load(LoadArgs),
+    /// Writes a fresh random command key per cell into a new file of mode
+    /// 0600: the inference workers sign each pour command with its cell's
+    /// key and the cell's robot bridge obeys only those (docs/safety.md).
+    Keygen(KeygenArgs),
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -73,5 +78,6 @@ async fn main() -> Result<()> {
         Command::Record(args) => args.execute().await,
         Command::Replay(args) => args.execute().await,
         Command::Load(args) => args.execute().await,
+        Command::Keygen(args) => args.execute(),
     }
 }

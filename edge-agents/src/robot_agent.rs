@@ -9,13 +9,14 @@ use std::time::Duration;
 use anyhow::Result;
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{CommandKind, PourCommand};
-use pour_zenoh::decode;
 use pour_zenoh::zenoh::Session;
+use pour_zenoh::{decode, encode};
 
 use crate::args::SiteArgs;
-use crate::bridge::{Bridge, BridgeConfig, BridgeStats, Motion};
+use crate::bridge::{Bridge, BridgeConfig, BridgeStats, CommandAuth, Motion};
 use crate::shutdown;
 use crate::ur::{UrLink, UrMotion};
+use pour_zenoh::keyfile::CommandKeyArgs;
 use pour_zenoh::now_ns;
 
 pub const AGENT: &str = "robot";
@@ -26,6 +27,8 @@ const TICK: Duration = Duration::from_millis(5);
 pub struct RobotArgs {
     #[command(flatten)]
     pub site: SiteArgs,
+    #[command(flatten)]
+    pub keys: CommandKeyArgs,
     /// Cell id.
     #[arg(long)]
     pub cell: String,
@@ -51,8 +54,10 @@ impl RobotArgs {
             tilt_speed.is_finite() && tilt_speed.abs() <= 1.0,
             "--tilt-speed must be within +-1 rad/s"
         );
+        let cell = self.site.cell(&self.cell)?;
+        let auth = CommandAuth::for_cell(self.keys.keyring()?.as_ref(), &cell)?;
         Ok(RobotConfig {
-            cell: self.site.cell(&self.cell)?,
+            cell,
             robot_addr: self.robot.clone(),
             motion: UrMotion {
                 joint,
@@ -60,7 +65,10 @@ impl RobotArgs {
                 stop_decel_rad_s2: self.stop_decel,
                 ..UrMotion::default()
             },
-            bridge: BridgeConfig::default(),
+            bridge: BridgeConfig {
+                auth,
+                ..BridgeConfig::default()
+            },
         })
     }
 
@@ -100,6 +108,18 @@ async fn act(link: &mut UrLink, script: String, what: &str) {
     }
 }
 
+/// Publishes the bridge's [`RobotState`](pour_proto::v1::RobotState) when
+/// one is due (or `periodic`); true if it did.
+async fn report_state(session: &Session, key: &str, bridge: &mut Bridge, periodic: bool) -> bool {
+    let Some(state) = bridge.report(now_ns(), periodic) else {
+        return false;
+    };
+    if let Err(e) = session.put(key, encode(&state)).await {
+        tracing::warn!("publishing the robot's state: {e}");
+    }
+    true
+}
+
 /// Runs until `shutdown` resolves (in `pour-edge`: [`crate::shutdown::ctrl_c`]).
 pub async fn run(
     session: Session,
@@ -115,13 +135,15 @@ pub async fn run(
         .declare_token(cfg.cell.liveliness(AGENT)?)
         .await
         .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?;
-    let mut bridge = Bridge::new(cfg.bridge);
+    let robot_key = cfg.cell.stream(Stream::Robot);
+    let mut bridge = Bridge::new(cfg.bridge.clone());
     let mut link = UrLink::new(cfg.robot_addr.clone());
     if let Err(e) = link.ensure_connected().await {
         tracing::warn!("{e} (will retry on the first command)");
     }
     let mut report = RobotReport::default();
     let mut status = crate::status::StatusPublisher::new(&cfg.cell, AGENT)?;
+    let mut last_report_ns = i64::MIN;
     let mut tick = tokio::time::interval(TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -154,6 +176,10 @@ pub async fn run(
                         }
                     }
                 }
+                if let Some(why) = bridge.refused.take() {
+                    tracing::warn!(cell = %cfg.cell, issuer = %cmd.issuer, ?why, "command refused");
+                }
+                report_state(&session, &robot_key, &mut bridge, false).await;
             }
             _ = tick.tick() => {
                 report.bridge = bridge.stats;
@@ -164,6 +190,10 @@ pub async fn run(
                 if let Some((Motion::Stop, reason)) = bridge.tick(now_ns()) {
                     tracing::warn!(cell = %cfg.cell, ?reason, "no heartbeat: stopping the robot");
                     act(&mut link, cfg.motion.stopj(), "deadman stop").await;
+                }
+                let periodic = now_ns().saturating_sub(last_report_ns) >= 1_000_000_000;
+                if report_state(&session, &robot_key, &mut bridge, periodic).await {
+                    last_report_ns = now_ns();
                 }
             }
         }

@@ -21,12 +21,13 @@ use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{decode, encode};
 
 use crate::args::SiteArgs;
-use crate::bridge::BridgeConfig;
+use crate::bridge::{BridgeConfig, CommandAuth};
 use crate::emulators::netft::{Feed, NetFtEmulator};
 use crate::netft::Calibration;
 use crate::publisher::StreamPublishers;
 use crate::shutdown;
 use crate::simcell::{SimCell, SimCellConfig};
+use pour_zenoh::keyfile::CommandKeyArgs;
 use pour_zenoh::now_ns;
 
 /// Agent name in liveliness tokens and `CellInfo.agents`.
@@ -43,6 +44,8 @@ fn zerr(what: &'static str) -> impl Fn(pour_zenoh::zenoh::Error) -> anyhow::Erro
 pub struct SimArgs {
     #[command(flatten)]
     pub site: SiteArgs,
+    #[command(flatten)]
+    pub keys: CommandKeyArgs,
     /// Cell ids, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "c1")]
     pub cells: Vec<String>,
@@ -87,6 +90,7 @@ impl SimArgs {
         );
         let noise = crate::simcell::noise_config(&self.noise, self.snr)?;
         let liquid = pour_sim::material::Liquid::by_name(&self.liquid)?;
+        let ring = self.keys.keyring()?;
         let mut sims = Vec::new();
         for (i, cell) in self.cells.iter().enumerate() {
             let id = self.site.cell(cell)?;
@@ -97,7 +101,10 @@ impl SimArgs {
                 noise: noise.clone(),
                 seed: self.seed.wrapping_add(i as u64 * 1_000_003),
                 repeat_after_s: self.repeat_after,
-                bridge: BridgeConfig::default(),
+                bridge: BridgeConfig {
+                    auth: CommandAuth::for_cell(ring.as_ref(), &id)?,
+                    ..BridgeConfig::default()
+                },
             };
             sims.push((id, SimCell::new(cfg, now_ns())?));
         }
@@ -192,6 +199,7 @@ struct Running {
     hardware: Hardware,
     bad_commands: u64,
     status: crate::status::StatusPublisher,
+    robot_reported_ns: i64,
     /// The cell's `info` answer, renewed when the container changes.
     info: Arc<Mutex<Vec<u8>>>,
     /// A container the service named that is not yet in place.
@@ -208,6 +216,19 @@ enum Event {
 }
 
 impl Running {
+    /// The bridge's state when due (a change, a stop to acknowledge), and
+    /// once a second.
+    fn report_robot(&mut self, session: &Session) {
+        let now = now_ns();
+        let periodic = now.saturating_sub(self.robot_reported_ns) >= 1_000_000_000;
+        if let Some(state) = self.sim.bridge.report(now, periodic) {
+            self.robot_reported_ns = now;
+            let _ = session
+                .put(self.id.stream(Stream::Robot), encode(&state))
+                .wait();
+        }
+    }
+
     fn want_container(&mut self, name: &str) {
         let current = &self.sim.container().id;
         if name == current
@@ -346,6 +367,7 @@ pub fn run_with_hardware(
             hardware,
             bad_commands: 0,
             status,
+            robot_reported_ns: i64::MIN,
             info,
             wanted: None,
             unplaceable: String::new(),
@@ -358,7 +380,13 @@ pub fn run_with_hardware(
                 continue;
             };
             match event {
-                Event::Command(Ok(cmd), at) => c.sim.command(&cmd, at),
+                Event::Command(Ok(cmd), at) => {
+                    c.sim.command(&cmd, at);
+                    if let Some(why) = c.sim.bridge.refused.take() {
+                        tracing::warn!(cell = %c.id, issuer = %cmd.issuer, ?why, "command refused");
+                    }
+                    c.report_robot(session);
+                }
                 Event::Command(Err(e), _) => {
                     c.bad_commands += 1;
                     if c.bad_commands.is_power_of_two() {
@@ -408,6 +436,7 @@ pub fn run_with_hardware(
                 "idle"
             };
             c.status.maybe_publish(session, state, &counters);
+            c.report_robot(session);
             if let Some(e) = failed {
                 tracing::warn!(cell = %c.id, "publishing: {e}");
             }

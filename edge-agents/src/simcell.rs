@@ -129,7 +129,7 @@ impl SimCell {
             template,
             cell: Cell::new(sc)?,
             encoder,
-            bridge: Bridge::new(cfg.bridge),
+            bridge: Bridge::new(cfg.bridge.clone()),
             cfg,
             t0_ns,
             earlier_s: 0.0,

@@ -286,6 +286,15 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
                 _ => {}
             }
         }
+        // The bridge's acknowledgements, as its agent would publish them.
+        if let Some(report) = sim.bridge.report(arrival, false) {
+            engine.handle(
+                &id,
+                Inbound::Robot(report.encode_to_vec()),
+                arrival,
+                &mut out,
+            );
+        }
         if ended {
             break;
         }

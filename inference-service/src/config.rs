@@ -2,6 +2,9 @@
 //! read them without importing the composition root.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+
+use pour_proto::auth::Keyring;
 use std::time::Duration;
 
 use crate::engine::EngineConfig;
@@ -27,6 +30,10 @@ pub struct ServiceConfig {
     /// the workers share the cells ([`crate::handover`]); `None` serves
     /// every cell it hears (one service per site, or every site).
     pub worker: Option<String>,
+    /// The cells' command keys: every robot command is signed with its
+    /// cell's (`pour_proto::auth`). `None` sends them unsigned, which only
+    /// a bridge in `--insecure-lab` obeys.
+    pub command_keys: Option<Arc<Keyring>>,
 }
 
 impl Default for ServiceConfig {
@@ -41,6 +48,7 @@ impl Default for ServiceConfig {
             queue: 1 << 16,
             batch_window: Duration::from_millis(1),
             worker: None,
+            command_keys: None,
         }
     }
 }

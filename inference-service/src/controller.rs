@@ -19,7 +19,9 @@
 //! its target whatever the container held at the start, and it is stopped
 //! however late the estimate is. Time is always an argument.
 
+mod adopt;
 mod flow_end;
+mod halt;
 mod stop_rule;
 
 use pour_geometry::ContainerShape;
@@ -40,8 +42,12 @@ pub struct ControllerConfig {
     /// dry or the estimate never reached the target (a planned pour fills
     /// a container in 24-40 s).
     pub max_pour_ns: i64,
-    /// Heartbeat period while the robot may be pouring.
+    /// Heartbeat period while pouring (never after a stop).
     pub heartbeat_ns: i64,
+    /// A stop or abort is sent again this often until the robot reports
+    /// itself still, for at most `stop_repeat_for_ns`.
+    pub stop_repeat_ns: i64,
+    pub stop_repeat_for_ns: i64,
     /// Stopping latency assumed before one was measured.
     pub default_stop_latency_ns: i64,
     /// Largest jump against the estimate `outlier_lag_ns` earlier.
@@ -99,6 +105,8 @@ impl Default for ControllerConfig {
         Self {
             stall_ns: 150 * MS,
             heartbeat_ns: 40 * MS,
+            stop_repeat_ns: 50 * MS,
+            stop_repeat_for_ns: 5_000_000_000,
             default_stop_latency_ns: 400 * MS,
             outlier_mm: 8.0,
             outlier_lag_ns: 160 * MS,
@@ -145,8 +153,6 @@ pub enum TargetError {
 pub enum CommandError {
     #[error("start needs an armed cell (set a target first); the cell is {0:?}")]
     NotArmed(PourState),
-    #[error("nothing to stop: the cell is {0:?}")]
-    NotPouring(PourState),
     #[error("{0:?} is not a command for the controller")]
     Unsupported(CommandKind),
 }
@@ -191,6 +197,8 @@ pub struct Controller {
     shape: Option<ContainerShape>,
     status: PourStatus,
     last_heartbeat_ns: i64,
+    /// A stop or abort repeated until the robot reports itself still.
+    halt: Option<halt::Halt>,
     last_audio_ns: Option<i64>,
     last_ft_ns: Option<i64>,
     /// The pour started without F/T (unplugged before it): it runs on the
@@ -231,6 +239,7 @@ impl Controller {
             shape,
             status,
             last_heartbeat_ns: i64::MIN,
+            halt: None,
             last_audio_ns: None,
             last_ft_ns: None,
             without_ft: false,
@@ -383,24 +392,23 @@ impl Controller {
                 self.last_audio_ns = self.last_audio_ns.map(|t| t.max(now_ns));
                 self.last_ft_ns = self.last_ft_ns.map(|t| t.max(now_ns));
                 actions.push(Action::Robot(CommandKind::Start));
+                self.halt = None;
                 self.last_heartbeat_ns = now_ns;
                 self.set_state(PourState::Pouring, now_ns, actions);
                 Ok(())
             }
-            CommandKind::Stop => {
-                if state != PourState::Pouring {
-                    return Err(CommandError::NotPouring(state));
-                }
+            // An operator's stop and abort reach the robot in every state,
+            // however often they are sent.
+            CommandKind::Stop if state == PourState::Pouring => {
                 self.send_stop(StopCause::Operator, now_ns, actions);
                 Ok(())
             }
+            CommandKind::Stop => {
+                self.order_halt(CommandKind::Stop, now_ns, actions);
+                Ok(())
+            }
             CommandKind::Abort => {
-                if matches!(
-                    state,
-                    PourState::Pouring | PourState::Stopping | PourState::Settling
-                ) {
-                    actions.push(Action::Robot(CommandKind::Abort));
-                }
+                self.order_halt(CommandKind::Abort, now_ns, actions);
                 if matches!(
                     state,
                     PourState::Idle | PourState::Done | PourState::Aborted
@@ -415,42 +423,6 @@ impl Controller {
         }
     }
 
-    /// Takes a cell over from another worker, whose last status for it was
-    /// `previous`: pour ids go on from it, and a pour it left in the air is
-    /// ended as Aborted (the robot's deadman has stopped it; an abort is sent
-    /// too). An armed target is kept armed.
-    pub fn adopt(&mut self, previous: &PourStatus, now_ns: i64, actions: &mut Vec<Action>) {
-        self.next_pour_id = self.next_pour_id.max(previous.pour_id + 1);
-        let state = PourState::try_from(previous.state).unwrap_or(PourState::Unspecified);
-        match state {
-            PourState::Armed => {
-                if let Some(t) = previous.target {
-                    let _ = self.set_target(t, now_ns, actions);
-                }
-            }
-            PourState::Pouring | PourState::Stopping | PourState::Settling => {
-                let worker = if previous.worker.is_empty() {
-                    "its inference worker"
-                } else {
-                    previous.worker.as_str()
-                };
-                self.status.pour_id = previous.pour_id;
-                self.status.target = previous.target;
-                self.status.target_h_air_mm = previous.target_h_air_mm;
-                self.status.pour_started_ns = previous.pour_started_ns;
-                self.status.stop_sent_ns = previous.stop_sent_ns;
-                self.status.final_h_air_mm = 0.0;
-                self.status.fault_reason = format!(
-                    "{worker} was lost while the cell was {}: the robot's deadman stopped it",
-                    format!("{state:?}").to_lowercase()
-                );
-                actions.push(Action::Robot(CommandKind::Abort));
-                self.set_state(PourState::Aborted, now_ns, actions);
-            }
-            _ => {}
-        }
-    }
-
     /// The scale gain past which the current target is certainly exceeded:
     /// the target's volume (the container may have held some already, so
     /// the pour is at least that far) plus the margins.
@@ -462,7 +434,7 @@ impl Controller {
     }
 
     fn send_stop(&mut self, cause: StopCause, now_ns: i64, actions: &mut Vec<Action>) {
-        actions.push(Action::Robot(CommandKind::Stop));
+        self.order_halt(CommandKind::Stop, now_ns, actions);
         self.status.stop_cause = cause as i32;
         self.status.stop_sent_ns = now_ns;
         self.quiet_since = None;
@@ -471,7 +443,7 @@ impl Controller {
     }
 
     fn fault(&mut self, reason: String, now_ns: i64, actions: &mut Vec<Action>) {
-        actions.push(Action::Robot(CommandKind::Stop));
+        self.order_halt(CommandKind::Stop, now_ns, actions);
         if self.status.stop_sent_ns == 0 {
             self.status.stop_sent_ns = now_ns;
             self.status.stop_cause = StopCause::Fault as i32;
@@ -554,12 +526,11 @@ impl Controller {
     /// Time passes: heartbeats, stall detection, timeouts.
     pub fn tick(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
         let state = self.state();
-        if matches!(state, PourState::Pouring | PourState::Stopping)
-            && now_ns - self.last_heartbeat_ns >= self.cfg.heartbeat_ns
-        {
+        if state == PourState::Pouring && now_ns - self.last_heartbeat_ns >= self.cfg.heartbeat_ns {
             actions.push(Action::Robot(CommandKind::Heartbeat));
             self.last_heartbeat_ns = now_ns;
         }
+        self.repeat_halt(now_ns, actions);
         match state {
             PourState::Pouring => {
                 let stalled =

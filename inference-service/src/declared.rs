@@ -8,6 +8,7 @@ use pour_proto::keys::{CellId, Stream};
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::zenoh::key_expr::KeyExpr;
 use pour_zenoh::zenoh::pubsub::Publisher;
+use pour_zenoh::zenoh::qos::{CongestionControl, Priority};
 
 /// One declared publisher per cell and stream: a declared key expression
 /// travels as a number and receivers cache its routes, where a plain
@@ -29,6 +30,15 @@ impl Publishers {
         if !self.by_key.contains_key(&slot) {
             let key = cell.stream(stream);
             let declared = match session.declare_keyexpr(key.clone()).await {
+                // A stop must overtake everything and never be dropped.
+                Ok(ke) if stream == Stream::Cmd => {
+                    session
+                        .declare_publisher(ke)
+                        .congestion_control(CongestionControl::Block)
+                        .priority(Priority::RealTime)
+                        .express(true)
+                        .await
+                }
                 Ok(ke) => session.declare_publisher(ke).await,
                 Err(e) => Err(e),
             };

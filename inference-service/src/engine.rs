@@ -53,6 +53,8 @@ pub enum Inbound {
     Adopt(Option<PourStatus>),
     /// Another worker serves the cell from now on: forget it.
     Release,
+    /// A `RobotState` from the cell's robot bridge (it makes no cell).
+    Robot(Vec<u8>),
 }
 
 /// An output for one cell.
@@ -208,6 +210,10 @@ impl<M: Model> Engine<M> {
         now_ns: i64,
         out: &mut Vec<(CellId, Outbound)>,
     ) {
+        if let Inbound::Robot(bytes) = &msg {
+            self.robot_state(cell, bytes, now_ns);
+            return;
+        }
         let chosen = self.containers.get(cell).is_some_and(|d| d.chosen);
         let starts = matches!(msg, Inbound::Target(..) | Inbound::Command(..));
         let learnt = if starts { self.learnt(cell) } else { None };
@@ -238,11 +244,20 @@ impl<M: Model> Engine<M> {
                 self.containers.remove(cell);
                 return;
             }
+            Inbound::Robot(_) => None,
         };
         if let Some(d) = described {
             self.containers.insert(cell.clone(), d);
         }
         self.apply(cell, actions, now_ns, out);
+    }
+
+    /// The robot bridge's report of a cell this engine serves: it ends the
+    /// repetition of a stop.
+    fn robot_state(&mut self, cell: &CellId, bytes: &[u8], now_ns: i64) {
+        if let Some(slot) = self.cells.get_mut(cell) {
+            slot.robot(cell, bytes, now_ns);
+        }
     }
 
     /// What the book knows of the container in `cell`.
@@ -402,6 +417,8 @@ impl<M: Model> Engine<M> {
                             deadline_ns: now_ns + ROBOT_DEADLINE_NS,
                             sequence: slot.robot_seq,
                             issuer: slot.issuer.clone(),
+                            // Signed on the way out, with the cell's key.
+                            mac: Vec::new(),
                         }),
                     ));
                 }

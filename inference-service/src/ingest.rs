@@ -1,5 +1,5 @@
 //! The sensor side of the shell: one subscriber per stream (audio, F/T,
-//! scale) over every cell of the site. A payload goes to its cell's worker
+//! scale, and the robot bridges' reports) over every cell of the site. A payload goes to its cell's worker
 //! through the [`Router`]; a cell heard for the first time is asked for its
 //! description and has its keys declared ([`pin_routes`]).
 
@@ -53,6 +53,21 @@ pub(crate) async fn subscribe(
             .map_err(zerr)?;
         subscribers.push(sub);
     }
+    // The robots' reports: only for cells this worker already serves.
+    let key = keys::stream_of_all_cells(site, Stream::Robot)?;
+    let router = ingest.router.clone();
+    let sub = session
+        .declare_subscriber(&key)
+        .callback(move |sample| {
+            if let Ok(Key::Stream { cell, .. }) = keys::parse(sample.key_expr().as_str())
+                && router.answers(&cell)
+            {
+                router.send(cell, Inbound::Robot(sample.payload().to_bytes().to_vec()));
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    subscribers.push(sub);
     Ok(subscribers)
 }
 

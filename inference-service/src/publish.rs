@@ -1,11 +1,18 @@
 //! The output side of the shell: what the workers produce goes out on the
 //! cell's keys (estimates, statuses, profiles, robot commands), and each
 //! ended pour into the pour log (and, sharded, to the other workers' logs).
+//!
+//! Robot commands are signed here with the cell's command key
+//! (`pour_proto::auth`), and never wait behind the pour log: SQLite writes
+//! run on a thread of their own.
 
-use std::sync::{Arc, Mutex};
+use std::collections::HashSet;
+use std::sync::{Arc, Mutex, mpsc};
 
+use pour_proto::auth::{self, Keyring};
 use pour_proto::keys::{self, CellId, Stream};
-use pour_zenoh::zenoh::Session;
+use pour_proto::v1::PourCommand;
+use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 use tokio::sync::mpsc::UnboundedReceiver;
 use tokio::task::JoinHandle;
@@ -21,10 +28,13 @@ pub(crate) fn spawn(
     log: Arc<Mutex<PourLog>>,
     router: Arc<Router>,
     sharded: bool,
+    command_keys: Option<Arc<Keyring>>,
     mut outputs: UnboundedReceiver<(CellId, Outbound)>,
 ) -> JoinHandle<()> {
+    let pour_logger = spawn_pour_logger(session.clone(), log, sharded);
     tokio::spawn(async move {
         let mut publishers = Publishers::default();
+        let mut signer = Signer::new(command_keys);
         while let Some((cell, out)) = outputs.recv().await {
             let (stream, bytes) = match out {
                 Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
@@ -33,9 +43,11 @@ pub(crate) fn spawn(
                     (Stream::Status, encode(&m))
                 }
                 Outbound::Profile(m) => (Stream::Profile, encode(&m)),
-                Outbound::Robot(m) => (Stream::Cmd, encode(&m)),
+                Outbound::Robot(m) => (Stream::Cmd, signer.encode(&cell, m)),
                 Outbound::PourEnded(summary) => {
-                    log_pour(&session, &log, sharded, &cell, &summary).await;
+                    if pour_logger.send((cell, summary)).is_err() {
+                        tracing::error!("the pour log's thread has gone");
+                    }
                     continue;
                 }
             };
@@ -44,9 +56,56 @@ pub(crate) fn spawn(
     })
 }
 
-/// Records an ended pour in this worker's log and, `sharded`, sends it to
-/// the other workers' logs too.
-async fn log_pour(
+/// Signs robot commands with their cell's key, when the service has keys.
+struct Signer {
+    keys: Option<Arc<Keyring>>,
+    warned: HashSet<CellId>,
+}
+
+impl Signer {
+    fn new(keys: Option<Arc<Keyring>>) -> Self {
+        Self {
+            keys,
+            warned: HashSet::new(),
+        }
+    }
+
+    fn encode(&mut self, cell: &CellId, mut cmd: PourCommand) -> Vec<u8> {
+        if let Some(keys) = &self.keys {
+            match keys.get(cell) {
+                Some(key) => auth::sign(&mut cmd, cell, key),
+                None if self.warned.insert(cell.clone()) => {
+                    tracing::error!(%cell, "no command key for this cell: its robot will refuse every command");
+                }
+                None => {}
+            }
+        }
+        encode(&cmd)
+    }
+}
+
+/// The pour log's own thread: records each ended pour and, `sharded`, sends
+/// it to the other workers' logs too.
+fn spawn_pour_logger(
+    session: Session,
+    log: Arc<Mutex<PourLog>>,
+    sharded: bool,
+) -> mpsc::Sender<(CellId, PourSummary)> {
+    let (tx, rx) = mpsc::channel::<(CellId, PourSummary)>();
+    let spawned = std::thread::Builder::new()
+        .name("pour-log".into())
+        .spawn(move || {
+            while let Ok((cell, summary)) = rx.recv() {
+                log_pour(&session, &log, sharded, &cell, &summary);
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::error!("starting the pour log's thread: {e}");
+    }
+    tx
+}
+
+fn log_pour(
     session: &Session,
     log: &Mutex<PourLog>,
     sharded: bool,
@@ -60,9 +119,8 @@ async fn log_pour(
         tracing::error!(%cell, "pour log: {e}");
     }
     if sharded {
-        // The other workers' logs keep it too.
         let record = encode(&to_record(summary, ended_ns));
-        if let Err(e) = session.put(keys::pour_record(cell), record).await {
+        if let Err(e) = session.put(keys::pour_record(cell), record).wait() {
             tracing::warn!(%cell, "publishing the pour record: {e}");
         }
     }

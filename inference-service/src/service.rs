@@ -83,7 +83,8 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         tasks.push(calibrations::serve(&session, site, log.clone(), book).await?);
     }
     let (s, l, r) = (session.clone(), log.clone(), router.clone());
-    tasks.push(publish::spawn(s, l, r, sharded.is_some(), out_rx));
+    let keys = cfg.command_keys.clone();
+    tasks.push(publish::spawn(s, l, r, sharded.is_some(), keys, out_rx));
     let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
     let report = Report {
         key: keys::service_stats(site.unwrap_or("all"))?,

@@ -437,16 +437,12 @@ fn targets_are_validated_against_the_container() {
 }
 
 #[test]
-fn commands_out_of_turn_are_refused_and_abort_stops_the_robot() {
+fn a_start_out_of_turn_is_refused_and_abort_stops_the_robot() {
     let mut ctl = Controller::new(ControllerConfig::default(), Some(cylinder()));
     let mut a = Vec::new();
     assert_eq!(
         ctl.command(CommandKind::Start, 0, &mut a),
         Err(CommandError::NotArmed(PourState::Idle))
-    );
-    assert_eq!(
-        ctl.command(CommandKind::Stop, 0, &mut a),
-        Err(CommandError::NotPouring(PourState::Idle))
     );
     ctl.set_target(mm(50.0), 0, &mut a).unwrap();
     ctl.command(CommandKind::Start, 0, &mut a).unwrap();
@@ -505,4 +501,113 @@ fn a_pour_left_by_a_dead_worker_is_recorded_as_aborted_and_ids_go_on() {
         assert_eq!(ctl.state(), after);
         assert!(!actions.contains(&Action::PourEnded));
     }
+}
+
+#[test]
+fn no_heartbeat_follows_a_stop_and_the_stop_repeats_until_the_robot_reports_still() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    while sim.stop_at.is_none() {
+        sim.hop(0.0);
+    }
+    let stop = sim.stop_at.unwrap();
+    for _ in 0..20 {
+        sim.hop(0.0);
+    }
+    // A report that the arm still moves changes nothing.
+    sim.ctl.robot_reported(true, sim.now);
+    let after: Vec<i64> = sim
+        .robot
+        .iter()
+        .filter(|(t, _)| *t >= stop)
+        .inspect(|(_, k)| assert_eq!(*k, CommandKind::Stop, "only stops after the stop"))
+        .map(|(t, _)| *t)
+        .collect();
+    assert!(after.len() >= 6, "{after:?}");
+    assert!(
+        after.windows(2).all(|w| w[1] - w[0] <= 52 * MS),
+        "{after:?}"
+    );
+    assert!(sim.ctl.halt_pending());
+    // The bridge reports the arm still: the repetition ends.
+    sim.ctl.robot_reported(false, sim.now);
+    let sent = sim.robot.len();
+    for _ in 0..20 {
+        sim.hop(0.0);
+    }
+    assert_eq!(sim.robot.len(), sent, "{:?}", &sim.robot[sent..]);
+}
+
+#[test]
+fn a_stop_to_a_bridge_that_never_reports_is_repeated_for_a_bounded_time() {
+    let cfg = ControllerConfig::default();
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    while sim.stop_at.is_none() {
+        sim.hop(0.0);
+    }
+    let stop = sim.stop_at.unwrap();
+    sim.run_until_done();
+    for _ in 0..(cfg.stop_repeat_for_ns / HOP + 20) {
+        sim.hop(0.0);
+    }
+    let last = sim.robot.last().unwrap().0;
+    assert!(
+        last - stop <= cfg.stop_repeat_for_ns + 50 * MS,
+        "{} ms",
+        (last - stop) / MS
+    );
+    assert!(!sim.ctl.halt_pending());
+}
+
+#[test]
+fn an_operators_stop_and_abort_reach_the_robot_in_every_state() {
+    let mut sim = Sim::new();
+    let mut check = |sim: &mut Sim, kind: CommandKind| {
+        let before = sim.ctl.state();
+        let mut a = Vec::new();
+        assert_eq!(
+            sim.ctl.command(kind, sim.now, &mut a),
+            Ok(()),
+            "{kind:?} in {before:?}"
+        );
+        assert!(
+            a.contains(&Action::Robot(kind)),
+            "{kind:?} in {before:?}: {a:?}"
+        );
+        sim.apply(a);
+    };
+    // Idle, twice each: idempotent.
+    for kind in [
+        CommandKind::Stop,
+        CommandKind::Abort,
+        CommandKind::Stop,
+        CommandKind::Abort,
+    ] {
+        check(&mut sim, kind);
+        assert_eq!(sim.ctl.state(), PourState::Idle);
+    }
+    // Armed: a stop keeps the target armed.
+    let mut a = Vec::new();
+    sim.ctl.set_target(mm(40.0), sim.now, &mut a).unwrap();
+    check(&mut sim, CommandKind::Stop);
+    assert_eq!(sim.ctl.state(), PourState::Armed);
+    // Pouring, then Stopping: stop again, then abort.
+    sim.ctl
+        .command(CommandKind::Start, sim.now, &mut a)
+        .unwrap();
+    sim.hop(0.0);
+    check(&mut sim, CommandKind::Stop);
+    assert_eq!(sim.ctl.state(), PourState::Stopping);
+    check(&mut sim, CommandKind::Stop);
+    check(&mut sim, CommandKind::Abort);
+    assert_eq!(sim.ctl.state(), PourState::Aborted);
+    // Aborted, and Done after a pour.
+    check(&mut sim, CommandKind::Abort);
+    check(&mut sim, CommandKind::Stop);
+    sim.start(mm(40.0));
+    sim.run_until_done();
+    check(&mut sim, CommandKind::Stop);
+    check(&mut sim, CommandKind::Abort);
+    assert_eq!(sim.ctl.state(), PourState::Done);
 }

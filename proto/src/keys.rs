@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! pour/v1/{site}/{cell}/{stream}        stream: audio ft scale est/height status
-//!                                               profile cmd truth
+//!                                               profile cmd truth robot
 //! pour/v1/{site}/{cell}/{queryable}     queryable: target info
 //! pour/v1/{site}/{cell}/alive/{agent}   liveliness tokens
 //! pour/v1/{site}/_inference/workers/{worker}   inference worker tokens
@@ -130,10 +130,12 @@ pub enum Stream {
     Cmd,
     /// `GroundTruth`, simulator only; never an input.
     Truth,
+    /// `RobotState`, the robot bridge: its arm's motion and what it refused.
+    Robot,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 8] = [
+    pub const ALL: [Stream; 9] = [
         Stream::Audio,
         Stream::Ft,
         Stream::Scale,
@@ -142,6 +144,7 @@ impl Stream {
         Stream::Profile,
         Stream::Cmd,
         Stream::Truth,
+        Stream::Robot,
     ];
 
     /// The key suffix after `{site}/{cell}/`.
@@ -155,6 +158,7 @@ impl Stream {
             Stream::Profile => "profile",
             Stream::Cmd => "cmd",
             Stream::Truth => "truth",
+            Stream::Robot => "robot",
         }
     }
 }

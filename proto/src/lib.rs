@@ -5,12 +5,14 @@
 //! - [`keys`]: the only place Zenoh key expressions are built and parsed;
 //!   site, cell and agent ids are validated there.
 //! - [`pcm`]: the s16le sample encoding of [`v1::AudioFrame`].
+//! - [`auth`]: the MAC on every [`v1::PourCommand`], and the keys by cell.
 //! - [`FILE_DESCRIPTOR_SET`]: the compiled schemas, for MCAP recordings and for
 //!   clients in other languages.
 //!
 //! Every `*_time_ns` field is an acquisition time in ns since the Unix epoch;
 //! see `docs/wire.md` for who publishes what, and at what rate.
 
+pub mod auth;
 pub mod keys;
 pub mod pcm;
 

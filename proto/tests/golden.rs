@@ -200,6 +200,21 @@ fn control_messages() {
         deadline_ns: 1_765_000_002_250_000_000,
         sequence: 301,
         issuer: "worker-a".into(),
+        // Empty, so the bytes pinned before the mac existed still hold.
+        mac: Vec::new(),
+    });
+    pin(RobotState {
+        moving: true,
+        time_ns: 1_765_000_002_010_000_000,
+        pour_id: 5,
+        last_kind: CommandKind::Start as i32,
+        last_sequence: 300,
+        last_issuer: "worker-a".into(),
+        refused_unauthenticated: 2,
+        refused_replayed: 1,
+        refused_late: 3,
+        deadman_stops: 0,
+        sequence: 9,
     });
     pin(TargetRequest {
         target: Some(target_mm()),

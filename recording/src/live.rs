@@ -94,6 +94,7 @@ fn decodes(stream: Stream, data: &[u8]) -> bool {
         Stream::Profile => ContainerProfile::decode(data).is_ok(),
         Stream::Cmd => PourCommand::decode(data).is_ok(),
         Stream::Truth => GroundTruth::decode(data).is_ok(),
+        Stream::Robot => RobotState::decode(data).is_ok(),
     }
 }
 

@@ -52,6 +52,7 @@ pub struct PourRecording {
     pub status: Vec<PourStatus>,
     pub profiles: Vec<ContainerProfile>,
     pub commands: Vec<PourCommand>,
+    pub robot: Vec<RobotState>,
     /// Log time (ns) of every message above, per stream, in file order.
     pub times_ns: BTreeMap<&'static str, Vec<u64>>,
 }
@@ -78,6 +79,7 @@ pub fn schema_name(stream: Stream) -> String {
         Stream::Status => PourStatus::full_name(),
         Stream::Profile => ContainerProfile::full_name(),
         Stream::Cmd => PourCommand::full_name(),
+        Stream::Robot => RobotState::full_name(),
     }
 }
 
@@ -192,6 +194,9 @@ impl Recording {
                 Stream::Cmd => rec
                     .commands
                     .push(PourCommand::decode(data).map_err(decode_err)?),
+                Stream::Robot => rec
+                    .robot
+                    .push(RobotState::decode(data).map_err(decode_err)?),
             }
             rec.times_ns
                 .entry(stream.suffix())

@@ -40,6 +40,44 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
+/// A fresh command key file (mode 0600) for `cells` of `site`, removed
+/// when dropped: what `pour-edge keygen` writes.
+#[derive(Debug)]
+pub struct CommandKeys {
+    pub path: PathBuf,
+    pub ring: pour_proto::auth::Keyring,
+}
+
+impl CommandKeys {
+    pub fn new(site: &str, cells: &[&str]) -> Self {
+        let mut ring = pour_proto::auth::Keyring::default();
+        for cell in cells {
+            let id = CellId::new(site, cell).expect("a valid cell id");
+            ring.insert(id, pour_proto::auth::CommandKey::generate());
+        }
+        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!("pour-e2e-{}-{n}.keys", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        pour_zenoh::keyfile::create(&path, &ring).expect("writing the command keys");
+        Self { path, ring }
+    }
+
+    /// `--command-keys PATH`, for a child's arguments.
+    pub fn args(&self) -> [&str; 2] {
+        [
+            "--command-keys",
+            self.path.to_str().expect("a UTF-8 temp path"),
+        ]
+    }
+}
+
+impl Drop for CommandKeys {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
 /// A child process killed (SIGKILL) when dropped.
 #[derive(Debug)]
 pub struct Child(pub std::process::Child);

@@ -36,10 +36,16 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
         "--connect",
         &endpoint,
     ];
+    let keys = pour_e2e::CommandKeys::new("lab", &CELLS);
     let mut workers: BTreeMap<&str, Child> = WORKERS
         .iter()
         .map(|w| {
-            let args = [&client[..], &["--site", "lab", "--worker-id", w]].concat();
+            let args = [
+                &client[..],
+                &["--site", "lab", "--worker-id", w],
+                &keys.args(),
+            ]
+            .concat();
             (*w, Child::spawn("pour-inference", &args))
         })
         .collect();
@@ -63,6 +69,7 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
         &[
             &["sim"][..],
             &client,
+            &keys.args(),
             &["--site", "lab", "--cells", &CELLS.join(",")],
             &["--containers", "1,2,4,5", "--repeat-after", "1"],
         ]

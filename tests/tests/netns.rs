@@ -61,7 +61,9 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
         Child::spawn_program(&binary(name), &args, ns)
     };
     let site_client = client_of("127.0.0.1");
-    let _worker = spawn("pour-inference", hub, &site_client, &["--site", "lab"]);
+    let keys = pour_e2e::CommandKeys::new("lab", &["c1", "c2"]);
+    let worker_args = [&["--site", "lab"][..], &keys.args()].concat();
+    let _worker = spawn("pour-inference", hub, &site_client, &worker_args);
     let sim = |cell: &str, container: &str| {
         let mut args = vec!["sim".to_owned()];
         args.extend(client_of(&if cell == "c1" { &c1 } else { &c2 }.hub_addr));
@@ -79,6 +81,7 @@ async fn a_cut_cell_link_stops_its_robot_leaves_the_others_alone_and_rejoins() {
                 ]
                 .map(String::from),
             )
+            .chain(keys.args().map(String::from))
             .collect::<Vec<_>>()
     };
     let c1_args = sim("c1", "1");
@@ -208,6 +211,7 @@ async fn a_worker_cut_off_loses_its_cells_to_the_other_soon_after_its_lease() {
     let cells = lab.attach(Some("cells")).unwrap();
     let operator = lab.attach(None).unwrap();
     let _router = lab.start_router(&operator).await;
+    let keys = pour_e2e::CommandKeys::new("lab", &["c1", "c2", "c3", "c4"]);
     let worker_config = pour_e2e::repo().join("deploy/zenoh/worker.json5");
     let worker = |link: &pour_e2e::netns::Link, id: &str| {
         let mut args = vec![
@@ -216,6 +220,7 @@ async fn a_worker_cut_off_loses_its_cells_to_the_other_soon_after_its_lease() {
         ];
         args.extend(client_of(&link.hub_addr));
         args.extend(["--site", "lab", "--worker-id", id].map(String::from));
+        args.extend(keys.args().map(String::from));
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         Child::spawn_program(&binary("pour-inference"), &args, link.leaf_ns.as_deref())
     };
@@ -234,6 +239,7 @@ async fn a_worker_cut_off_loses_its_cells_to_the_other_soon_after_its_lease() {
         ]
         .map(String::from),
     );
+    sim.extend(keys.args().map(String::from));
     let sim: Vec<&str> = sim.iter().map(String::as_str).collect();
     let _cells = Child::spawn_program(&binary("pour-edge"), &sim, cells.leaf_ns.as_deref());
     let session = operator_session(&operator).await;

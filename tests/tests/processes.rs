@@ -7,7 +7,7 @@
 use std::time::{Duration, Instant};
 
 use pour_demo::autopilot::AutopilotConfig;
-use pour_e2e::{Child, Watch, wait_for};
+use pour_e2e::{Child, CommandKeys, Watch, wait_for};
 use pour_proto::keys::CellId;
 use pour_zenoh::ZenohArgs;
 
@@ -15,9 +15,15 @@ use pour_zenoh::ZenohArgs;
 async fn separate_processes_pour_to_target_and_the_deadman_stops_a_dead_service() {
     let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
     let zenoh = ["--no-multicast-scouting", "--mode", "peer"];
+    let keys = CommandKeys::new("lab", &["c1", "c2", "c3"]);
     let mut service = Child::spawn(
         "pour-inference",
-        &[&zenoh[..], &["--listen", &endpoint, "--site", "lab"]].concat(),
+        &[
+            &zenoh[..],
+            &["--listen", &endpoint, "--site", "lab"],
+            &keys.args(),
+        ]
+        .concat(),
     );
     tokio::time::sleep(Duration::from_millis(800)).await;
     let _sim = Child::spawn(
@@ -25,6 +31,7 @@ async fn separate_processes_pour_to_target_and_the_deadman_stops_a_dead_service(
         &[
             &["sim", "--connect", &endpoint][..],
             &zenoh,
+            &keys.args(),
             &[
                 "--site",
                 "lab",

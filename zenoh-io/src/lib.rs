@@ -8,11 +8,14 @@
 //!   arrived on which key.
 //! - [`init_logging`]: the structured logs every binary writes to stderr.
 //! - [`now_ns`]: the wall clock every acquisition time and deadline is read from.
+//! - [`keyfile`]: the command keys of a site, from a file only its owner reads.
 //!
 //! Key expressions are built only in `pour_proto::keys`.
 
 use std::path::PathBuf;
 use std::time::{SystemTime, UNIX_EPOCH};
+
+pub mod keyfile;
 
 pub use zenoh;
 use zenoh::{Config, Session};

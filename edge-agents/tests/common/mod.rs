@@ -42,6 +42,7 @@ pub fn command(kind: CommandKind, sequence: u64) -> Vec<u8> {
         deadline_ns: now + 250_000_000,
         sequence,
         issuer: "test".into(),
+        mac: Vec::new(),
     })
 }
 

@@ -10,6 +10,7 @@ use pour_inference::cell::Mode;
 use pour_inference::controller::ControllerConfig;
 use pour_inference::service::{self, ServiceConfig};
 use pour_zenoh::ZenohArgs;
+use pour_zenoh::keyfile::CommandKeyArgs;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -19,6 +20,8 @@ use pour_zenoh::ZenohArgs;
 struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
+    #[command(flatten)]
+    keys: CommandKeyArgs,
     /// Site to serve (all sites when absent).
     #[arg(long)]
     site: Option<String>,
@@ -88,6 +91,7 @@ async fn main() -> Result<()> {
             (Some(_), false) => Some(cli.worker_id.clone().unwrap_or_else(default_worker_id)),
             _ => None,
         },
+        command_keys: cli.keys.keyring()?.map(std::sync::Arc::new),
         ..ServiceConfig::default()
     };
     cfg.engine.cell.controller.stop_probability = cli.stop_probability;

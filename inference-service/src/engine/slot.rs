@@ -3,8 +3,8 @@
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, ContainerSpec, PourStatus, ScaleReading, TargetReply,
-    TargetRequest, WrenchBatch,
+    AudioFrame, CellInfo, CommandKind, ContainerSpec, PourStatus, RobotState, ScaleReading,
+    TargetReply, TargetRequest, WrenchBatch,
 };
 use prost::Message;
 
@@ -65,6 +65,16 @@ impl CellSlot {
                 .drop(Drop::Malformed, cell, &format!("scale: {e}"), now_ns),
         }
         None
+    }
+
+    /// The robot bridge's report (its arm moving or still).
+    pub(super) fn robot(&mut self, cell: &CellId, bytes: &[u8], now_ns: i64) {
+        match RobotState::decode(bytes) {
+            Ok(r) => self.pipe.controller.robot_reported(r.moving, now_ns),
+            Err(e) => self
+                .stats
+                .drop(Drop::Malformed, cell, &format!("robot: {e}"), now_ns),
+        }
     }
 
     /// The cell's own description (an operator's choice outranks it: the
