@@ -563,7 +563,7 @@ fn a_stop_to_a_bridge_that_never_reports_is_repeated_for_a_bounded_time() {
 #[test]
 fn an_operators_stop_and_abort_reach_the_robot_in_every_state() {
     let mut sim = Sim::new();
-    let mut check = |sim: &mut Sim, kind: CommandKind| {
+    let check = |sim: &mut Sim, kind: CommandKind| {
         let before = sim.ctl.state();
         let mut a = Vec::new();
         assert_eq!(

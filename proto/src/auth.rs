@@ -37,7 +37,7 @@ pub enum AuthError {
 /// One cell's secret. Its `Debug` does not print it.
 #[derive(Clone)]
 pub struct CommandKey {
-    mac: hmac::Key,
+    mac: std::sync::Arc<hmac::Key>,
     hex: String,
 }
 
@@ -50,7 +50,7 @@ impl fmt::Debug for CommandKey {
 impl CommandKey {
     pub fn from_bytes(bytes: &[u8; KEY_LEN]) -> Self {
         Self {
-            mac: hmac::Key::new(hmac::HMAC_SHA256, bytes),
+            mac: std::sync::Arc::new(hmac::Key::new(hmac::HMAC_SHA256, bytes)),
             hex: bytes.iter().map(|b| format!("{b:02x}")).collect(),
         }
     }
