@@ -73,6 +73,19 @@ pub(crate) fn authorize(
     headers: &HeaderMap,
     role: Role,
 ) -> Result<String, ApiError> {
+    let caller = authenticate(state, headers, role)?;
+    if role == Role::Operator && !state.limiter.allow(&caller, now_ns()) {
+        return Err(ApiError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            "too many requests; slow down",
+        ));
+    }
+    Ok(caller)
+}
+
+/// The caller's name if their token carries `role`; no rate limit (an
+/// operator's stop and abort are never limited).
+fn authenticate(state: &AppState, headers: &HeaderMap, role: Role) -> Result<String, ApiError> {
     let h = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok());
@@ -83,12 +96,6 @@ pub(crate) fn authorize(
         ),
         Denied::Forbidden => ApiError::new(StatusCode::FORBIDDEN, "this needs the operator role"),
     })?;
-    if role == Role::Operator && !state.limiter.allow(&caller.name, now_ns()) {
-        return Err(ApiError::new(
-            StatusCode::TOO_MANY_REQUESTS,
-            "too many requests; slow down",
-        ));
-    }
     Ok(caller.name)
 }
 
@@ -283,7 +290,11 @@ async fn command(
             )));
         }
     };
-    let who = authorize(&s, &headers, Role::Operator)?;
+    // A stop or an abort is never rate limited: only a start is.
+    let who = match kind {
+        CommandKind::Start => authorize(&s, &headers, Role::Operator)?,
+        _ => authenticate(&s, &headers, Role::Operator)?,
+    };
     let id = known_cell(&s, &cell)?;
     tracing::info!(cell = %id, %who, ?kind, "command");
     let cmd = PourCommand {

@@ -332,6 +332,13 @@ async fn closed_reading_rate_limits_and_live_events() {
         statuses.push(call(app, "PUT", "/api/cells/c1/target", op, body).await.0);
     }
     assert_eq!(statuses[2], StatusCode::TOO_MANY_REQUESTS, "{statuses:?}");
+    // Stop and abort are never limited, nor are they refused in any state.
+    for action in ["stop", "abort", "stop", "abort", "stop"] {
+        let (st, v) = call(app, "POST", &format!("/api/cells/c1/{action}"), op, None).await;
+        assert_eq!(st, StatusCode::OK, "{action}: {v}");
+    }
+    let (st, _) = call(app, "POST", "/api/cells/c1/start", op, None).await;
+    assert_eq!(st, StatusCode::TOO_MANY_REQUESTS);
 
     // SSE: the overview's first event carries the cell.
     let req = Request::builder()
