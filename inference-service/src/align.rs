@@ -37,6 +37,9 @@ pub struct AlignConfig {
     pub max_ft_samples: usize,
     /// Acquisition times further than this from `now` are refused.
     pub max_clock_offset_ns: i64,
+    /// Largest |force| (N) or |torque| (N m) accepted: above any F/T
+    /// sensor's range (a Net F/T Omega160 saturates near 2500 N).
+    pub max_ft_abs: f32,
 }
 
 impl Default for AlignConfig {
@@ -47,6 +50,7 @@ impl Default for AlignConfig {
             max_audio_samples: 16_384,
             max_ft_samples: 512,
             max_clock_offset_ns: 10 * NS_PER_S,
+            max_ft_abs: 10_000.0,
         }
     }
 }
@@ -68,6 +72,8 @@ pub enum Reject {
     FarFromNow { offset_ms: i64 },
     #[error("non-finite F/T sample")]
     NonFinite,
+    #[error("F/T sample beyond {0} N (N m): outside any sensor's range")]
+    OutOfRange(f32),
     #[error("already received or too late (sample {index})")]
     Late { index: u64 },
 }
@@ -77,7 +83,11 @@ pub enum Reject {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
     pub index: u64,
+    /// Acquisition time of the newest sample (the sender's clock).
     pub t_ns: i64,
+    /// When the input that completed the frame arrived (this service's
+    /// clock): what the controller times stalls, stops and settling by.
+    pub received_ns: i64,
     pub audio: Vec<f32>,
     pub ft: [f32; FT_VALUES],
     /// F/T was missing and the last sample was held.
@@ -229,6 +239,8 @@ pub struct Aligner {
     frames_made: u64,
     scratch_audio: Vec<f32>,
     scratch_ft: Vec<[f32; FT_CHANNELS]>,
+    /// The service's clock at the latest input or poll.
+    received_ns: i64,
     stats: AlignStats,
 }
 
@@ -251,6 +263,7 @@ impl Aligner {
             frames_made: 0,
             scratch_audio: Vec::new(),
             scratch_ft: Vec::new(),
+            received_ns: 0,
             stats: AlignStats::default(),
         }
     }
@@ -301,6 +314,7 @@ impl Aligner {
             });
         }
         self.check_time(msg.first_sample_time_ns, now_ns)?;
+        self.received_ns = self.received_ns.max(now_ns);
         let samples = pour_proto::pcm::decode_s16le(&msg.pcm_s16le)
             .map_err(|_| Reject::OddPcm(msg.pcm_s16le.len()))?;
         self.audio
@@ -334,6 +348,16 @@ impl Aligner {
         if samples.iter().flatten().any(|v| !v.is_finite()) {
             return Err(Reject::NonFinite);
         }
+        // Beyond any F/T sensor's range: a corrupt or hostile sample, which
+        // would fill the model's state with infinities.
+        if samples
+            .iter()
+            .flatten()
+            .any(|v| v.abs() > self.cfg.max_ft_abs)
+        {
+            return Err(Reject::OutOfRange(self.cfg.max_ft_abs));
+        }
+        self.received_ns = self.received_ns.max(now_ns);
         self.ft
             .insert(msg.first_sample_index, msg.first_sample_time_ns, samples)?;
         self.drain_ft();
@@ -344,6 +368,7 @@ impl Aligner {
     /// Lets frames whose F/T is overdue go out with the last sample held
     /// (call on a timer: F/T may have stopped altogether).
     pub fn poll(&mut self, now_ns: i64, out: &mut Vec<Frame>) {
+        self.received_ns = self.received_ns.max(now_ns);
         self.emit_until(Some(now_ns), out);
     }
 
@@ -468,6 +493,7 @@ impl Aligner {
             out.push(Frame {
                 index: k,
                 t_ns: t_end,
+                received_ns: self.received_ns,
                 audio,
                 ft,
                 ft_held: held,

@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization, SAMPLE_RATE_HZ};
+use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{
     CommandKind, ContainerProfile, HeightEstimate, PourState, PourStatus, ProfilePoint,
@@ -20,13 +20,14 @@ use crate::model::LstmState;
 use crate::profile::{ProfileBuilder, ProfileConfig};
 
 mod calibration;
+mod clock;
 mod profile_feed;
 mod quiet;
 mod rate;
 mod witness;
 pub use calibration::{Calibrations, EndCorrection, SharedCalibrations};
 use quiet::Quiet;
-use rate::slope_per_s;
+use rate::{keep_recent, slope_per_s};
 use witness::{Resonance, scale_air_mm};
 
 const GRAVITY: f64 = 9.80665;
@@ -105,6 +106,7 @@ pub struct CellPipeline {
     resonance: Resonance,
     /// Whether a pour heard only has fallen quiet.
     quiet: Quiet,
+    clock: clock::SenderClock,
     /// The container's end correction learnt in earlier pours, as the
     /// engine's book told it (for the next Start).
     calibration: Option<EndCorrection>,
@@ -155,6 +157,7 @@ impl CellPipeline {
             height: HeightFilter::new(cfg.height),
             resonance,
             quiet: Quiet::default(),
+            clock: clock::SenderClock::default(),
             calibration: None,
             scale_ref: None,
             onset_since_ns: None,
@@ -243,10 +246,9 @@ impl CellPipeline {
         let r = self.aligner.push_audio(msg, now_ns, &mut out);
         if r.is_ok() {
             self.last_seen_ns = now_ns;
-            let n = (msg.pcm_s16le.len() / 2) as i64;
-            self.controller.saw_audio(
-                msg.first_sample_time_ns + n * 1_000_000_000 / i64::from(SAMPLE_RATE_HZ),
-            );
+            // By this service's clock: a sender's clock that runs ahead
+            // would hide a stall for as long.
+            self.controller.saw_audio(now_ns);
         }
         self.degraded |= self.aligner.stats().audio_gaps > gaps;
         self.frames.extend(out);
@@ -277,8 +279,7 @@ impl CellPipeline {
             if self.pour_throughout && self.force_at_start.is_none() {
                 self.force_at_start = Some(mean);
             }
-            let dt = (n / f64::from(msg.sample_rate_hz.max(1.0)) * 1e9) as i64;
-            self.controller.saw_ft(msg.first_sample_time_ns + dt);
+            self.controller.saw_ft(now_ns);
         }
         self.degraded |= self.aligner.stats().ft_gaps > gaps;
         self.frames.extend(out);
@@ -301,7 +302,8 @@ impl CellPipeline {
                     self.scale_ref,
                 )
             {
-                self.height.scale_air_mm(msg.time_ns, air, absolute);
+                let t = self.clock.scale_time(msg.time_ns, now_ns);
+                self.height.scale_air_mm(t, air, absolute);
             }
         }
     }
@@ -360,6 +362,7 @@ impl CellPipeline {
     /// The model's estimate for `frame` is `h_raw_mm`: smooth, publish, control.
     pub fn on_estimate(&mut self, frame: &Frame, h_raw_mm: f32, now_ns: i64) -> Outputs {
         let mut out = Outputs::default();
+        self.clock.frame(frame.t_ns, frame.received_ns);
         let h_raw = if h_raw_mm.is_finite() {
             h_raw_mm
         } else {
@@ -418,7 +421,7 @@ impl CellPipeline {
         // stopping latency after the stop.
         if status.stop_sent_ns > 0
             && (self.controller.flow_ended_ns().is_some()
-                || frame.t_ns - status.stop_sent_ns >= self.controller.stop_latency_ns())
+                || frame.received_ns - status.stop_sent_ns >= self.controller.stop_latency_ns())
         {
             self.height.hold_still();
         }
@@ -436,14 +439,7 @@ impl CellPipeline {
                     )
                 }),
         };
-        self.recent.push_back((frame.t_ns, h_raw));
-        while self
-            .recent
-            .front()
-            .is_some_and(|(t, _)| frame.t_ns - t > self.cfg.rate_span_ns)
-        {
-            self.recent.pop_front();
-        }
+        keep_recent(&mut self.recent, (frame.t_ns, h_raw), self.cfg.rate_span_ns);
         // The filter's rate once the flow is established; a regression over
         // the raw estimates before it (or without the filter).
         let rate = self
@@ -452,8 +448,9 @@ impl CellPipeline {
             .unwrap_or_else(|| slope_per_s(&self.recent));
         self.controller.observe(
             Observation {
-                t_ns: frame.t_ns,
-                h_air_mm: h_raw,
+                t_ns: frame.received_ns,
+                // The model's own answer: a NaN is the watchdog's business.
+                h_air_mm: h_raw_mm,
                 h_air_smoothed_mm: smoothed,
                 dh_dt_mm_s: rate,
                 flowing: established,

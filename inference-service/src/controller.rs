@@ -23,6 +23,7 @@ mod adopt;
 mod flow_end;
 mod halt;
 mod stop_rule;
+mod watchdog;
 
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
@@ -48,6 +49,8 @@ pub struct ControllerConfig {
     /// itself still, for at most `stop_repeat_for_ns`.
     pub stop_repeat_ns: i64,
     pub stop_repeat_for_ns: i64,
+    /// Pouring this long without a finite estimate is a model fault.
+    pub estimate_timeout_ns: i64,
     /// Stopping latency assumed before one was measured.
     pub default_stop_latency_ns: i64,
     /// Largest jump against the estimate `outlier_lag_ns` earlier.
@@ -107,6 +110,7 @@ impl Default for ControllerConfig {
             heartbeat_ns: 40 * MS,
             stop_repeat_ns: 50 * MS,
             stop_repeat_for_ns: 5_000_000_000,
+            estimate_timeout_ns: 200 * MS,
             default_stop_latency_ns: 400 * MS,
             outlier_mm: 8.0,
             outlier_lag_ns: 160 * MS,
@@ -199,6 +203,7 @@ pub struct Controller {
     last_heartbeat_ns: i64,
     /// A stop or abort repeated until the robot reports itself still.
     halt: Option<halt::Halt>,
+    last_finite_estimate_ns: Option<i64>,
     last_audio_ns: Option<i64>,
     last_ft_ns: Option<i64>,
     /// The pour started without F/T (unplugged before it): it runs on the
@@ -240,6 +245,7 @@ impl Controller {
             status,
             last_heartbeat_ns: i64::MIN,
             halt: None,
+            last_finite_estimate_ns: None,
             last_audio_ns: None,
             last_ft_ns: None,
             without_ft: false,
@@ -463,6 +469,7 @@ impl Controller {
 
     /// A new estimate: the stop rule and the end of the flow are judged here.
     pub fn observe(&mut self, obs: Observation, actions: &mut Vec<Action>) {
+        self.estimated(obs.h_air_mm.is_finite(), obs.t_ns);
         self.last_observation = Some(obs);
         let now = obs.t_ns;
         let stopping = self.state() == PourState::Stopping;
@@ -531,6 +538,7 @@ impl Controller {
             self.last_heartbeat_ns = now_ns;
         }
         self.repeat_halt(now_ns, actions);
+        self.watch_estimates(now_ns, actions);
         match state {
             PourState::Pouring => {
                 let stalled =

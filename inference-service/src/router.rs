@@ -85,7 +85,7 @@ impl Router {
     /// Queues `msg` for `cell`'s worker; a full queue drops it (counted).
     pub(crate) fn send(&self, cell: CellId, msg: Inbound) {
         let w = self.worker_of(&cell);
-        match self.workers[w].try_send((cell, msg, now_ns())) {
+        match self.workers[w].try_send((cell, msg, pour_zenoh::steady_now_ns())) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 self.overflow.fetch_add(1, Ordering::Relaxed);

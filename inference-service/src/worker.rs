@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::PourState;
-use pour_zenoh::now_ns;
+use pour_zenoh::{now_ns, steady_now_ns};
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::cell::SharedCalibrations;
@@ -108,7 +108,7 @@ fn run(
         let wait = next_tick.saturating_duration_since(Instant::now());
         match rx.recv_timeout(wait) {
             Ok((cell, msg, _received)) => {
-                engine.handle(&cell, msg, now_ns(), &mut outputs);
+                engine.handle(&cell, msg, steady_now_ns(), &mut outputs);
                 // Gather what arrives within the batch window, then run every
                 // due frame in one batch: fewer, larger model calls and fewer
                 // wake-ups, for at most `batch_window` of queueing delay.
@@ -119,7 +119,9 @@ fn run(
                         break;
                     }
                     match rx.recv_timeout(left) {
-                        Ok((cell, msg, _)) => engine.handle(&cell, msg, now_ns(), &mut outputs),
+                        Ok((cell, msg, _)) => {
+                            engine.handle(&cell, msg, steady_now_ns(), &mut outputs)
+                        }
                         Err(RecvTimeoutError::Timeout) => break,
                         Err(RecvTimeoutError::Disconnected) => return,
                     }
@@ -128,11 +130,11 @@ fn run(
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,
         }
-        if let Err(e) = engine.run_due(now_ns(), &mut outputs) {
+        if let Err(e) = engine.run_due(steady_now_ns(), &mut outputs) {
             tracing::error!(worker = index, "model call failed: {e}");
         }
         if Instant::now() >= next_tick {
-            engine.tick(now_ns(), &mut outputs);
+            engine.tick(steady_now_ns(), &mut outputs);
             next_tick = Instant::now() + timers.tick;
         }
         for o in outputs.drain(..) {

@@ -203,6 +203,20 @@ fn bad_messages_are_refused_with_a_reason() {
     assert_eq!(al.push_ft(&ft, T0, &mut out), Err(Reject::NonFinite));
     ft.samples[3].force_z_n = f32::INFINITY;
     assert_eq!(al.push_ft(&ft, T0, &mut out), Err(Reject::NonFinite));
+    // Finite but beyond any sensor (the review's 3e38 N): refused, not fed
+    // to the model's state.
+    ft.samples[3].force_z_n = 3e38;
+    assert!(matches!(
+        al.push_ft(&ft, T0, &mut out),
+        Err(Reject::OutOfRange(_))
+    ));
+    ft.samples[3].force_z_n = 1.0;
+    ft.samples[5].torque_x_nm = -2e4;
+    assert!(matches!(
+        al.push_ft(&ft, T0, &mut out),
+        Err(Reject::OutOfRange(_))
+    ));
+    ft.samples[5].torque_x_nm = 0.0;
     ft.samples[3].force_z_n = 1.0;
     ft.sample_rate_hz = 1000.0;
     assert_eq!(al.push_ft(&ft, T0, &mut out), Err(Reject::FtRate(1000.0)));

@@ -611,3 +611,28 @@ fn an_operators_stop_and_abort_reach_the_robot_in_every_state() {
     check(&mut sim, CommandKind::Abort);
     assert_eq!(sim.ctl.state(), PourState::Done);
 }
+
+#[test]
+fn a_model_that_answers_nan_faults_the_pour_within_200_ms() {
+    let mut sim = Sim::new();
+    sim.start(mm(40.0));
+    for _ in 0..60 {
+        sim.hop(0.0);
+    }
+    let failed_at = sim.now;
+    while sim.ctl.state() == PourState::Pouring && sim.now - failed_at < 1_000 * MS {
+        sim.hop(f32::NAN);
+    }
+    assert_eq!(sim.ctl.state(), PourState::Fault);
+    assert!(
+        sim.ctl.status().fault_reason.contains("model failed"),
+        "{}",
+        sim.ctl.status().fault_reason
+    );
+    let stop = sim.stop_at.expect("a stop was sent");
+    assert!(
+        stop - failed_at <= 200 * MS + HOP,
+        "{} ms",
+        (stop - failed_at) / MS
+    );
+}

@@ -1,12 +1,14 @@
 //! Helpers of the end-to-end tests (`tests/tests/`): the workspace's
 //! binaries as child processes that die with the test, a watcher of a cell's
 //! streams, the arrivals of a whole site, waiting with a deadline, and
-//! network namespaces ([`netns`]).
+//! network namespaces ([`netns`]), and the engine with a simulated cell in
+//! one loop without Zenoh ([`inproc`]).
 //!
 //! The binaries are the ones `cargo test --workspace` (`make test`) builds
 //! next to the test executables; a test run alone needs
 //! `cargo build -p pour-edge -p pour-inference` first.
 
+pub mod inproc;
 pub mod netns;
 
 use std::path::PathBuf;

@@ -7,7 +7,9 @@
 //! - [`decode`] / [`encode`]: protobuf payloads, with errors that say what
 //!   arrived on which key.
 //! - [`init_logging`]: the structured logs every binary writes to stderr.
-//! - [`now_ns`]: the wall clock every acquisition time and deadline is read from.
+//! - [`now_ns`]: the wall clock every acquisition time and deadline is read
+//!   from; [`steady_now_ns`]: the same, but never stepping (the service's
+//!   timers).
 //! - [`keyfile`]: the command keys of a site, from a file only its owner reads.
 //!
 //! Key expressions are built only in `pour_proto::keys`.
@@ -26,6 +28,16 @@ pub fn now_ns() -> i64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as i64)
+}
+
+/// A clock that never steps: the wall clock when the process first asked,
+/// advanced by the monotonic clock since. The service times stalls, stops
+/// and settling by it, so an NTP step of the host's clock cannot hide a
+/// stall nor cut a pour short.
+pub fn steady_now_ns() -> i64 {
+    static START: std::sync::OnceLock<(std::time::Instant, i64)> = std::sync::OnceLock::new();
+    let (at, wall) = START.get_or_init(|| (std::time::Instant::now(), now_ns()));
+    wall.saturating_add(i64::try_from(at.elapsed().as_nanos()).unwrap_or(i64::MAX))
 }
 
 /// Zenoh options common to every binary.

@@ -2,6 +2,14 @@
 
 use std::collections::VecDeque;
 
+/// Adds `point` and forgets those more than `span_ns` older.
+pub(super) fn keep_recent(points: &mut VecDeque<(i64, f32)>, point: (i64, f32), span_ns: i64) {
+    points.push_back(point);
+    while points.front().is_some_and(|(t, _)| point.0 - t > span_ns) {
+        points.pop_front();
+    }
+}
+
 /// Least-squares slope of (t ns, value) in value per second.
 pub(super) fn slope_per_s(points: &VecDeque<(i64, f32)>) -> f32 {
     if points.len() < 3 {
