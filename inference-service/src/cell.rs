@@ -24,6 +24,7 @@ mod clock;
 mod profile_feed;
 mod quiet;
 mod rate;
+mod uncommanded;
 mod witness;
 pub use calibration::{Calibrations, EndCorrection, SharedCalibrations};
 use quiet::Quiet;
@@ -107,6 +108,7 @@ pub struct CellPipeline {
     /// Whether a pour heard only has fallen quiet.
     quiet: Quiet,
     clock: clock::SenderClock,
+    uncommanded: uncommanded::Uncommanded,
     /// The container's end correction learnt in earlier pours, as the
     /// engine's book told it (for the next Start).
     calibration: Option<EndCorrection>,
@@ -158,6 +160,7 @@ impl CellPipeline {
             resonance,
             quiet: Quiet::default(),
             clock: clock::SenderClock::default(),
+            uncommanded: uncommanded::Uncommanded::default(),
             calibration: None,
             scale_ref: None,
             onset_since_ns: None,
@@ -324,6 +327,7 @@ impl CellPipeline {
         self.aligner.poll(now_ns, &mut out);
         self.frames.extend(out);
         self.controller.tick(now_ns, actions);
+        self.watch_uncommanded(now_ns, actions);
     }
 
     /// The oldest frame waiting for the model, if any.

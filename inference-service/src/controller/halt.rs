@@ -35,6 +35,16 @@ impl Controller {
         });
     }
 
+    /// Liquid moved between pours (`crate::cell`'s watch): the cell faults
+    /// and the robot is told to stop. No pour ended, so none is logged.
+    pub fn uncommanded(&mut self, reason: String, now_ns: i64, actions: &mut Vec<Action>) {
+        self.order_halt(CommandKind::Stop, now_ns, actions);
+        self.status.fault_reason = reason;
+        self.status.state = pour_proto::v1::PourState::Fault as i32;
+        self.status.time_ns = now_ns;
+        actions.push(Action::Status);
+    }
+
     /// The cell's robot bridge reported the arm `moving` or still, as
     /// received at `now_ns` (the service's clock).
     pub fn robot_reported(&mut self, moving: bool, now_ns: i64) {
