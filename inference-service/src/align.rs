@@ -76,6 +76,8 @@ pub enum Reject {
     OutOfRange(f32),
     #[error("already received or too late (sample {index})")]
     Late { index: u64 },
+    #[error("sample index {0} is beyond any stream's")]
+    Index(u64),
 }
 
 /// One model frame: normalised audio bins, normalised F/T block, and the
@@ -110,7 +112,14 @@ struct Stream<T> {
     started: bool,
     /// Chunks by first index, with their acquisition time.
     pending: BTreeMap<u64, (i64, Vec<T>)>,
+    /// The sender began counting again: the next release reports a restart.
+    restarted: bool,
 }
+
+/// Sample indices beyond this are refused: far more than any stream reaches
+/// (2^62 samples at 16 kHz is 9 million years), and index arithmetic on them
+/// cannot overflow.
+const MAX_INDEX: u64 = 1 << 62;
 
 impl<T: Clone> Stream<T> {
     fn new(rate_hz: f64) -> Self {
@@ -120,6 +129,7 @@ impl<T: Clone> Stream<T> {
             next: 0,
             started: false,
             pending: BTreeMap::new(),
+            restarted: false,
         }
     }
 
@@ -134,12 +144,35 @@ impl<T: Clone> Stream<T> {
     }
 
     /// Queues a chunk; `Err` if it lies entirely before what was released.
-    fn insert(&mut self, index: u64, t_ns: i64, samples: Vec<T>) -> Result<(), Reject> {
+    /// A chunk far behind what was released, yet acquired about when the
+    /// stream stands, comes from a sender that restarted and counts from 0
+    /// again (its new epoch): the stream starts over from it.
+    fn insert(
+        &mut self,
+        index: u64,
+        t_ns: i64,
+        samples: Vec<T>,
+        max_gap_ns: i64,
+    ) -> Result<(), Reject> {
+        if index > MAX_INDEX {
+            return Err(Reject::Index(index));
+        }
         if self.base.is_none() {
             self.base = Some((index, t_ns));
         }
-        let late = self.started && index + samples.len() as u64 <= self.next;
-        if late || self.pending.contains_key(&index) {
+        let end = index + samples.len() as u64;
+        let late = self.started && end <= self.next;
+        let far_behind = late && self.next - index > self.samples_in(max_gap_ns);
+        let acquired_now = self
+            .time_of(self.next)
+            .is_some_and(|t_next| t_ns >= t_next.saturating_sub(max_gap_ns));
+        if far_behind && acquired_now {
+            self.pending.clear();
+            self.base = Some((index, t_ns));
+            self.next = index;
+            self.started = false;
+            self.restarted = true;
+        } else if late || self.pending.contains_key(&index) {
             return Err(Reject::Late { index });
         }
         self.pending.insert(index, (t_ns, samples));
@@ -149,7 +182,12 @@ impl<T: Clone> Stream<T> {
     /// Releases in-order samples; a hole older than `window_ns` (data
     /// acquired that long after it has arrived) is filled with `fill`.
     fn release(&mut self, window_ns: i64, max_gap_ns: i64, fill: &T, out: &mut Vec<T>) -> Gap {
-        let mut gap = Gap::None;
+        let mut gap = if std::mem::take(&mut self.restarted) {
+            out.clear();
+            Gap::Restart
+        } else {
+            Gap::None
+        };
         if !self.started {
             let (Some((&first, _)), Some((&last, (_, chunk)))) = (
                 self.pending.first_key_value(),
@@ -317,8 +355,12 @@ impl Aligner {
         self.received_ns = self.received_ns.max(now_ns);
         let samples = pour_proto::pcm::decode_s16le(&msg.pcm_s16le)
             .map_err(|_| Reject::OddPcm(msg.pcm_s16le.len()))?;
-        self.audio
-            .insert(msg.first_sample_index, msg.first_sample_time_ns, samples)?;
+        self.audio.insert(
+            msg.first_sample_index,
+            msg.first_sample_time_ns,
+            samples,
+            self.cfg.max_gap_ns,
+        )?;
         self.drain_audio();
         self.emit(out);
         Ok(())
@@ -358,8 +400,12 @@ impl Aligner {
             return Err(Reject::OutOfRange(self.cfg.max_ft_abs));
         }
         self.received_ns = self.received_ns.max(now_ns);
-        self.ft
-            .insert(msg.first_sample_index, msg.first_sample_time_ns, samples)?;
+        self.ft.insert(
+            msg.first_sample_index,
+            msg.first_sample_time_ns,
+            samples,
+            self.cfg.max_gap_ns,
+        )?;
         self.drain_ft();
         self.emit(out);
         Ok(())

@@ -25,6 +25,8 @@ pub struct Bench {
     pub t: i64,
     pub truth: Option<GroundTruth>,
     pub status: Option<PourStatus>,
+    /// When the engine last published an estimate for the cell.
+    pub last_estimate_ns: Option<i64>,
     out: Vec<(CellId, Outbound)>,
 }
 
@@ -62,6 +64,7 @@ impl Bench {
             t,
             truth: None,
             status: None,
+            last_estimate_ns: None,
             out: Vec::new(),
         };
         let info = Inbound::Info(bench.sim.info(&bench.id, &[]));
@@ -114,6 +117,7 @@ impl Bench {
             match o {
                 Outbound::Robot(cmd) if robot(self.t, &cmd) => self.sim.command(&cmd, self.t),
                 Outbound::Status(s) => self.status = Some(s),
+                Outbound::Estimate(_) => self.last_estimate_ns = Some(self.t),
                 _ => {}
             }
         }
