@@ -142,6 +142,8 @@ pub struct ServiceSnapshot {
     /// the live workers it sees.
     pub worker: String,
     pub live_workers: Vec<String>,
+    /// Worker threads restarted after a panic.
+    pub worker_restarts: u64,
 }
 
 impl ServiceSnapshot {
@@ -154,6 +156,7 @@ impl ServiceSnapshot {
             self.batches += p.batches;
             frames += p.mean_batch * p.batches as f64;
             self.largest_batch = self.largest_batch.max(p.largest_batch);
+            self.worker_restarts += p.worker_restarts;
         }
         self.mean_batch = if self.batches > 0 {
             frames / self.batches as f64
@@ -178,6 +181,12 @@ impl ServiceSnapshot {
             "counter",
             "Payloads on keys that name no cell.",
         );
+        metric(
+            "worker_restarts_total",
+            "counter",
+            "Worker threads restarted after a panic.",
+        );
+        metric("cell_fault", "gauge", "1 while a cell is in Fault.");
         metric("messages_total", "counter", "Messages received per cell.");
         metric(
             "malformed_total",
@@ -204,8 +213,10 @@ impl ServiceSnapshot {
         let _ = writeln!(s, "pour_batch_size_mean {:.3}", self.mean_batch);
         let _ = writeln!(s, "pour_batch_size_max {}", self.largest_batch);
         let _ = writeln!(s, "pour_unroutable_total {}", self.unroutable);
+        let _ = writeln!(s, "pour_worker_restarts_total {}", self.worker_restarts);
         for c in &self.cells {
             let l = format!("cell=\"{}\"", c.cell.replace('"', ""));
+            let _ = writeln!(s, "pour_cell_fault{{{l}}} {}", u8::from(c.state == "Fault"));
             let _ = writeln!(s, "pour_messages_total{{{l}}} {}", c.messages);
             let _ = writeln!(s, "pour_malformed_total{{{l}}} {}", c.malformed);
             let _ = writeln!(s, "pour_rejected_total{{{l}}} {}", c.rejected);

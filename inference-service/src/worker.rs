@@ -6,6 +6,7 @@
 //! more input than is already there, so the queueing delay of a batch is
 //! bounded by one model call.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -61,21 +62,28 @@ pub(crate) fn spawn(
                         return;
                     }
                 };
-                // The worker id names the engine only when sharded.
-                let name = cfg.site.as_ref().and(cfg.worker.as_deref());
-                let engine = Engine::new(cfg.engine, model)
-                    .with_issuer(format!(
-                        "pour-inference/{}-{}/w{index}",
-                        name.unwrap_or("all"),
-                        now_ns() / 1_000_000
-                    ))
-                    .with_worker(name.unwrap_or_default())
-                    .with_calibrations(book);
                 let timers = Timers {
                     tick: cfg.tick,
                     batch_window: cfg.batch_window,
                 };
-                run(index, engine, rx, out, timers, snapshots);
+                let restarts = AtomicU64::new(0);
+                let mut model = Some(model);
+                supervise(index, &restarts, || {
+                    let model = match model.take() {
+                        Some(m) => m,
+                        None => OnnxModel::load(&cfg.model).map_err(|e| e.to_string())?,
+                    };
+                    let w = Worker {
+                        index,
+                        rx: &rx,
+                        out: &out,
+                        timers,
+                        snaps: &snapshots,
+                        restarts: &restarts,
+                    };
+                    run(engine(&cfg, index, model, &book), w);
+                    Ok(())
+                });
             })
             .map_err(zerr)?;
     }
@@ -83,6 +91,54 @@ pub(crate) fn spawn(
         r.recv().map_err(zerr)??;
     }
     Ok(queues)
+}
+
+/// Runs `attempt` until it returns: a worker that panics (a bug; bad input
+/// is refused, never a panic) starts again, counted in `restarts`, with
+/// fresh cells that their sensors bring back at once.
+fn supervise(index: usize, restarts: &AtomicU64, mut attempt: impl FnMut() -> Result<(), String>) {
+    loop {
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(&mut attempt)) {
+            Ok(Ok(())) => return,
+            Ok(Err(e)) => {
+                tracing::error!(worker = index, "worker stopped: {e}");
+                return;
+            }
+            Err(_) => {
+                let n = restarts.fetch_add(1, Ordering::Relaxed) + 1;
+                tracing::error!(worker = index, restarts = n, "worker panicked: restarted");
+            }
+        }
+    }
+}
+
+/// A worker's engine; its issuer names the worker and when it started.
+fn engine(
+    cfg: &ServiceConfig,
+    index: usize,
+    model: OnnxModel,
+    book: &SharedCalibrations,
+) -> Engine {
+    // The worker id names the engine only when sharded.
+    let name = cfg.site.as_ref().and(cfg.worker.as_deref());
+    Engine::new(cfg.engine, model)
+        .with_issuer(format!(
+            "pour-inference/{}-{}/w{index}",
+            name.unwrap_or("all"),
+            now_ns() / 1_000_000
+        ))
+        .with_worker(name.unwrap_or_default())
+        .with_calibrations(book.clone())
+}
+
+/// What a worker's loop works with, across its restarts.
+struct Worker<'a> {
+    index: usize,
+    rx: &'a Receiver<Routed>,
+    out: &'a Outputs,
+    timers: Timers,
+    snaps: &'a Snapshots,
+    restarts: &'a AtomicU64,
 }
 
 /// A worker's timers.
@@ -93,14 +149,15 @@ struct Timers {
 }
 
 /// The worker loop; returns when its queue or its output closes.
-fn run(
-    index: usize,
-    mut engine: Engine,
-    rx: Receiver<Routed>,
-    out: Outputs,
-    timers: Timers,
-    snaps: Snapshots,
-) {
+fn run(mut engine: Engine, w: Worker<'_>) {
+    let Worker {
+        index,
+        rx,
+        out,
+        timers,
+        snaps,
+        restarts,
+    } = w;
     let mut outputs = Vec::new();
     let mut next_tick = Instant::now() + timers.tick;
     let mut next_snapshot = Instant::now();
@@ -144,7 +201,8 @@ fn run(
         }
         if Instant::now() >= next_snapshot {
             next_snapshot = Instant::now() + Duration::from_millis(500);
-            let s = snapshot_of(&engine);
+            let mut s = snapshot_of(&engine);
+            s.worker_restarts = restarts.load(Ordering::Relaxed);
             if let Ok(mut all) = snaps.lock()
                 && let Some(slot) = all.get_mut(index)
             {
@@ -187,5 +245,25 @@ fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
         },
         largest_batch: st.largest_batch,
         ..ServiceSnapshot::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_worker_that_panics_is_restarted_and_counted() {
+        let restarts = AtomicU64::new(0);
+        let mut attempts = 0;
+        supervise(0, &restarts, || {
+            attempts += 1;
+            assert!(attempts > 2, "a bug in attempt {attempts}");
+            Ok(())
+        });
+        assert_eq!((attempts, restarts.load(Ordering::Relaxed)), (3, 2));
+        // An error (the model cannot be loaded again) ends it.
+        supervise(0, &restarts, || Err("no model".into()));
+        assert_eq!(restarts.load(Ordering::Relaxed), 2);
     }
 }

@@ -103,12 +103,7 @@ fn authenticate(state: &AppState, headers: &HeaderMap, role: Role) -> Result<Str
 fn known_cell(state: &AppState, cell: &str) -> Result<CellId, ApiError> {
     let id = CellId::new(&state.link.site, cell)
         .map_err(|e| ApiError::bad_request(format!("cell {cell:?}: {e}")))?;
-    let known = state
-        .link
-        .view
-        .lock()
-        .map(|v| v.contains(&id))
-        .unwrap_or(false);
+    let known = state.link.view.lock().contains(&id);
     if known {
         Ok(id)
     } else {
@@ -191,12 +186,7 @@ async fn list_cells(
     headers: HeaderMap,
 ) -> Result<Json<Vec<CellSummary>>, ApiError> {
     authorize(&s, &headers, Role::Viewer)?;
-    let list = s
-        .link
-        .view
-        .lock()
-        .map(|v| v.list(now_ns()))
-        .unwrap_or_default();
+    let list = s.link.view.lock().list(now_ns());
     Ok(Json(list))
 }
 
@@ -212,8 +202,7 @@ async fn cell_detail(
     s.link
         .view
         .lock()
-        .ok()
-        .and_then(|v| v.detail(&id, now_ns()))
+        .detail(&id, now_ns())
         .map(Json)
         .ok_or_else(|| ApiError::not_found(format!("no cell {cell:?}")))
 }

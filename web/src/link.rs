@@ -15,7 +15,7 @@ use pour_zenoh::{decode, encode, now_ns};
 use prost::Message;
 
 use crate::signals::Signals;
-use crate::view::{Update, View};
+use crate::view::{SharedView, Update};
 
 const QUERY_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -39,7 +39,7 @@ pub struct LinkStats {
 pub struct Link {
     pub session: Session,
     pub site: String,
-    pub view: Arc<Mutex<View>>,
+    pub view: Arc<SharedView>,
     /// The latest service counters (JSON), for model info.
     pub service_stats: Arc<Mutex<Option<serde_json::Value>>>,
     pub stats: Arc<LinkStats>,
@@ -128,13 +128,11 @@ impl Link {
     }
 
     fn apply(&self, cell: &CellId, u: Update) {
-        let new = match self.view.lock() {
-            Ok(mut v) => {
-                let new = !v.has_info(cell) && !v.contains(cell);
-                v.apply(cell, u, now_ns());
-                new
-            }
-            Err(_) => return,
+        let new = {
+            let mut v = self.view.lock();
+            let new = !v.has_info(cell) && !v.contains(cell);
+            v.apply(cell, u, now_ns());
+            new
         };
         if new {
             self.ask_info(cell.clone());

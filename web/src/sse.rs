@@ -65,7 +65,7 @@ pub async fn overview(
     authorize(&s, &headers)?;
     let view = s.link.view.clone();
     let stream = changes("cells", move || {
-        let list = view.lock().ok()?.list(now_ns());
+        let list = view.lock().list(now_ns());
         // Ages change every tick; leave them out of the comparison's input.
         serde_json::to_string(&list).ok()
     });
@@ -83,7 +83,7 @@ pub async fn cell_events(
     authorize(&s, &headers)?;
     let id = pour_proto::keys::CellId::new(&s.link.site, &cell)
         .map_err(|e| ApiError::bad_request(format!("cell {cell:?}: {e}")))?;
-    if !s.link.view.lock().map(|v| v.contains(&id)).unwrap_or(false) {
+    if !s.link.view.lock().contains(&id) {
         return Err(ApiError::not_found(format!("no cell {cell:?}")));
     }
     // The cell's raw signals, only while someone watches it.
@@ -96,7 +96,7 @@ pub async fn cell_events(
     let view = s.link.view.clone();
     let stream = changes("cell", move || {
         let _keep = &watch;
-        let detail = view.lock().ok()?.detail(&id, now_ns())?;
+        let detail = view.lock().detail(&id, now_ns())?;
         let delta = signals.lock().ok()?.take_delta();
         let body = serde_json::json!({
             "detail": detail,

@@ -345,6 +345,18 @@ impl View {
     }
 }
 
+/// The gateway's view behind a lock that a panic cannot poison: a handler
+/// that panicked while holding it leaves the view as it was, and every other
+/// request goes on being served from it.
+#[derive(Debug, Default)]
+pub struct SharedView(std::sync::Mutex<View>);
+
+impl SharedView {
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, View> {
+        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -352,6 +364,19 @@ mod tests {
 
     fn cell() -> CellId {
         CellId::new("lab", "c1").unwrap()
+    }
+
+    #[test]
+    fn a_panic_while_the_view_is_held_does_not_poison_it() {
+        let shared = std::sync::Arc::new(SharedView::default());
+        let held = shared.clone();
+        let _ = std::thread::spawn(move || {
+            let _guard = held.lock();
+            panic!("a handler's bug");
+        })
+        .join();
+        assert!(shared.0.is_poisoned());
+        assert!(shared.lock().list(0).is_empty());
     }
 
     #[test]
