@@ -148,7 +148,8 @@ impl PourLog {
         let conn = Connection::open(path).map_err(open)?;
         conn.pragma_update(None, "journal_mode", "WAL")
             .map_err(open)?;
-        conn.pragma_update(None, "synchronous", "NORMAL")
+        // A pour record is on the disk once written, even if the power fails.
+        conn.pragma_update(None, "synchronous", "FULL")
             .map_err(open)?;
         conn.execute_batch(SCHEMA).map_err(open)?;
         migrate(&conn).map_err(open)?;

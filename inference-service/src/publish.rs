@@ -7,6 +7,7 @@
 //! run on a thread of their own.
 
 use std::collections::HashSet;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 
 use pour_proto::auth::{self, Keyring};
@@ -29,9 +30,10 @@ pub(crate) fn spawn(
     router: Arc<Router>,
     sharded: bool,
     command_keys: Option<Arc<Keyring>>,
+    log_failures: Arc<AtomicU64>,
     mut outputs: UnboundedReceiver<(CellId, Outbound)>,
 ) -> JoinHandle<()> {
-    let pour_logger = spawn_pour_logger(session.clone(), log, sharded);
+    let pour_logger = spawn_pour_logger(session.clone(), log, sharded, log_failures);
     tokio::spawn(async move {
         let mut publishers = Publishers::default();
         let mut signer = Signer::new(command_keys);
@@ -90,13 +92,14 @@ fn spawn_pour_logger(
     session: Session,
     log: Arc<Mutex<PourLog>>,
     sharded: bool,
+    failures: Arc<AtomicU64>,
 ) -> mpsc::Sender<(CellId, PourSummary)> {
     let (tx, rx) = mpsc::channel::<(CellId, PourSummary)>();
     let spawned = std::thread::Builder::new()
         .name("pour-log".into())
         .spawn(move || {
             while let Ok((cell, summary)) = rx.recv() {
-                log_pour(&session, &log, sharded, &cell, &summary);
+                log_pour(&session, &log, sharded, &cell, &summary, &failures);
             }
         });
     if let Err(e) = spawned {
@@ -105,18 +108,34 @@ fn spawn_pour_logger(
     tx
 }
 
+/// Attempts at writing one pour record before it counts as lost.
+const LOG_ATTEMPTS: u32 = 3;
+
 fn log_pour(
     session: &Session,
     log: &Mutex<PourLog>,
     sharded: bool,
     cell: &CellId,
     summary: &PourSummary,
+    failures: &AtomicU64,
 ) {
     let ended_ns = now_ns();
-    if let Ok(log) = log.lock()
-        && let Err(e) = log.record(&cell.to_string(), summary, ended_ns)
-    {
-        tracing::error!(%cell, "pour log: {e}");
+    for attempt in 1..=LOG_ATTEMPTS {
+        let log = log
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        match log.record(&cell.to_string(), summary, ended_ns) {
+            Ok(_) => break,
+            Err(e) if attempt < LOG_ATTEMPTS => {
+                tracing::warn!(%cell, attempt, "pour log: {e}; retrying");
+                drop(log);
+                std::thread::sleep(std::time::Duration::from_millis(50 * u64::from(attempt)));
+            }
+            Err(e) => {
+                failures.fetch_add(1, Ordering::Relaxed);
+                tracing::error!(%cell, "pour log: {e}; the pour record is lost here");
+            }
+        }
     }
     if sharded {
         let record = encode(&to_record(summary, ended_ns));

@@ -25,6 +25,8 @@ pub(crate) struct Report {
     pub parts: Snapshots,
     /// The latest merged snapshot.
     pub snapshot: Arc<Mutex<ServiceSnapshot>>,
+    /// Pour records the log could not take.
+    pub log_failures: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl Report {
@@ -50,6 +52,7 @@ impl Report {
             model: self.model.clone(),
             workers: self.workers,
             unroutable: self.router.lost(),
+            pour_log_failures: self.log_failures.load(std::sync::atomic::Ordering::Relaxed),
             ..ServiceSnapshot::default()
         };
         if let Some((me, live)) = self.router.membership() {

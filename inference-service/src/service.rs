@@ -84,7 +84,17 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     }
     let (s, l, r) = (session.clone(), log.clone(), router.clone());
     let keys = cfg.command_keys.clone();
-    tasks.push(publish::spawn(s, l, r, sharded.is_some(), keys, out_rx));
+    let log_failures = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let failures = log_failures.clone();
+    tasks.push(publish::spawn(
+        s,
+        l,
+        r,
+        sharded.is_some(),
+        keys,
+        failures,
+        out_rx,
+    ));
     let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
     let report = Report {
         key: keys::service_stats(site.unwrap_or("all"))?,
@@ -94,6 +104,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         workers,
         parts,
         snapshot: snapshot.clone(),
+        log_failures,
     };
     tasks.push(report.spawn());
     Ok(Service {

@@ -144,6 +144,8 @@ pub struct ServiceSnapshot {
     pub live_workers: Vec<String>,
     /// Worker threads restarted after a panic.
     pub worker_restarts: u64,
+    /// Pour records that could not be written to the log (after retries).
+    pub pour_log_failures: u64,
 }
 
 impl ServiceSnapshot {
@@ -187,6 +189,11 @@ impl ServiceSnapshot {
             "Worker threads restarted after a panic.",
         );
         metric("cell_fault", "gauge", "1 while a cell is in Fault.");
+        metric(
+            "log_failures_total",
+            "counter",
+            "Pour records lost: the log refused them after retries.",
+        );
         metric("messages_total", "counter", "Messages received per cell.");
         metric(
             "malformed_total",
@@ -214,6 +221,7 @@ impl ServiceSnapshot {
         let _ = writeln!(s, "pour_batch_size_max {}", self.largest_batch);
         let _ = writeln!(s, "pour_unroutable_total {}", self.unroutable);
         let _ = writeln!(s, "pour_worker_restarts_total {}", self.worker_restarts);
+        let _ = writeln!(s, "pour_log_failures_total {}", self.pour_log_failures);
         for c in &self.cells {
             let l = format!("cell=\"{}\"", c.cell.replace('"', ""));
             let _ = writeln!(s, "pour_cell_fault{{{l}}} {}", u8::from(c.state == "Fault"));

@@ -62,7 +62,9 @@ struct Open {
     last_flush_ns: i64,
 }
 
-/// Writes a stream of samples into `{dir}/{prefix}-{n:04}.mcap` files.
+/// Writes a stream of samples into `{dir}/{prefix}-{n:04}.mcap` files, each
+/// a new file (an existing one is never overwritten), synced to disk when it
+/// is finished.
 pub struct LiveRecorder {
     dir: PathBuf,
     prefix: String,
@@ -133,12 +135,19 @@ impl LiveRecorder {
             self.finish_current()?;
         }
         if self.open.is_none() {
-            let path = self
-                .dir
-                .join(format!("{}-{:04}.mcap", self.prefix, self.next_index));
-            self.next_index += 1;
+            // The next number no file has yet: a restarted recorder
+            // goes on after the files of its earlier runs.
+            let path = loop {
+                let path = self
+                    .dir
+                    .join(format!("{}-{:04}.mcap", self.prefix, self.next_index));
+                self.next_index += 1;
+                if !path.exists() {
+                    break path;
+                }
+            };
             self.open = Some(Open {
-                writer: PourWriter::create(&path)?,
+                writer: PourWriter::create_new(&path)?,
                 path,
                 first_ns: now_ns,
                 bytes: 0,
@@ -169,7 +178,7 @@ impl LiveRecorder {
 
     fn finish_current(&mut self) -> Result<(), LiveError> {
         if let Some(o) = self.open.take() {
-            o.writer.finish()?;
+            o.writer.finish_synced()?;
             self.stats.files_finished += 1;
             self.finished.push(o.path);
         }

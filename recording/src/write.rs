@@ -19,6 +19,8 @@ pub enum WriteError {
     },
     #[error("writing MCAP: {0}")]
     Mcap(#[from] mcap::McapError),
+    #[error("syncing the file to disk: {0}")]
+    Sync(std::io::Error),
 }
 
 /// Writes `pour.v1` messages into an MCAP file.
@@ -47,6 +49,28 @@ impl PourWriter<BufWriter<File>> {
             source,
         })?;
         Self::new(BufWriter::new(file))
+    }
+
+    /// Creates a file that must not exist yet (a recording is never overwritten).
+    pub fn create_new(path: &Path) -> Result<Self, WriteError> {
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| WriteError::Create {
+                path: path.display().to_string(),
+                source,
+            })?;
+        Self::new(BufWriter::new(file))
+    }
+
+    /// Completes the file and waits until it is on the disk.
+    pub fn finish_synced(self) -> Result<(), WriteError> {
+        let file = self
+            .finish()?
+            .into_inner()
+            .map_err(|e| WriteError::Sync(e.into_error()))?;
+        file.sync_all().map_err(WriteError::Sync)
     }
 }
 

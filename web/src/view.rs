@@ -353,7 +353,9 @@ pub struct SharedView(std::sync::Mutex<View>);
 
 impl SharedView {
     pub fn lock(&self) -> std::sync::MutexGuard<'_, View> {
-        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+        self.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 }
 
