@@ -15,6 +15,9 @@ pub enum ServiceError {
     Key(#[from] pour_proto::keys::KeyError),
     #[error("Zenoh: {0}")]
     Zenoh(String),
+    /// Another service already controls these cells.
+    #[error("{0}")]
+    Conflict(String),
 }
 
 /// A Zenoh (or thread) error as a [`ServiceError`].

@@ -40,13 +40,17 @@
 //!   to the workers' engines, and the queryable that reads or resets them.
 //! - `router`: which worker thread hears a cell (ownership, then a hash of
 //!   its id); the only way in to the workers.
-//! - `worker`: the worker threads, each looping over one [`engine::Engine`].
-//! - `publish`: the workers' outputs onto the cells' keys, ended pours into
-//!   the pour log.
+//! - `worker`: the worker threads, each looping over one [`engine::Engine`]
+//!   (restarted, and counted, if one panics).
+//! - `publish`: the workers' outputs onto the cells' keys (robot commands
+//!   signed with the cell's key), ended pours into the pour log on a thread
+//!   of its own.
 //! - `report`: the stats task (merged snapshots, once a second);
 //!   [`metrics`]: the Prometheus endpoint.
 //! - [`membership`]: with a site and a worker id, this worker's token, the
 //!   site's live workers and the shared pour records.
+//! - `exclusive`: one controller per cell: a duplicate worker id, or an
+//!   unsharded service beside sharded workers, is refused at start.
 
 pub mod align;
 pub mod calibrations;
@@ -56,6 +60,7 @@ pub mod controller;
 mod declared;
 pub mod engine;
 pub mod error;
+mod exclusive;
 pub mod handover;
 pub mod height;
 mod ingest;

@@ -33,6 +33,7 @@ pub struct Service {
     pub log: Arc<Mutex<PourLog>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     _membership: Option<Membership>,
+    _unsharded: Option<pour_zenoh::zenoh::liveliness::LivelinessToken>,
 }
 
 impl Drop for Service {
@@ -55,6 +56,10 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     if let Some((_, worker)) = sharded {
         keys::validate_id(keys::IdKind::Worker, worker)?;
     }
+    let unsharded = match site {
+        Some(site) => crate::exclusive::claim(&session, site, cfg.worker.as_deref()).await?,
+        None => None,
+    };
     let shard = sharded.map(|(_, w)| Arc::new(Mutex::new(Ownership::new(w, now_ns()))));
     let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel();
     let workers = cfg.workers.max(1);
@@ -112,5 +117,6 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         log,
         tasks,
         _membership: membership,
+        _unsharded: unsharded,
     })
 }

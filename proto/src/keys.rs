@@ -323,6 +323,20 @@ pub fn workers_of_site(site: &str) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{site}/_inference/workers/*"))
 }
 
+/// Liveliness token of a service that serves every cell of a site alone
+/// (unsharded); `id` names the process.
+pub fn unsharded_service(site: &str, id: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    validate_id(IdKind::Worker, id)?;
+    Ok(format!("{ROOT}/{site}/_inference/unsharded/{id}"))
+}
+
+/// Matches the tokens of every unsharded service of a site.
+pub fn unsharded_services_of_site(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/unsharded/*"))
+}
+
 /// The worker id at the end of a worker token's key, if it is one.
 pub fn worker_of_key(key: &str) -> Option<&str> {
     let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
