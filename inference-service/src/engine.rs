@@ -10,9 +10,10 @@ use std::collections::HashMap;
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate, PourCommand, PourState,
-    PourStatus, TargetReply, TargetRequest,
+    AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
+    PourCommand, PourState, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
 };
+use prost::Message;
 
 mod slot;
 
@@ -92,6 +93,9 @@ pub struct EngineConfig {
     pub idle_timeout_ns: i64,
     /// Live profiles go out this often while pouring.
     pub profile_period_ns: i64,
+    /// Most cells this engine keeps; a message for a new cell beyond them is
+    /// refused (counted), so invented cell ids cannot exhaust memory.
+    pub max_cells: usize,
 }
 
 impl Default for EngineConfig {
@@ -100,6 +104,7 @@ impl Default for EngineConfig {
             cell: CellConfig::default(),
             idle_timeout_ns: 30_000_000_000,
             profile_period_ns: 500_000_000,
+            max_cells: 1024,
         }
     }
 }
@@ -214,6 +219,9 @@ impl<M: Model> Engine<M> {
             self.robot_state(cell, bytes, now_ns);
             return;
         }
+        if !self.cells.contains_key(cell) && !self.admits(cell, &msg) {
+            return;
+        }
         let chosen = self.containers.get(cell).is_some_and(|d| d.chosen);
         let starts = matches!(msg, Inbound::Target(..) | Inbound::Command(..));
         let learnt = if starts { self.learnt(cell) } else { None };
@@ -258,6 +266,31 @@ impl<M: Model> Engine<M> {
         if let Some(slot) = self.cells.get_mut(cell) {
             slot.robot(cell, bytes, now_ns);
         }
+    }
+
+    /// Whether a message for a cell not yet kept makes one: only a
+    /// well-formed sensor payload or an operator's word does, and only
+    /// below `max_cells`.
+    fn admits(&mut self, cell: &CellId, msg: &Inbound) -> bool {
+        let well_formed = match msg {
+            Inbound::Audio(b) => AudioFrame::decode(b.as_slice()).is_ok(),
+            Inbound::Ft(b) => WrenchBatch::decode(b.as_slice()).is_ok(),
+            Inbound::Scale(b) => ScaleReading::decode(b.as_slice()).is_ok(),
+            Inbound::Release | Inbound::Robot(_) => false,
+            _ => true,
+        };
+        if !well_formed {
+            self.stats.unadmitted += 1;
+            return false;
+        }
+        if self.cells.len() >= self.cfg.max_cells {
+            self.stats.cells_refused += 1;
+            if self.stats.cells_refused.is_power_of_two() {
+                tracing::warn!(%cell, max = self.cfg.max_cells, refused = self.stats.cells_refused, "too many cells: refused");
+            }
+            return false;
+        }
+        true
     }
 
     /// What the book knows of the container in `cell`.

@@ -20,6 +20,21 @@ use crate::error::{ServiceError, zerr};
 use crate::handover::Route;
 use crate::router::Router;
 
+/// Cells this process asks about and declares keys for before it forgets
+/// them all and starts again (the engines keep `EngineConfig::max_cells`
+/// each).
+const MAX_KNOWN: usize = 4096;
+
+fn well_formed(stream: Stream, bytes: &[u8]) -> bool {
+    use pour_proto::Message;
+    use pour_proto::v1::{AudioFrame, ScaleReading, WrenchBatch};
+    match stream {
+        Stream::Audio => AudioFrame::decode(bytes).is_ok(),
+        Stream::Ft => WrenchBatch::decode(bytes).is_ok(),
+        _ => ScaleReading::decode(bytes).is_ok(),
+    }
+}
+
 /// What the subscribers share: the cells heard so far and their declared keys.
 #[derive(Clone)]
 struct Ingest {
@@ -93,16 +108,32 @@ impl Ingest {
             }
         }
         let bytes = sample.payload().to_bytes().to_vec();
+        let first = self
+            .known
+            .lock()
+            .map(|mut k| {
+                // Only a well-formed payload makes a cell worth asking about,
+                // and only so many: invented ids cost no queries, no keys.
+                if k.contains(&cell) || !well_formed(stream, &bytes) {
+                    return false;
+                }
+                if k.len() >= MAX_KNOWN {
+                    // Full (invented ids?): start afresh; real cells are
+                    // asked again on their next sample.
+                    tracing::warn!(cells = k.len(), "too many cells heard: forgetting them");
+                    k.clear();
+                    if let Ok(mut p) = self.pinned.lock() {
+                        p.clear();
+                    }
+                }
+                k.insert(cell.clone())
+            })
+            .unwrap_or(false);
         let msg = match stream {
             Stream::Audio => Inbound::Audio(bytes),
             Stream::Ft => Inbound::Ft(bytes),
             _ => Inbound::Scale(bytes),
         };
-        let first = self
-            .known
-            .lock()
-            .map(|mut k| k.insert(cell.clone()))
-            .unwrap_or(false);
         if first {
             ask_info(self.session.clone(), self.router.clone(), cell.clone());
             pin_routes(self.session.clone(), cell.clone(), self.pinned.clone());

@@ -103,6 +103,10 @@ pub struct EngineStats {
     pub batches: u64,
     pub batched_frames: u64,
     pub largest_batch: usize,
+    /// Malformed first messages of cells not kept (they made no cell).
+    pub unadmitted: u64,
+    /// New cells refused beyond `max_cells`.
+    pub cells_refused: u64,
 }
 
 impl EngineStats {
@@ -146,6 +150,8 @@ pub struct ServiceSnapshot {
     pub worker_restarts: u64,
     /// Pour records that could not be written to the log (after retries).
     pub pour_log_failures: u64,
+    /// New cells refused beyond the engines' limit.
+    pub cells_refused: u64,
 }
 
 impl ServiceSnapshot {
@@ -159,6 +165,7 @@ impl ServiceSnapshot {
             frames += p.mean_batch * p.batches as f64;
             self.largest_batch = self.largest_batch.max(p.largest_batch);
             self.worker_restarts += p.worker_restarts;
+            self.cells_refused += p.cells_refused;
         }
         self.mean_batch = if self.batches > 0 {
             frames / self.batches as f64
@@ -189,6 +196,11 @@ impl ServiceSnapshot {
             "Worker threads restarted after a panic.",
         );
         metric("cell_fault", "gauge", "1 while a cell is in Fault.");
+        metric(
+            "cells_refused_total",
+            "counter",
+            "New cells refused beyond the limit.",
+        );
         metric(
             "log_failures_total",
             "counter",
@@ -221,6 +233,7 @@ impl ServiceSnapshot {
         let _ = writeln!(s, "pour_batch_size_max {}", self.largest_batch);
         let _ = writeln!(s, "pour_unroutable_total {}", self.unroutable);
         let _ = writeln!(s, "pour_worker_restarts_total {}", self.worker_restarts);
+        let _ = writeln!(s, "pour_cells_refused_total {}", self.cells_refused);
         let _ = writeln!(s, "pour_log_failures_total {}", self.pour_log_failures);
         for c in &self.cells {
             let l = format!("cell=\"{}\"", c.cell.replace('"', ""));

@@ -244,6 +244,7 @@ fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
             0.0
         },
         largest_batch: st.largest_batch,
+        cells_refused: st.cells_refused,
         ..ServiceSnapshot::default()
     }
 }

@@ -165,3 +165,37 @@ fn an_operators_container_outranks_the_info_and_outlives_silence() {
     }
     assert_eq!(e.status(&cell).unwrap().container_id, "c4");
 }
+
+#[test]
+fn only_a_well_formed_payload_makes_a_cell_and_no_more_than_the_limit() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
+    let cfg = EngineConfig {
+        max_cells: 3,
+        ..EngineConfig::default()
+    };
+    let mut e = Engine::new(cfg, OnnxModel::load(&path).unwrap());
+    let mut out = Vec::new();
+    let (_, good, t) = second_of_cell().into_iter().find(|m| m.0).unwrap();
+    // Garbage and robot reports for invented cells make none.
+    for i in 0..100 {
+        let id = CellId::new("lab", &format!("ghost-{i}")).unwrap();
+        e.handle(&id, Inbound::Audio(vec![0x0a, 0xff, 0x01]), t, &mut out);
+        e.handle(&id, Inbound::Robot(vec![0x08, 0x01]), t, &mut out);
+    }
+    assert_eq!(e.cell_count(), 0);
+    assert_eq!(e.stats.unadmitted, 100);
+    // Well-formed payloads make cells, up to the limit; beyond it, refused.
+    for i in 0..10 {
+        let id = CellId::new("lab", &format!("c{i}")).unwrap();
+        e.handle(&id, Inbound::Audio(good.clone()), t, &mut out);
+    }
+    assert_eq!(e.cell_count(), 3);
+    assert_eq!(e.stats.cells_refused, 7);
+    // A kept cell goes on taking data.
+    let kept = CellId::new("lab", "c0").unwrap();
+    e.handle(&kept, Inbound::Audio(good), t, &mut out);
+    assert_eq!(
+        e.cells().find(|(id, _)| **id == kept).unwrap().1.messages,
+        2
+    );
+}

@@ -13,6 +13,11 @@ use utoipa::ToSchema;
 
 /// A cell not heard from for this long is shown as stale.
 pub const STALE_NS: i64 = 2_000_000_000;
+/// A cell of which nothing at all was heard for this long is forgotten.
+pub const EXPIRE_NS: i64 = 600_000_000_000;
+/// The most cells the view keeps: a new one beyond them is not shown
+/// (statuses on invented cell ids cannot fill the gateway's memory).
+pub const MAX_CELLS: usize = 4096;
 
 /// One thing heard about a cell.
 #[derive(Debug, Clone)]
@@ -38,6 +43,8 @@ struct CellState {
     truth: Option<GroundTruth>,
     agents: BTreeSet<String>,
     last_seen_ns: i64,
+    /// When anything (the service's status included) was last heard.
+    heard_ns: i64,
     /// The container an operator chose (named in the service's status), when
     /// it differs from the one the cell's info describes.
     chosen: Option<ContainerSpec>,
@@ -181,7 +188,14 @@ pub struct View {
 
 impl View {
     pub fn apply(&mut self, cell: &CellId, update: Update, now_ns: i64) {
+        if !self.cells.contains_key(cell) && self.cells.len() >= MAX_CELLS {
+            self.cells.retain(|_, c| now_ns - c.heard_ns <= EXPIRE_NS);
+            if self.cells.len() >= MAX_CELLS {
+                return;
+            }
+        }
         let c = self.cells.entry(cell.clone()).or_default();
+        c.heard_ns = now_ns;
         let from_cell = matches!(
             update,
             Update::Estimate(_)
@@ -366,6 +380,22 @@ mod tests {
 
     fn cell() -> CellId {
         CellId::new("lab", "c1").unwrap()
+    }
+
+    #[test]
+    fn invented_cells_cannot_grow_the_view_past_its_limit() {
+        let mut v = View::default();
+        let status = || Update::Status(PourStatus::default());
+        for i in 0..MAX_CELLS + 100 {
+            let id = CellId::new("lab", &format!("ghost-{i}")).unwrap();
+            v.apply(&id, status(), 1);
+        }
+        assert_eq!(v.ids().count(), MAX_CELLS);
+        // Once they have been silent past the expiry, a real cell gets in.
+        let real = CellId::new("lab", "c1").unwrap();
+        v.apply(&real, status(), 2 + EXPIRE_NS);
+        assert!(v.contains(&real));
+        assert_eq!(v.ids().count(), 1);
     }
 
     #[test]
