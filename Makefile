@@ -1,7 +1,7 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: demo test lint setup setup-debian setup-debian-test bench experiments cluster figures
+.PHONY: demo test lint setup setup-debian setup-debian-test bench experiments cluster figures fuzz
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh build
@@ -34,6 +34,12 @@ test: setup-debian-test
 	@scripts/setup-ui.sh
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \
 		$(CARGO) test --workspace --locked --no-fail-fast
+
+# The fuzz test at ten times its CI count: 10^6 mutated payloads per key
+# into the engine, the robot bridge, the gateway's view and every decoder.
+fuzz: setup-debian
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_FUZZ_N=1000000 \
+		$(CARGO) test --locked -p pour-e2e --test fuzz -- --nocapture
 
 lint: setup-debian
 	$(CARGO) fmt --all -- --check

@@ -320,7 +320,8 @@ impl Aligner {
 
     fn check_time(&self, t_ns: i64, now_ns: i64) -> Result<(), Reject> {
         let offset = t_ns.saturating_sub(now_ns);
-        if offset.abs() > self.cfg.max_clock_offset_ns {
+        // unsigned: |i64::MIN| (a hostile stamp) does not fit an i64.
+        if offset.unsigned_abs() > self.cfg.max_clock_offset_ns.unsigned_abs() {
             return Err(Reject::FarFromNow {
                 offset_ms: offset / 1_000_000,
             });

@@ -8,6 +8,7 @@
 //! next to the test executables; a test run alone needs
 //! `cargo build -p pour-edge -p pour-inference` first.
 
+pub mod fuzz;
 pub mod inproc;
 pub mod netns;
 
