@@ -13,7 +13,7 @@ impl Rng {
         Self(seed.max(1))
     }
 
-    pub fn next(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         let mut x = self.0;
         x ^= x >> 12;
         x ^= x << 25;
@@ -26,7 +26,7 @@ impl Rng {
         if n == 0 {
             0
         } else {
-            (self.next() % n as u64) as usize
+            (self.next_u64() % n as u64) as usize
         }
     }
 }
@@ -48,7 +48,7 @@ impl<'a> Mutator<'a> {
     }
 
     /// One mutated payload: 1-4 mutations of a corpus entry.
-    pub fn next(&mut self) -> Vec<u8> {
+    pub fn payload(&mut self) -> Vec<u8> {
         let mut m = self.corpus[self.rng.below(self.corpus.len())].clone();
         for _ in 0..1 + self.rng.below(4) {
             self.mutate(&mut m);
@@ -69,7 +69,7 @@ impl<'a> Mutator<'a> {
             }
             4 => {
                 let n = 1 + self.rng.below(8);
-                let bytes: Vec<u8> = (0..n).map(|_| self.rng.next() as u8).collect();
+                let bytes: Vec<u8> = (0..n).map(|_| self.rng.next_u64() as u8).collect();
                 m.splice(at.min(m.len())..at.min(m.len()), bytes);
             }
             // A varint of ten 0xff bytes: the largest a decoder meets.
@@ -89,7 +89,7 @@ impl<'a> Mutator<'a> {
                 let end = (at + 1 + self.rng.below(8)).min(m.len());
                 m.drain(at..end);
             }
-            _ => m.push(self.rng.next() as u8),
+            _ => m.push(self.rng.next_u64() as u8),
         }
     }
 }

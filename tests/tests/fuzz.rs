@@ -25,6 +25,9 @@ fn count() -> usize {
         .unwrap_or(100_000)
 }
 
+/// A stream's name, its corpus, and how its bytes reach the engine.
+type Key<'a> = (&'a str, &'a Vec<Vec<u8>>, fn(Vec<u8>) -> Inbound);
+
 /// Valid payloads of a pour: sensors, commands, statuses.
 #[derive(Default)]
 struct Corpus {
@@ -77,7 +80,7 @@ fn corpus(bench: &mut Bench) -> Corpus {
 fn decoders(corpus: &[Vec<u8>], n: usize, seed: u64) {
     let mut m = Mutator::new(corpus, seed);
     for _ in 0..n / 10 {
-        let b = m.next();
+        let b = m.payload();
         let _ = AudioFrame::decode(b.as_slice());
         let _ = WrenchBatch::decode(b.as_slice());
         let _ = ScaleReading::decode(b.as_slice());
@@ -109,7 +112,7 @@ fn mutated_payloads_never_panic_leak_or_stall_a_cell() {
     let started = Instant::now();
     let mut out = Vec::new();
     let mut t = bench.t;
-    let keys: [(&str, &Vec<Vec<u8>>, fn(Vec<u8>) -> Inbound); 4] = [
+    let keys: [Key; 4] = [
         ("audio", &c.audio, Inbound::Audio),
         ("ft", &c.ft, Inbound::Ft),
         ("scale", &c.scale, Inbound::Scale),
@@ -124,7 +127,7 @@ fn mutated_payloads_never_panic_leak_or_stall_a_cell() {
             } else {
                 &cell
             };
-            bench.engine.handle(id, inbound(m.next()), t, &mut out);
+            bench.engine.handle(id, inbound(m.payload()), t, &mut out);
             if i % 64 == 0 {
                 bench.engine.run_due(t, &mut out).expect("the model runs");
                 bench.engine.tick(t, &mut out);
@@ -152,7 +155,7 @@ fn mutated_payloads_never_panic_leak_or_stall_a_cell() {
         });
         let mut m = Mutator::new(&c.cmd, 7);
         for i in 0..n {
-            if let Ok(cmd) = PourCommand::decode(m.next().as_slice()) {
+            if let Ok(cmd) = PourCommand::decode(m.payload().as_slice()) {
                 bridge.on_command(&cmd, t + i as i64 * 1_000);
             }
             bridge.tick(t + i as i64 * 1_000);
@@ -168,7 +171,7 @@ fn mutated_payloads_never_panic_leak_or_stall_a_cell() {
         } else {
             &cell
         };
-        let b = m.next();
+        let b = m.payload();
         if let Ok(s) = PourStatus::decode(b.as_slice()) {
             view.apply(id, Update::Status(s), t);
         }
