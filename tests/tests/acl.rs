@@ -3,7 +3,9 @@
 //! configs of deploy/zenoh/acl and deploy/zenoh/tls with certificates from
 //! deploy/zenoh/tls/make-certs.sh, on loopback. Only an inference worker's
 //! robot commands reach a cell; a cell's agents publish their own cell's
-//! sensor keys and no other cell's; a gateway publishes nothing.
+//! sensor keys and no other cell's; a gateway publishes nothing; a cell's
+//! spoofed worker token reaches no worker (it would take cells it does not
+//! serve); a peer whose certificate another CA signed cannot connect.
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -129,9 +131,56 @@ async fn the_router_acl_lets_only_workers_command_and_cells_publish_their_own_ke
     // router drops them; the put itself succeeds locally): the gateway and
     // the cell command the robot, the cell publishes another cell's audio,
     // the gateway publishes anything.
+    // A cell that declares a worker's token (to take cells it will not
+    // serve), and a peer without a certificate: neither reaches anyone.
+    let tokens = Arc::new(Mutex::new(Vec::<String>::new()));
+    let t = tokens.clone();
+    let _tokens = worker
+        .liveliness()
+        .declare_subscriber("pour/v1/site-a/_inference/workers/*")
+        .callback(move |s| t.lock().unwrap().push(s.key_expr().to_string()))
+        .await
+        .unwrap();
+    let _spoof = cell
+        .liveliness()
+        .declare_token("pour/v1/site-a/_inference/workers/spoofed")
+        .await
+        .unwrap();
+    let stranger = adapted(
+        "deploy/zenoh/tls/client-tls.json5",
+        &certs,
+        &endpoint,
+        "stranger",
+        dir.path(),
+    );
+    // Its certificate is from another CA (what a stranger can make).
+    let foreign = dir.path().join("foreign");
+    let made = std::process::Command::new("bash")
+        .arg(repo().join("deploy/zenoh/tls/make-certs.sh"))
+        .arg(&foreign)
+        .arg("stranger")
+        .output()
+        .expect("bash runs make-certs.sh");
+    assert!(made.status.success());
+    let stranger = std::fs::read_to_string(&stranger).unwrap().replace(
+        &format!("{}/stranger.", certs.display()),
+        &format!("{}/stranger.", foreign.display()),
+    );
+    let stranger_path = dir.path().join("stranger-foreign.json5");
+    std::fs::write(&stranger_path, stranger).unwrap();
+    let stranger = pour_zenoh::open(&ZenohArgs {
+        config: Some(stranger_path),
+        ..ZenohArgs::default()
+    })
+    .await;
+    assert!(
+        stranger.is_err(),
+        "a peer with another CA's certificate connected"
+    );
     for (s, key, from) in [
         (&worker, "pour/v1/site-a/c1/cmd", 1),
         (&cell, "pour/v1/site-a/c1/audio", 2),
+        (&cell, "pour/v1/site-a/c1/robot", 2),
         (&gateway, "pour/v1/site-a/c1/cmd", 3),
         (&cell, "pour/v1/site-a/c1/cmd", 2),
         (&cell, "pour/v1/site-a/c2/audio", 2),
@@ -153,6 +202,15 @@ async fn the_router_acl_lets_only_workers_command_and_cells_publish_their_own_ke
     assert!(
         has("gateway got pour/v1/site-a/c1/audio from cell"),
         "{got:?}"
+    );
+    assert!(
+        has("worker got pour/v1/site-a/c1/robot from cell"),
+        "the robot bridge's report reaches the worker: {got:?}"
+    );
+    let spoofed = tokens.lock().unwrap().clone();
+    assert!(
+        spoofed.is_empty(),
+        "a cell's worker token reached a worker: {spoofed:?}"
     );
     // Nothing the gateway sent reached anyone else, nor did the cell's
     // command or its publication on another cell's key. (A session also
