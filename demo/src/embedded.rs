@@ -184,6 +184,7 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
     let http = HttpConfig {
         cors_origins: vec![],
         ui_dir: Some(cfg.ui.clone()),
+        ..HttpConfig::default()
     };
     let listener = tokio::net::TcpListener::bind(cfg.http)
         .await
@@ -191,6 +192,7 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
     let addr = listener.local_addr()?;
     let app = router(state, &http);
     let server = tokio::spawn(async move {
+        let app = app.into_make_service_with_connect_info::<std::net::SocketAddr>();
         if let Err(e) = axum::serve(listener, app).await {
             tracing::error!("the gateway stopped: {e}");
         }

@@ -24,9 +24,11 @@ use utoipa::{IntoParams, OpenApi, ToSchema};
 use crate::auth::{Auth, Denied, RateLimiter, Role};
 use crate::catalogue::{ContainerView, catalogue};
 use crate::error::{ApiError, ErrorBody};
+use crate::guard::{self, Guards};
 use crate::link::{Link, LinkError};
 use crate::view::{CellDetail, CellSummary};
 use crate::{calibration, sse};
+use axum::middleware::from_fn_with_state;
 use pour_zenoh::now_ns;
 
 /// Largest accepted request body.
@@ -43,12 +45,25 @@ pub struct AppState {
 pub type Shared = Arc<AppState>;
 
 /// Settings of the HTTP side.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct HttpConfig {
-    /// Origins allowed by CORS (none: same origin only).
+    /// Origins allowed by CORS (none: same origin only); mutating calls
+    /// from a page of any other origin are refused.
     pub cors_origins: Vec<String>,
     /// Directory of the dashboard's static files.
     pub ui_dir: Option<std::path::PathBuf>,
+    /// Live event streams served at once (503 beyond).
+    pub max_streams: usize,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self {
+            cors_origins: Vec::new(),
+            ui_dir: None,
+            max_streams: 256,
+        }
+    }
 }
 
 /// JSON body extractor whose rejections are JSON errors.
@@ -409,13 +424,18 @@ async fn no_route() -> ApiError {
 
 /// The whole application.
 pub fn router(state: Shared, http: &HttpConfig) -> Router {
+    let guards = Guards::new(state.clone(), http.max_streams, http.cors_origins.clone());
+    let streams = Router::new()
+        .route("/api/cells/{cell}/events", get(sse::cell_events))
+        .route("/api/events", get(sse::overview))
+        .layer(from_fn_with_state(guards.clone(), guard::stream_slots))
+        .with_state(state.clone());
     let api = Router::new()
         .route("/api/cells", get(list_cells))
         .route("/api/cells/{cell}", get(cell_detail))
         .route("/api/cells/{cell}/target", put(set_target))
         .route("/api/cells/{cell}/container", put(choose_container))
         .route("/api/cells/{cell}/pours", get(pours))
-        .route("/api/cells/{cell}/events", get(sse::cell_events))
         .route("/api/cells/{cell}/{action}", post(command))
         .route("/api/containers", get(containers))
         .route(
@@ -423,10 +443,12 @@ pub fn router(state: Shared, http: &HttpConfig) -> Router {
             get(calibration::get_calibration).delete(calibration::reset_calibration),
         )
         .route("/api/model", get(model))
-        .route("/api/events", get(sse::overview))
         .route("/api/openapi.json", get(openapi))
         .route("/api/{*rest}", axum::routing::any(no_route))
-        .with_state(state);
+        .with_state(state)
+        .merge(streams)
+        .layer(from_fn_with_state(guards.clone(), guard::same_origin))
+        .layer(from_fn_with_state(guards, guard::verify_tokens));
     let cors = if http.cors_origins.is_empty() {
         CorsLayer::new()
     } else {

@@ -68,10 +68,29 @@ pub enum Denied {
     Forbidden,
 }
 
+/// Verified and refused tokens, by their SHA-256: argon2 is meant to be
+/// slow (tens of ms per token configured), so each bearer is verified once.
+#[derive(Debug, Default)]
+struct Verdicts {
+    verified: HashMap<[u8; 32], Caller>,
+    refused: std::collections::HashSet<[u8; 32]>,
+}
+
+/// Verdicts kept of each kind before they are forgotten (and verified again).
+const VERDICTS_KEPT: usize = 4096;
+
+fn digest(bearer: &str) -> [u8; 32] {
+    let d = ring::digest::digest(&ring::digest::SHA256, bearer.as_bytes());
+    let mut out = [0u8; 32];
+    out.copy_from_slice(d.as_ref());
+    out
+}
+
 #[derive(Debug)]
 pub struct Auth {
     open_read: bool,
     tokens: Vec<TokenEntry>,
+    verdicts: Mutex<Verdicts>,
 }
 
 impl Auth {
@@ -80,6 +99,7 @@ impl Auth {
         Self {
             open_read: true,
             tokens: Vec::new(),
+            verdicts: Mutex::default(),
         }
     }
 
@@ -103,12 +123,64 @@ impl Auth {
         Ok(Self {
             open_read: file.open_read,
             tokens: file.tokens,
+            verdicts: Mutex::default(),
         })
     }
 
     /// Whether mutating calls are open (no tokens configured).
     pub fn is_open(&self) -> bool {
         self.tokens.is_empty()
+    }
+
+    /// The bearer of an `Authorization` header value, if it has one.
+    pub fn bearer(header: Option<&str>) -> Option<&str> {
+        header
+            .and_then(|h| h.strip_prefix("Bearer "))
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+    }
+
+    /// What is known of `bearer` without argon2: `Some(Some(caller))`
+    /// verified, `Some(None)` refused, `None` not seen yet.
+    pub fn known(&self, bearer: &str) -> Option<Option<Caller>> {
+        let key = digest(bearer);
+        let v = self
+            .verdicts
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(c) = v.verified.get(&key) {
+            return Some(Some(c.clone()));
+        }
+        v.refused.contains(&key).then_some(None)
+    }
+
+    /// Verifies `bearer` with argon2 and keeps the verdict (slow: call it
+    /// off the async workers, e.g. from `spawn_blocking`).
+    pub fn verify(&self, bearer: &str) -> Option<Caller> {
+        if let Some(known) = self.known(bearer) {
+            return known;
+        }
+        let caller = self.identify(bearer);
+        let key = digest(bearer);
+        let mut v = self
+            .verdicts
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        match &caller {
+            Some(c) => {
+                if v.verified.len() >= VERDICTS_KEPT {
+                    v.verified.clear();
+                }
+                v.verified.insert(key, c.clone());
+            }
+            None => {
+                if v.refused.len() >= VERDICTS_KEPT {
+                    v.refused.clear();
+                }
+                v.refused.insert(key);
+            }
+        }
+        caller
     }
 
     fn identify(&self, bearer: &str) -> Option<Caller> {
@@ -134,12 +206,8 @@ impl Auth {
         if self.is_open() || (role == Role::Viewer && self.open_read && header.is_none()) {
             return Ok(anonymous);
         }
-        let bearer = header
-            .and_then(|h| h.strip_prefix("Bearer "))
-            .map(str::trim)
-            .filter(|t| !t.is_empty())
-            .ok_or(Denied::Unauthenticated)?;
-        let caller = self.identify(bearer).ok_or(Denied::Unauthenticated)?;
+        let bearer = Self::bearer(header).ok_or(Denied::Unauthenticated)?;
+        let caller = self.verify(bearer).ok_or(Denied::Unauthenticated)?;
         if caller.role >= role {
             Ok(caller)
         } else {
@@ -156,6 +224,10 @@ pub fn hash_token(token: &str) -> Result<String, String> {
         .map(|h| h.to_string())
         .map_err(|e| e.to_string())
 }
+
+/// Callers (or addresses) whose buckets are kept before the full ones are
+/// forgotten.
+const BUCKETS_KEPT: usize = 4096;
 
 /// Token buckets per caller: `burst` calls at once, refilled at `per_s`.
 #[derive(Debug)]
@@ -174,11 +246,31 @@ impl RateLimiter {
         }
     }
 
+    /// Whether `who` has a call left at `now_ns` (without taking it).
+    pub fn peek(&self, who: &str, now_ns: i64) -> bool {
+        let b = self
+            .buckets
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        b.get(who).is_none_or(|(tokens, last)| {
+            let refill = (now_ns - *last).max(0) as f64 / 1e9 * self.per_s;
+            (*tokens + refill).min(self.burst) >= 1.0
+        })
+    }
+
     /// Takes one call for `who` at `now_ns`; false when over the limit.
     pub fn allow(&self, who: &str, now_ns: i64) -> bool {
-        let Ok(mut b) = self.buckets.lock() else {
-            return false;
-        };
+        let mut b = self
+            .buckets
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if b.len() >= BUCKETS_KEPT && !b.contains_key(who) {
+            // Full buckets are all there is to forget: refilled ones are idle.
+            let (burst, per_s) = (self.burst, self.per_s);
+            b.retain(|_, (tokens, last)| {
+                (*tokens + (now_ns - *last).max(0) as f64 / 1e9 * per_s) < burst
+            });
+        }
         let (tokens, last) = b.entry(who.to_owned()).or_insert((self.burst, now_ns));
         let refill = (now_ns - *last).max(0) as f64 / 1e9 * self.per_s;
         *tokens = (*tokens + refill).min(self.burst);

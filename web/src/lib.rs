@@ -2,7 +2,10 @@
 //! system only through Zenoh.
 //!
 //! - [`view`]: every cell as heard on Zenoh, as JSON views. Sans-IO.
-//! - [`auth`]: bearer tokens (argon2 hashes), roles, rate limits.
+//! - [`auth`]: bearer tokens (argon2 hashes, each verified once), roles,
+//!   rate limits; [`guard`]: the middleware that verifies tokens off the
+//!   async workers, refuses floods of bad ones per address, changes from
+//!   other origins, and event streams beyond a cap.
 //! - [`history`]: pour history merged from several workers. Sans-IO.
 //! - [`signals`]: one watched cell's spectrogram and F/T. Sans-IO.
 //! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
@@ -17,6 +20,7 @@ pub mod auth;
 pub mod calibration;
 pub mod catalogue;
 pub mod error;
+pub mod guard;
 pub mod history;
 pub mod link;
 pub mod signals;

@@ -104,6 +104,7 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     let http = HttpConfig {
         cors_origins: vec![],
         ui_dir: Some(repo().join("web/ui")),
+        ..HttpConfig::default()
     };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();

@@ -34,6 +34,9 @@ struct Cli {
     /// Origins allowed to call the API from a browser (repeatable).
     #[arg(long)]
     cors: Vec<String>,
+    /// Live event streams served at once; more are answered 503.
+    #[arg(long, default_value_t = 256)]
+    max_streams: usize,
     /// Directory of the dashboard's files.
     #[arg(long, default_value = "web/ui")]
     ui: PathBuf,
@@ -79,16 +82,20 @@ async fn main() -> Result<()> {
     let http = HttpConfig {
         cors_origins: cli.cors.clone(),
         ui_dir: Some(cli.ui.clone()),
+        max_streams: cli.max_streams,
     };
     let app = router(state, &http);
     let listener = tokio::net::TcpListener::bind(cli.http)
         .await
         .with_context(|| format!("binding {}", cli.http))?;
     tracing::info!("dashboard at http://{}/", cli.http);
-    axum::serve(listener, app)
-        .with_graceful_shutdown(async {
-            let _ = tokio::signal::ctrl_c().await;
-        })
-        .await?;
+    axum::serve(
+        listener,
+        app.into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(async {
+        let _ = tokio::signal::ctrl_c().await;
+    })
+    .await?;
     Ok(())
 }

@@ -1,0 +1,149 @@
+//! The gateway's defences, as middleware in front of the handlers:
+//!
+//! - `verify_tokens`: a bearer not seen before is verified with argon2 on a
+//!   blocking thread, never on the async workers, and the verdict is kept
+//!   (`Auth::verify`); an address that keeps presenting bad tokens is
+//!   refused (429) before any argon2 work, while tokens already verified
+//!   pass whatever their address did (an operator's stop next to a flood).
+//! - `same_origin`: a mutating call from a browser page of another origin
+//!   is refused (403), so an open gateway cannot be driven by any web page
+//!   its operator happens to visit.
+//! - `stream_slots`: at most `max_streams` live event streams (503 beyond).
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use axum::body::Body;
+use axum::extract::{ConnectInfo, Request, State};
+use axum::http::{Method, StatusCode, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use futures_util::StreamExt;
+
+use crate::api::Shared;
+use crate::auth::{Auth, RateLimiter};
+use crate::error::ApiError;
+use pour_zenoh::now_ns;
+
+/// Bad tokens an address may present at once, and per second after that.
+const FAILURES_BURST: u32 = 10;
+const FAILURES_PER_S: f64 = 2.0;
+
+/// What the middleware shares.
+#[derive(Debug)]
+pub struct Guards {
+    pub state: Shared,
+    failures: RateLimiter,
+    live_streams: AtomicUsize,
+    max_streams: usize,
+    origins: Vec<String>,
+}
+
+impl Guards {
+    pub fn new(state: Shared, max_streams: usize, origins: Vec<String>) -> Arc<Self> {
+        Arc::new(Self {
+            state,
+            failures: RateLimiter::new(FAILURES_BURST, FAILURES_PER_S),
+            live_streams: AtomicUsize::new(0),
+            max_streams,
+            origins,
+        })
+    }
+}
+
+fn bearer_of(req: &Request) -> Option<String> {
+    let h = req.headers().get(header::AUTHORIZATION)?.to_str().ok();
+    Auth::bearer(h).map(str::to_owned)
+}
+
+pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Next) -> Response {
+    let auth = &g.state.auth;
+    let addr = req
+        .extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map(|c| c.0.ip().to_string());
+    let bearer = bearer_of(&req);
+    if let Some(token) = bearer.filter(|_| !auth.is_open()) {
+        match auth.known(&token) {
+            Some(Some(_)) => {}
+            Some(None) => {}
+            None => {
+                if let Some(a) = &addr
+                    && !g.failures.peek(a, now_ns())
+                {
+                    return ApiError::new(
+                        StatusCode::TOO_MANY_REQUESTS,
+                        "too many bad tokens from this address; slow down",
+                    )
+                    .into_response();
+                }
+                let state = g.state.clone();
+                let _ = tokio::task::spawn_blocking(move || state.auth.verify(&token)).await;
+            }
+        }
+    }
+    let response = next.run(req).await;
+    if response.status() == StatusCode::UNAUTHORIZED
+        && let Some(a) = &addr
+    {
+        g.failures.allow(a, now_ns());
+    }
+    response
+}
+
+pub async fn same_origin(State(g): State<Arc<Guards>>, req: Request, next: Next) -> Response {
+    let mutating = !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    let origin = req
+        .headers()
+        .get(header::ORIGIN)
+        .and_then(|v| v.to_str().ok());
+    let host = req
+        .headers()
+        .get(header::HOST)
+        .and_then(|v| v.to_str().ok());
+    if mutating && let Some(origin) = origin {
+        let own = host.is_some_and(|h| {
+            origin
+                .split_once("://")
+                .is_some_and(|(_, rest)| rest.trim_end_matches('/') == h)
+        });
+        if !own && !g.origins.iter().any(|o| o == origin) {
+            return ApiError::new(
+                StatusCode::FORBIDDEN,
+                format!("a change from origin {origin:?} is refused (not this gateway's page)"),
+            )
+            .into_response();
+        }
+    }
+    next.run(req).await
+}
+
+/// Releases a stream's slot when its body is dropped.
+struct Slot(Arc<Guards>);
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.live_streams.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+pub async fn stream_slots(State(g): State<Arc<Guards>>, req: Request, next: Next) -> Response {
+    let taken = g.live_streams.fetch_add(1, Ordering::AcqRel);
+    let slot = Slot(g.clone());
+    if taken >= g.max_streams {
+        drop(slot);
+        return ApiError::unavailable(format!(
+            "{} live event streams already; try again later",
+            g.max_streams
+        ))
+        .into_response();
+    }
+    let response = next.run(req).await;
+    let (parts, body) = response.into_parts();
+    let body = Body::from_stream(body.into_data_stream().map(move |chunk| {
+        let _held = &slot;
+        chunk
+    }));
+    Response::from_parts(parts, body)
+}
