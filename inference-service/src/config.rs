@@ -21,8 +21,11 @@ pub struct ServiceConfig {
     pub pour_log: Option<PathBuf>,
     /// Controller and aligner timers.
     pub tick: Duration,
-    /// Per-worker input queue (messages beyond it are dropped and counted).
+    /// Per-worker queue of sensor data, in messages and in payload bytes
+    /// (data beyond either is dropped and counted; operators' messages have
+    /// a queue of their own).
     pub queue: usize,
+    pub queue_bytes: usize,
     /// How long a worker gathers messages before it runs a batch: the
     /// queueing delay bought for larger batches (at most 2 ms).
     pub batch_window: Duration,
@@ -46,6 +49,7 @@ impl Default for ServiceConfig {
             pour_log: None,
             tick: Duration::from_millis(5),
             queue: 1 << 16,
+            queue_bytes: 32 << 20,
             batch_window: Duration::from_millis(1),
             worker: None,
             command_keys: None,

@@ -4,8 +4,8 @@
 //! one cell's messages stay in order on one thread.
 
 use std::hash::{Hash, Hasher};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{Sender, SyncSender};
 use std::sync::{Arc, Mutex};
 
 use pour_proto::keys::CellId;
@@ -18,8 +18,20 @@ use crate::handover::{Ownership, Route};
 /// A message for a worker: the cell, the input, and when it arrived.
 pub(crate) type Routed = (CellId, Inbound, i64);
 
+/// One worker's way in. Sensor data goes on a queue bounded by count and by
+/// bytes; everything else (operators' targets and commands, cell
+/// descriptions, ownership, the robots' reports) on a queue of its own that
+/// the worker drains first: a flood of data never drops nor delays a stop.
+pub(crate) struct WorkerQueue {
+    pub data: SyncSender<Routed>,
+    pub control: Sender<Routed>,
+    /// Payload bytes queued on `data` (the worker takes them off).
+    pub bytes: Arc<AtomicUsize>,
+    pub max_bytes: usize,
+}
+
 pub(crate) struct Router {
-    workers: Vec<SyncSender<Routed>>,
+    workers: Vec<WorkerQueue>,
     overflow: AtomicU64,
     unroutable: AtomicU64,
     /// Which cells this worker serves; `None`: all of them.
@@ -27,10 +39,7 @@ pub(crate) struct Router {
 }
 
 impl Router {
-    pub(crate) fn new(
-        workers: Vec<SyncSender<Routed>>,
-        shard: Option<Arc<Mutex<Ownership>>>,
-    ) -> Self {
+    pub(crate) fn new(workers: Vec<WorkerQueue>, shard: Option<Arc<Mutex<Ownership>>>) -> Self {
         Self {
             workers,
             overflow: AtomicU64::default(),
@@ -82,14 +91,31 @@ impl Router {
         (h.finish() % self.workers.len() as u64) as usize
     }
 
-    /// Queues `msg` for `cell`'s worker; a full queue drops it (counted).
+    /// Queues `msg` for `cell`'s worker; sensor data beyond the queue's
+    /// count or bytes is dropped (counted), anything else always queued.
     pub(crate) fn send(&self, cell: CellId, msg: Inbound) {
-        let w = self.worker_of(&cell);
-        match self.workers[w].try_send((cell, msg, pour_zenoh::steady_now_ns())) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.overflow.fetch_add(1, Ordering::Relaxed);
+        let q = &self.workers[self.worker_of(&cell)];
+        let data_len = match &msg {
+            Inbound::Audio(b) | Inbound::Ft(b) | Inbound::Scale(b) => Some(b.len()),
+            _ => None,
+        };
+        let routed = (cell, msg, pour_zenoh::steady_now_ns());
+        let queued = match data_len {
+            Some(n) if q.bytes.fetch_add(n, Ordering::AcqRel) + n > q.max_bytes => {
+                q.bytes.fetch_sub(n, Ordering::AcqRel);
+                false
             }
+            Some(n) => {
+                let sent = q.data.try_send(routed).is_ok();
+                if !sent {
+                    q.bytes.fetch_sub(n, Ordering::AcqRel);
+                }
+                sent
+            }
+            None => q.control.send(routed).is_ok(),
+        };
+        if !queued {
+            self.overflow.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -101,5 +127,44 @@ impl Router {
     /// Payloads lost before a worker: unroutable keys and full queues.
     pub(crate) fn lost(&self) -> u64 {
         self.unroutable.load(Ordering::Relaxed) + self.overflow.load(Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pour_proto::v1::CommandKind;
+
+    #[test]
+    fn data_is_bounded_in_bytes_and_an_operators_stop_never_waits_behind_it() {
+        let (data, data_rx) = std::sync::mpsc::sync_channel(1000);
+        let (control, control_rx) = std::sync::mpsc::channel();
+        let bytes = Arc::new(AtomicUsize::new(0));
+        let q = WorkerQueue {
+            data,
+            control,
+            bytes: bytes.clone(),
+            max_bytes: 10_000,
+        };
+        let router = Router::new(vec![q], None);
+        let cell = CellId::new("lab", "c1").unwrap();
+        // A flood: 100 audio messages of 512 bytes, 19 fit in 10 kB.
+        for _ in 0..100 {
+            router.send(cell.clone(), Inbound::Audio(vec![0; 512]));
+        }
+        assert_eq!(data_rx.try_iter().count(), 19);
+        assert_eq!(router.lost(), 81);
+        // The operator's stop is queued on its own, whatever the data did.
+        let (tx, _rx) = tokio::sync::oneshot::channel();
+        router.send(cell, Inbound::Command(CommandKind::Stop, tx));
+        assert!(matches!(
+            control_rx.try_recv(),
+            Ok((_, Inbound::Command(CommandKind::Stop, _), _))
+        ));
+        assert_eq!(
+            bytes.load(Ordering::Acquire),
+            19 * 512,
+            "the worker takes them off"
+        );
     }
 }

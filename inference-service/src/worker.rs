@@ -7,7 +7,7 @@
 //! bounded by one model call.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -18,9 +18,9 @@ use tokio::sync::mpsc::UnboundedSender;
 
 use crate::cell::SharedCalibrations;
 use crate::config::ServiceConfig;
-use crate::engine::{Engine, Outbound};
+use crate::engine::{Engine, Inbound, Outbound};
 use crate::error::{ServiceError, zerr};
-use crate::router::Routed;
+use crate::router::{Routed, WorkerQueue};
 use crate::runner::OnnxModel;
 use crate::stats::{CellSnapshot, ServiceSnapshot};
 
@@ -37,13 +37,25 @@ pub(crate) fn spawn(
     out: &Outputs,
     snapshots: &Snapshots,
     book: &SharedCalibrations,
-) -> Result<Vec<SyncSender<Routed>>, ServiceError> {
+) -> Result<Vec<WorkerQueue>, ServiceError> {
     let count = snapshots.lock().map(|s| s.len()).map_err(zerr)?;
     let mut queues = Vec::new();
     let mut ready = Vec::new();
     for index in 0..count {
-        let (tx, rx) = std::sync::mpsc::sync_channel(cfg.queue);
-        queues.push(tx);
+        let (data, data_rx) = std::sync::mpsc::sync_channel(cfg.queue);
+        let (control, control_rx) = std::sync::mpsc::channel();
+        let bytes = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        queues.push(WorkerQueue {
+            data,
+            control,
+            bytes: bytes.clone(),
+            max_bytes: cfg.queue_bytes,
+        });
+        let rx = Inlets {
+            data: data_rx,
+            control: control_rx,
+            bytes,
+        };
         let (ok_tx, ok_rx) = std::sync::mpsc::channel();
         ready.push(ok_rx);
         let (cfg, out, snapshots) = (cfg.clone(), out.clone(), snapshots.clone());
@@ -134,11 +146,37 @@ fn engine(
 /// What a worker's loop works with, across its restarts.
 struct Worker<'a> {
     index: usize,
-    rx: &'a Receiver<Routed>,
+    rx: &'a Inlets,
     out: &'a Outputs,
     timers: Timers,
     snaps: &'a Snapshots,
     restarts: &'a AtomicU64,
+}
+
+/// A worker's ends of its [`WorkerQueue`].
+struct Inlets {
+    data: Receiver<Routed>,
+    control: Receiver<Routed>,
+    bytes: Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl Inlets {
+    /// Hands the engine every control message waiting (before any data).
+    fn control(&self, engine: &mut Engine, outputs: &mut Vec<(CellId, Outbound)>) {
+        while let Ok((cell, msg, _)) = self.control.try_recv() {
+            engine.handle(&cell, msg, steady_now_ns(), outputs);
+        }
+    }
+
+    /// One data message: off the byte count, into the engine.
+    fn data(&self, routed: Routed, engine: &mut Engine, outputs: &mut Vec<(CellId, Outbound)>) {
+        let (cell, msg, _) = routed;
+        if let Inbound::Audio(b) | Inbound::Ft(b) | Inbound::Scale(b) = &msg {
+            self.bytes.fetch_sub(b.len(), Ordering::AcqRel);
+        }
+        self.control(engine, outputs);
+        engine.handle(&cell, msg, steady_now_ns(), outputs);
+    }
 }
 
 /// A worker's timers.
@@ -162,10 +200,11 @@ fn run(mut engine: Engine, w: Worker<'_>) {
     let mut next_tick = Instant::now() + timers.tick;
     let mut next_snapshot = Instant::now();
     loop {
+        rx.control(&mut engine, &mut outputs);
         let wait = next_tick.saturating_duration_since(Instant::now());
-        match rx.recv_timeout(wait) {
-            Ok((cell, msg, _received)) => {
-                engine.handle(&cell, msg, steady_now_ns(), &mut outputs);
+        match rx.data.recv_timeout(wait) {
+            Ok(routed) => {
+                rx.data(routed, &mut engine, &mut outputs);
                 // Gather what arrives within the batch window, then run every
                 // due frame in one batch: fewer, larger model calls and fewer
                 // wake-ups, for at most `batch_window` of queueing delay.
@@ -175,10 +214,8 @@ fn run(mut engine: Engine, w: Worker<'_>) {
                     if left.is_zero() {
                         break;
                     }
-                    match rx.recv_timeout(left) {
-                        Ok((cell, msg, _)) => {
-                            engine.handle(&cell, msg, steady_now_ns(), &mut outputs)
-                        }
+                    match rx.data.recv_timeout(left) {
+                        Ok(routed) => rx.data(routed, &mut engine, &mut outputs),
                         Err(RecvTimeoutError::Timeout) => break,
                         Err(RecvTimeoutError::Disconnected) => return,
                     }
