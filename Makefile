@@ -1,7 +1,7 @@
 # The README's commands. Everything a fresh machine needs is set up from here.
 CARGO ?= cargo
 
-.PHONY: demo test lint setup setup-debian setup-debian-test bench experiments cluster figures fuzz
+.PHONY: demo test lint setup setup-debian setup-debian-test bench experiments cluster figures fuzz soak
 # System packages the build needs (ALSA headers for the microphone agent).
 setup-debian:
 	@scripts/setup-debian.sh build
@@ -40,6 +40,13 @@ test: setup-debian-test
 fuzz: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_FUZZ_N=1000000 \
 		$(CARGO) test --locked -p pour-e2e --test fuzz -- --nocapture
+
+# The kill test at its full count: 100 SIGKILLs of a lone worker mid-pour
+# (each robot halted by its deadman, each pour logged as aborted).
+soak: setup-debian
+	$(CARGO) build --locked -p pour-edge -p pour-inference
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_KILLS=100 \
+		$(CARGO) test --locked -p pour-e2e --test kills -- --nocapture
 
 lint: setup-debian
 	$(CARGO) fmt --all -- --check

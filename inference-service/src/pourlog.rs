@@ -10,6 +10,8 @@ use rusqlite::{Connection, params};
 use crate::cell::EndCorrection;
 use crate::engine::PourSummary;
 
+mod running;
+
 /// The record a worker publishes for the other workers' logs.
 pub fn to_record(s: &PourSummary, ended_ns: i64) -> PourRecord {
     PourRecord {
@@ -152,6 +154,7 @@ impl PourLog {
         conn.pragma_update(None, "synchronous", "FULL")
             .map_err(open)?;
         conn.execute_batch(SCHEMA).map_err(open)?;
+        conn.execute_batch(running::SCHEMA).map_err(open)?;
         migrate(&conn).map_err(open)?;
         Ok(Self { conn })
     }
@@ -160,6 +163,7 @@ impl PourLog {
     pub fn in_memory() -> Result<Self, LogError> {
         let conn = Connection::open_in_memory()?;
         conn.execute_batch(SCHEMA)?;
+        conn.execute_batch(running::SCHEMA)?;
         Ok(Self { conn })
     }
 
@@ -203,6 +207,7 @@ impl PourLog {
         {
             self.learn(&st.container_id, fit, ended_ns)?;
         }
+        self.not_running(cell, st)?;
         Ok(inserted == 1)
     }
 

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex, mpsc};
 
 use pour_proto::auth::{self, Keyring};
 use pour_proto::keys::{self, CellId, Stream};
-use pour_proto::v1::PourCommand;
+use pour_proto::v1::{PourCommand, PourState, PourStatus};
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
 use tokio::sync::mpsc::UnboundedReceiver;
@@ -37,19 +37,25 @@ pub(crate) fn spawn(
     tokio::spawn(async move {
         let mut publishers = Publishers::default();
         let mut signer = Signer::new(command_keys);
+        // Pours noted in the log as running (until they end).
+        let mut running = HashSet::new();
         while let Some((cell, out)) = outputs.recv().await {
             let (stream, bytes) = match out {
                 Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
                 Outbound::Status(m) => {
                     router.own_status(&cell, &m);
+                    let pour = (cell.clone(), m.pour_id, m.pour_started_ns);
+                    if m.state == PourState::Pouring as i32 && running.insert(pour) {
+                        log_job(&pour_logger, LogJob::Running(cell.clone(), m.clone()));
+                    }
                     (Stream::Status, encode(&m))
                 }
                 Outbound::Profile(m) => (Stream::Profile, encode(&m)),
                 Outbound::Robot(m) => (Stream::Cmd, signer.encode(&cell, m)),
                 Outbound::PourEnded(summary) => {
-                    if pour_logger.send((cell, summary)).is_err() {
-                        tracing::error!("the pour log's thread has gone");
-                    }
+                    let s = &summary.status;
+                    running.remove(&(cell.clone(), s.pour_id, s.pour_started_ns));
+                    log_job(&pour_logger, LogJob::Ended(cell, summary));
                     continue;
                 }
             };
@@ -86,20 +92,45 @@ impl Signer {
     }
 }
 
-/// The pour log's own thread: records each ended pour and, `sharded`, sends
-/// it to the other workers' logs too.
+/// What the pour log's thread writes.
+enum LogJob {
+    /// A pour began: noted as running until it ends.
+    Running(CellId, PourStatus),
+    Ended(CellId, PourSummary),
+}
+
+fn log_job(logger: &mpsc::Sender<LogJob>, job: LogJob) {
+    if logger.send(job).is_err() {
+        tracing::error!("the pour log's thread has gone");
+    }
+}
+
+/// The pour log's own thread: notes running pours, records each ended one
+/// and, `sharded`, sends it to the other workers' logs too.
 fn spawn_pour_logger(
     session: Session,
     log: Arc<Mutex<PourLog>>,
     sharded: bool,
     failures: Arc<AtomicU64>,
-) -> mpsc::Sender<(CellId, PourSummary)> {
-    let (tx, rx) = mpsc::channel::<(CellId, PourSummary)>();
+) -> mpsc::Sender<LogJob> {
+    let (tx, rx) = mpsc::channel::<LogJob>();
     let spawned = std::thread::Builder::new()
         .name("pour-log".into())
         .spawn(move || {
-            while let Ok((cell, summary)) = rx.recv() {
-                log_pour(&session, &log, sharded, &cell, &summary, &failures);
+            while let Ok(job) = rx.recv() {
+                match job {
+                    LogJob::Running(cell, status) => {
+                        let log = log
+                            .lock()
+                            .unwrap_or_else(std::sync::PoisonError::into_inner);
+                        if let Err(e) = log.note_running(&cell.to_string(), &status) {
+                            tracing::warn!(%cell, "pour log: noting a running pour: {e}");
+                        }
+                    }
+                    LogJob::Ended(cell, summary) => {
+                        log_pour(&session, &log, sharded, &cell, &summary, &failures)
+                    }
+                }
             }
         });
     if let Err(e) = spawned {

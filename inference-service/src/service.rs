@@ -52,6 +52,10 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         Some(p) => PourLog::open(p)?,
         None => PourLog::in_memory()?,
     }));
+    // Pours a killed predecessor of this worker left running end as aborted.
+    if let Ok(log) = log.lock() {
+        log.abort_left_running(now_ns())?;
+    }
     let sharded = site.zip(cfg.worker.as_deref());
     if let Some((_, worker)) = sharded {
         keys::validate_id(keys::IdKind::Worker, worker)?;
