@@ -81,6 +81,32 @@ impl Drop for CommandKeys {
     }
 }
 
+/// This test's own session as the site's Zenoh router, on a free loopback
+/// port; the endpoint is what children connect to ([`client_of`]).
+pub async fn router_here() -> (Session, String) {
+    let endpoint = pour_zenoh::free_loopback_endpoint().expect("a free loopback port");
+    let router = pour_zenoh::open(&pour_zenoh::ZenohArgs {
+        mode: Some("router".into()),
+        listen: vec![endpoint.clone()],
+        no_multicast_scouting: true,
+        ..pour_zenoh::ZenohArgs::default()
+    })
+    .await
+    .expect("a router session on loopback");
+    (router, endpoint)
+}
+
+/// The flags that make a child process a client of the router at `endpoint`.
+pub fn client_of(endpoint: &str) -> [&str; 5] {
+    [
+        "--mode",
+        "client",
+        "--no-multicast-scouting",
+        "--connect",
+        endpoint,
+    ]
+}
+
 /// A child process killed (SIGKILL) when dropped.
 #[derive(Debug)]
 pub struct Child(pub std::process::Child);

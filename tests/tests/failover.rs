@@ -12,7 +12,6 @@ use pour_demo::autopilot::FinishedPour;
 use pour_e2e::{Child, Heard, SiteWatch, wait_for};
 use pour_proto::keys;
 use pour_proto::v1::PourState;
-use pour_zenoh::ZenohArgs;
 use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
 
 const WORKERS: [&str; 3] = ["w-a", "w-b", "w-c"];
@@ -20,22 +19,8 @@ const CELLS: [&str; 4] = ["c1", "c2", "c3", "c4"];
 
 #[tokio::test(flavor = "multi_thread")]
 async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let router = pour_zenoh::open(&ZenohArgs {
-        mode: Some("router".into()),
-        listen: vec![endpoint.clone()],
-        no_multicast_scouting: true,
-        ..ZenohArgs::default()
-    })
-    .await
-    .unwrap();
-    let client = [
-        "--mode",
-        "client",
-        "--no-multicast-scouting",
-        "--connect",
-        &endpoint,
-    ];
+    let (router, endpoint) = pour_e2e::router_here().await;
+    let client = pour_e2e::client_of(&endpoint);
     let keys = pour_e2e::CommandKeys::new("lab", &CELLS);
     let mut workers: BTreeMap<&str, Child> = WORKERS
         .iter()

@@ -14,7 +14,7 @@ use pour_e2e::{Child, CommandKeys, Watch, wait_for};
 use pour_inference::pourlog::PourLog;
 use pour_proto::keys::{CellId, Queryable, Stream};
 use pour_proto::v1::{PourState, RobotState, TargetReply, TargetRequest};
-use pour_zenoh::{ZenohArgs, decode, encode};
+use pour_zenoh::{decode, encode};
 
 fn kills() -> usize {
     std::env::var("POUR_KILLS")
@@ -26,22 +26,8 @@ fn kills() -> usize {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_worker_killed_mid_pour_stops_the_robot_and_logs_the_pour_as_aborted() {
     let n = kills();
-    let endpoint = pour_zenoh::free_loopback_endpoint().unwrap();
-    let router = pour_zenoh::open(&ZenohArgs {
-        mode: Some("router".into()),
-        listen: vec![endpoint.clone()],
-        no_multicast_scouting: true,
-        ..ZenohArgs::default()
-    })
-    .await
-    .unwrap();
-    let client = [
-        "--mode",
-        "client",
-        "--no-multicast-scouting",
-        "--connect",
-        &endpoint,
-    ];
+    let (router, endpoint) = pour_e2e::router_here().await;
+    let client = pour_e2e::client_of(&endpoint);
     let keys = CommandKeys::new("lab", &["c1"]);
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("pours.db");
