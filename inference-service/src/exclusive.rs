@@ -40,16 +40,15 @@ pub(crate) async fn claim(
     let unsharded = keys::unsharded_services_of_site(site)?;
     match worker {
         Some(me) => {
-            if live(session, &keys::worker_liveliness(site, me)?)
-                .await?
-                .is_some()
-            {
+            let same_id = keys::worker_liveliness(site, me)?;
+            let (twin, alone) = tokio::join!(live(session, &same_id), live(session, &unsharded));
+            if twin?.is_some() {
                 return Err(ServiceError::Conflict(format!(
                     "worker id {me:?} is already live on site {site:?}: two workers of one id \
                      would both command its cells (give each its own --worker-id)"
                 )));
             }
-            if let Some(other) = live(session, &unsharded).await? {
+            if let Some(other) = alone? {
                 return Err(ServiceError::Conflict(format!(
                     "an unsharded service serves site {site:?} ({other}): stop it, or run it \
                      sharded, before this worker starts"
@@ -59,10 +58,8 @@ pub(crate) async fn claim(
         }
         None => {
             let workers = keys::workers_of_site(site)?;
-            if let Some(other) = live(session, &workers)
-                .await?
-                .or(live(session, &unsharded).await?)
-            {
+            let (sharded, alone) = tokio::join!(live(session, &workers), live(session, &unsharded));
+            if let Some(other) = sharded?.or(alone?) {
                 return Err(ServiceError::Conflict(format!(
                     "site {site:?} is served already ({other}): an unsharded service beside it \
                      would command the same cells"

@@ -64,24 +64,19 @@ pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Nex
         .get::<ConnectInfo<SocketAddr>>()
         .map(|c| c.0.ip().to_string());
     let bearer = bearer_of(&req);
-    if let Some(token) = bearer.filter(|_| !auth.is_open()) {
-        match auth.known(&token) {
-            Some(Some(_)) => {}
-            Some(None) => {}
-            None => {
-                if let Some(a) = &addr
-                    && !g.failures.peek(a, now_ns())
-                {
-                    return ApiError::new(
-                        StatusCode::TOO_MANY_REQUESTS,
-                        "too many bad tokens from this address; slow down",
-                    )
-                    .into_response();
-                }
-                let state = g.state.clone();
-                let _ = tokio::task::spawn_blocking(move || state.auth.verify(&token)).await;
-            }
+    // A bearer with a verdict already passes on to the handler's check.
+    if let Some(token) = bearer.filter(|t| !auth.is_open() && auth.known(t).is_none()) {
+        if let Some(a) = &addr
+            && !g.failures.peek(a, now_ns())
+        {
+            return ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "too many bad tokens from this address; slow down",
+            )
+            .into_response();
         }
+        let state = g.state.clone();
+        let _ = tokio::task::spawn_blocking(move || state.auth.verify(&token)).await;
     }
     let response = next.run(req).await;
     if response.status() == StatusCode::UNAUTHORIZED
