@@ -107,7 +107,7 @@ fn sim_cells(cfg: &DemoConfig, keys: &mut Keyring) -> Result<Vec<(CellId, SimCel
     let mut cells = Vec::new();
     for (i, (cell, spec)) in cfg.cells.iter().enumerate() {
         let id = CellId::new(&cfg.site, cell)?;
-        let key = CommandKey::generate();
+        let key = CommandKey::generate()?;
         keys.insert(id.clone(), key.clone());
         let auth = CommandAuth::Key {
             cell: id.clone(),

@@ -48,7 +48,7 @@ impl KeygenArgs {
     pub fn execute(self) -> anyhow::Result<()> {
         let mut ring = Keyring::default();
         for cell in &self.cells {
-            ring.insert(CellId::new(&self.site, cell)?, CommandKey::generate());
+            ring.insert(CellId::new(&self.site, cell)?, CommandKey::generate()?);
         }
         pour_zenoh::keyfile::create(&self.out, &ring)?;
         println!("{} command keys in {}", ring.len(), self.out.display());

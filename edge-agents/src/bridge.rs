@@ -324,7 +324,7 @@ mod tests {
 
     fn keyed() -> (Bridge, CellId, CommandKey) {
         let cell = CellId::new("lab", "c1").unwrap();
-        let key = CommandKey::generate();
+        let key = CommandKey::generate().unwrap();
         let auth = CommandAuth::Key {
             cell: cell.clone(),
             key: key.clone(),

@@ -32,6 +32,8 @@ pub enum AuthError {
     BadKey(String),
     #[error("key file line {line}: {why}")]
     Line { line: usize, why: String },
+    #[error("the operating system gave no random bytes for a key")]
+    NoRandom,
 }
 
 /// One cell's secret. Its `Debug` does not print it.
@@ -69,11 +71,11 @@ impl CommandKey {
     }
 
     /// A fresh random key from the operating system.
-    pub fn generate() -> Self {
+    pub fn generate() -> Result<Self, AuthError> {
         let mut bytes = [0u8; KEY_LEN];
         ring::rand::SecureRandom::fill(&ring::rand::SystemRandom::new(), &mut bytes)
-            .expect("the operating system's random source");
-        Self::from_bytes(&bytes)
+            .map_err(|_| AuthError::NoRandom)?;
+        Ok(Self::from_bytes(&bytes))
     }
 
     /// The key as 64 hex digits, as a key file holds it.
@@ -90,13 +92,13 @@ fn signed_bytes(cmd: &PourCommand, cell: &CellId) -> Vec<u8> {
     bytes.extend_from_slice(cell.as_bytes());
     bytes.push(0);
     if cmd.mac.is_empty() {
-        cmd.encode(&mut bytes).expect("a Vec grows");
+        bytes.extend(cmd.encode_to_vec());
     } else {
         let unsigned = PourCommand {
             mac: Vec::new(),
             ..cmd.clone()
         };
-        unsigned.encode(&mut bytes).expect("a Vec grows");
+        bytes.extend(unsigned.encode_to_vec());
     }
     bytes
 }
@@ -198,14 +200,14 @@ mod tests {
 
     #[test]
     fn a_signed_command_verifies_and_any_change_breaks_it() {
-        let key = CommandKey::generate();
+        let key = CommandKey::generate().unwrap();
         let mut cmd = start();
         sign(&mut cmd, &cell("c1"), &key);
         assert_eq!(cmd.mac.len(), 32);
         assert_eq!(verify(&cmd, &cell("c1"), &key), Ok(()));
         // Another cell, another key, a changed field, no mac: refused.
         assert_eq!(verify(&cmd, &cell("c2"), &key), Err(AuthError::BadMac));
-        let other = CommandKey::generate();
+        let other = CommandKey::generate().unwrap();
         assert_eq!(verify(&cmd, &cell("c1"), &other), Err(AuthError::BadMac));
         let mut later = cmd.clone();
         later.deadline_ns += 1;
@@ -234,8 +236,8 @@ mod tests {
     #[test]
     fn a_key_file_round_trips_and_bad_lines_say_where() {
         let mut ring = Keyring::default();
-        ring.insert(cell("c1"), CommandKey::generate());
-        ring.insert(cell("c2"), CommandKey::generate());
+        ring.insert(cell("c1"), CommandKey::generate().unwrap());
+        ring.insert(cell("c2"), CommandKey::generate().unwrap());
         let text = format!("# site lab\n\n{}", ring.to_text());
         let back = Keyring::parse(&text).unwrap();
         assert_eq!(back.len(), 2);

@@ -56,7 +56,10 @@ impl CommandKeys {
         let mut ring = pour_proto::auth::Keyring::default();
         for cell in cells {
             let id = CellId::new(site, cell).expect("a valid cell id");
-            ring.insert(id, pour_proto::auth::CommandKey::generate());
+            ring.insert(
+                id,
+                pour_proto::auth::CommandKey::generate().expect("random bytes"),
+            );
         }
         static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

@@ -141,7 +141,7 @@ fn mutated_payloads_never_panic_leak_or_stall_a_cell() {
     }
 
     // The bridge, open and keyed.
-    let key = CommandKey::generate();
+    let key = CommandKey::generate().unwrap();
     for auth in [
         CommandAuth::Open,
         CommandAuth::Key {

@@ -117,7 +117,10 @@ mod tests {
         let path = dir.join("commands.keys");
         let _ = std::fs::remove_file(&path);
         let mut ring = Keyring::default();
-        ring.insert(CellId::new("lab", "c1").unwrap(), CommandKey::generate());
+        ring.insert(
+            CellId::new("lab", "c1").unwrap(),
+            CommandKey::generate().unwrap(),
+        );
         create(&path, &ring).unwrap();
         assert_eq!(load(&path).unwrap().to_text(), ring.to_text());
         // Never overwritten.
