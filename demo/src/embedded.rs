@@ -191,12 +191,13 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
         .with_context(|| format!("binding {} (is another demo running?)", cfg.http))?;
     let addr = listener.local_addr()?;
     let app = router(state, &http);
-    let server = tokio::spawn(async move {
-        let app = app.into_make_service_with_connect_info::<std::net::SocketAddr>();
-        if let Err(e) = axum::serve(listener, app).await {
-            tracing::error!("the gateway stopped: {e}");
-        }
-    });
+    let limits = pour_web::serve::ConnectionLimits::default();
+    let server = tokio::spawn(pour_web::serve::serve(
+        listener,
+        app,
+        limits,
+        std::future::pending(),
+    ));
 
     let (tx, pours) = tokio::sync::mpsc::unbounded_channel();
     let pilot = match cfg.autopilot {

@@ -27,7 +27,7 @@ use crate::error::{ApiError, ErrorBody};
 use crate::guard::{self, Guards};
 use crate::link::{Link, LinkError};
 use crate::view::{CellDetail, CellSummary};
-use crate::{calibration, sse};
+use crate::{calibration, session, sse};
 use axum::middleware::from_fn_with_state;
 use pour_zenoh::now_ns;
 
@@ -101,16 +101,18 @@ pub(crate) fn authorize(
 /// The caller's name if their token carries `role`; no rate limit (an
 /// operator's stop and abort are never limited).
 fn authenticate(state: &AppState, headers: &HeaderMap, role: Role) -> Result<String, ApiError> {
-    let h = headers
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok());
-    let caller = state.auth.check(h, role).map_err(|d| match d {
-        Denied::Unauthenticated => ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "a valid bearer token is required (Authorization: Bearer TOKEN)",
-        ),
-        Denied::Forbidden => ApiError::new(StatusCode::FORBIDDEN, "this needs the operator role"),
-    })?;
+    let caller = state
+        .auth
+        .check_headers(headers, role, now_ns())
+        .map_err(|d| match d {
+            Denied::Unauthenticated => ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                "a valid bearer token is required (Authorization: Bearer TOKEN)",
+            ),
+            Denied::Forbidden => {
+                ApiError::new(StatusCode::FORBIDDEN, "this needs the operator role")
+            }
+        })?;
     Ok(caller.name)
 }
 
@@ -396,7 +398,9 @@ async fn model(
         pours,
         model,
         sse::overview,
-        sse::cell_events
+        sse::cell_events,
+        session::sign_in,
+        session::sign_out
     ),
     components(schemas(
         CellSummary,
@@ -408,6 +412,8 @@ async fn model(
         ContainerView,
         calibration::CalibrationBody,
         calibration::ResetBody,
+        session::SignedIn,
+        crate::auth::Role,
         crate::view::EndCorrectionView
     ))
 )]
@@ -443,6 +449,10 @@ pub fn router(state: Shared, http: &HttpConfig) -> Router {
             get(calibration::get_calibration).delete(calibration::reset_calibration),
         )
         .route("/api/model", get(model))
+        .route(
+            "/api/session",
+            post(session::sign_in).delete(session::sign_out),
+        )
         .route("/api/openapi.json", get(openapi))
         .route("/api/{*rest}", axum::routing::any(no_route))
         .with_state(state)

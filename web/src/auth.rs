@@ -13,7 +13,20 @@ use argon2::password_hash::rand_core::OsRng;
 use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use serde::Deserialize;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Deserialize, serde::Serialize)]
+use crate::session::Sessions;
+
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Deserialize,
+    serde::Serialize,
+    utoipa::ToSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
     Viewer,
@@ -91,6 +104,8 @@ pub struct Auth {
     open_read: bool,
     tokens: Vec<TokenEntry>,
     verdicts: Mutex<Verdicts>,
+    /// Signed-in browsers (`crate::session`).
+    pub sessions: Sessions,
 }
 
 impl Auth {
@@ -100,6 +115,7 @@ impl Auth {
             open_read: true,
             tokens: Vec::new(),
             verdicts: Mutex::default(),
+            sessions: Sessions::default(),
         }
     }
 
@@ -124,6 +140,7 @@ impl Auth {
             open_read: file.open_read,
             tokens: file.tokens,
             verdicts: Mutex::default(),
+            sessions: Sessions::default(),
         })
     }
 
@@ -195,6 +212,34 @@ impl Auth {
                     role: t.role,
                 })
         })
+    }
+
+    /// Checks a request's credential for a call that needs `role` at
+    /// `now_ns`: its bearer token, or else its session cookie.
+    pub fn check_headers(
+        &self,
+        headers: &axum::http::HeaderMap,
+        role: Role,
+        now_ns: i64,
+    ) -> Result<Caller, Denied> {
+        let header = headers
+            .get(axum::http::header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok());
+        if header.is_none()
+            && !self.is_open()
+            && let Some(id) = crate::session::cookie_of(headers)
+        {
+            let caller = self
+                .sessions
+                .caller(id, now_ns)
+                .ok_or(Denied::Unauthenticated)?;
+            return if caller.role >= role {
+                Ok(caller)
+            } else {
+                Err(Denied::Forbidden)
+            };
+        }
+        self.check(header, role)
     }
 
     /// Checks an `Authorization` header value for a call that needs `role`.

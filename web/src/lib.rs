@@ -5,7 +5,8 @@
 //! - [`auth`]: bearer tokens (argon2 hashes, each verified once), roles,
 //!   rate limits; [`guard`]: the middleware that verifies tokens off the
 //!   async workers, refuses floods of bad ones per address, changes from
-//!   other origins, and event streams beyond a cap.
+//!   other origins, and event streams beyond a cap; [`session`]: sign-in
+//!   cookies, so that the dashboard's event streams need no open reads.
 //! - [`history`]: pour history merged from several workers. Sans-IO.
 //! - [`signals`]: one watched cell's spectrogram and F/T. Sans-IO.
 //! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
@@ -14,6 +15,7 @@
 //!   [`sse`]: live streams; [`error`]: JSON errors;
 //!   [`catalogue`]: the container catalogue; [`calibration`]: containers'
 //!   end corrections, read and reset.
+//! - [`serve`]: the TCP side: header and idle timeouts, a connection cap.
 
 pub mod api;
 pub mod auth;
@@ -23,6 +25,8 @@ pub mod error;
 pub mod guard;
 pub mod history;
 pub mod link;
+pub mod serve;
+pub mod session;
 pub mod signals;
 pub mod sse;
 pub mod view;

@@ -20,15 +20,15 @@ use pour_zenoh::now_ns;
 const PERIOD: Duration = Duration::from_millis(100);
 
 fn authorize(s: &Shared, headers: &HeaderMap) -> Result<(), ApiError> {
-    let h = headers
-        .get(axum::http::header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok());
-    s.auth.check(h, Role::Viewer).map(|_| ()).map_err(|_| {
-        ApiError::new(
-            axum::http::StatusCode::UNAUTHORIZED,
-            "a valid bearer token is required",
-        )
-    })
+    s.auth
+        .check_headers(headers, Role::Viewer, now_ns())
+        .map(|_| ())
+        .map_err(|_| {
+            ApiError::new(
+                axum::http::StatusCode::UNAUTHORIZED,
+                "a valid bearer token is required",
+            )
+        })
 }
 
 /// Emits `snapshot()` as event `name` whenever it changed, polled every 100 ms.

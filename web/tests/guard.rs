@@ -155,3 +155,63 @@ async fn a_flood_of_bad_tokens_is_refused_and_a_verified_operator_still_stops() 
         asked.elapsed()
     );
 }
+
+/// The dashboard's event streams with closed reads: a browser cannot send a
+/// bearer header on an `EventSource`, so it signs in for a cookie.
+#[tokio::test(flavor = "multi_thread")]
+async fn closed_reads_stream_to_a_signed_in_browser_only() {
+    let (app, _z) = app(false, 8).await;
+    let call = |req| app.clone().oneshot(req);
+    let stream = call(request("GET", "/api/events", &[])).await.unwrap();
+    assert_eq!(stream.status(), StatusCode::UNAUTHORIZED, "no credential");
+    let refused = call(request("POST", "/api/session", &[])).await.unwrap();
+    assert_eq!(
+        refused.status(),
+        StatusCode::UNAUTHORIZED,
+        "sign-in needs a token"
+    );
+    let auth = [(header::AUTHORIZATION, "Bearer o-token")];
+    let signed = call(request("POST", "/api/session", &auth)).await.unwrap();
+    assert_eq!(signed.status(), StatusCode::OK);
+    let set = signed.headers()[header::SET_COOKIE]
+        .to_str()
+        .unwrap()
+        .to_owned();
+    for attribute in ["HttpOnly", "SameSite=Strict", "Path=/"] {
+        assert!(set.contains(attribute), "{set}");
+    }
+    let cookie = set.split(';').next().unwrap().to_owned();
+    let with_cookie = [(header::COOKIE, cookie.as_str())];
+    let stream = call(request("GET", "/api/events", &with_cookie))
+        .await
+        .unwrap();
+    assert_eq!(
+        stream.status(),
+        StatusCode::OK,
+        "the cookie opens the stream"
+    );
+    drop(stream);
+    let forged = [(header::COOKIE, "pour_session=00ff")];
+    let stream = call(request("GET", "/api/events", &forged)).await.unwrap();
+    assert_eq!(stream.status(), StatusCode::UNAUTHORIZED, "a forged cookie");
+    let from_elsewhere = [
+        (header::AUTHORIZATION, "Bearer o-token"),
+        (header::ORIGIN, "https://evil.example"),
+    ];
+    let csrf = call(request("POST", "/api/session", &from_elsewhere))
+        .await
+        .unwrap();
+    assert_eq!(
+        csrf.status(),
+        StatusCode::FORBIDDEN,
+        "another origin's sign-in"
+    );
+    let out = call(request("DELETE", "/api/session", &with_cookie))
+        .await
+        .unwrap();
+    assert_eq!(out.status(), StatusCode::NO_CONTENT);
+    let stream = call(request("GET", "/api/events", &with_cookie))
+        .await
+        .unwrap();
+    assert_eq!(stream.status(), StatusCode::UNAUTHORIZED, "signed out");
+}

@@ -8,7 +8,18 @@ const esc = (s) => String(s).replace(/[&<>"']/g, (ch) => `&#${ch.charCodeAt(0)};
 const fmt = (v, d = 1) => (v === null || v === undefined ? "–" : Number(v).toFixed(d));
 const tokenInput = $("token");
 tokenInput.value = localStorage.getItem("pour-token") || "";
-tokenInput.addEventListener("change", () => localStorage.setItem("pour-token", tokenInput.value));
+tokenInput.addEventListener("change", () => {
+  localStorage.setItem("pour-token", tokenInput.value);
+  signIn().then(route);
+});
+
+// Event streams cannot carry a bearer header, so the token is traded for a
+// session cookie (HttpOnly, SameSite=Strict) that the streams then carry.
+async function signIn() {
+  if (!tokenInput.value) return;
+  const r = await fetch("/api/session", { method: "POST", headers: headers(false) });
+  $("conn").title = r.ok ? "" : "sign-in refused: " + r.status;
+}
 
 function headers(json) {
   const h = {};
@@ -247,4 +258,4 @@ function route() {
   if (m) showCell(decodeURIComponent(m[1])); else showOverview();
 }
 window.addEventListener("hashchange", route);
-route();
+signIn().finally(route);

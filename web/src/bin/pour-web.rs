@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter, hash_token};
 use pour_web::link::Link;
+use pour_web::serve::{ConnectionLimits, serve};
 use pour_zenoh::ZenohArgs;
 
 #[derive(Parser, Debug)]
@@ -37,6 +38,13 @@ struct Cli {
     /// Live event streams served at once; more are answered 503.
     #[arg(long, default_value_t = 256)]
     max_streams: usize,
+    /// Seconds a client has to send a request's head, also when idle
+    /// between requests (slowloris).
+    #[arg(long, default_value_t = 10.0, value_parser = positive_seconds)]
+    header_timeout_s: f64,
+    /// Connections served at once; more are closed at accept.
+    #[arg(long, default_value_t = 1024)]
+    max_connections: usize,
     /// Directory of the dashboard's files.
     #[arg(long, default_value = "web/ui")]
     ui: PathBuf,
@@ -49,6 +57,13 @@ struct Cli {
 enum Command {
     /// Prints the argon2 hash of a token, for the tokens file.
     HashToken { token: String },
+}
+
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 3600.0 => Ok(v),
+        _ => Err(format!("{s:?}: seconds, more than 0 and at most 3600")),
+    }
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -89,13 +104,13 @@ async fn main() -> Result<()> {
         .await
         .with_context(|| format!("binding {}", cli.http))?;
     tracing::info!("dashboard at http://{}/", cli.http);
-    axum::serve(
-        listener,
-        app.into_make_service_with_connect_info::<std::net::SocketAddr>(),
-    )
-    .with_graceful_shutdown(async {
+    let limits = ConnectionLimits {
+        header_timeout: std::time::Duration::from_secs_f64(cli.header_timeout_s),
+        max_connections: cli.max_connections,
+    };
+    serve(listener, app, limits, async {
         let _ = tokio::signal::ctrl_c().await;
     })
-    .await?;
+    .await;
     Ok(())
 }
