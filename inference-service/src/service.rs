@@ -17,6 +17,7 @@ use pour_zenoh::zenoh::Session;
 pub use crate::config::ServiceConfig;
 pub use crate::error::ServiceError;
 use crate::error::zerr;
+use crate::exclusive::Claim;
 use crate::handover::Ownership;
 use crate::membership::Membership;
 use crate::pourlog::PourLog;
@@ -33,7 +34,18 @@ pub struct Service {
     pub log: Arc<Mutex<PourLog>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     _membership: Option<Membership>,
-    _unsharded: Option<pour_zenoh::zenoh::liveliness::LivelinessToken>,
+    claim: Option<Arc<Claim>>,
+}
+
+impl Service {
+    /// Why this service gave its cells up to an older claim, once it has
+    /// (pending for ever while it holds them, or without a site).
+    pub async fn lost(&self) -> String {
+        match &self.claim {
+            Some(c) => c.lost().await,
+            None => std::future::pending().await,
+        }
+    }
 }
 
 impl Drop for Service {
@@ -60,10 +72,18 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     if let Some((_, worker)) = sharded {
         keys::validate_id(keys::IdKind::Worker, worker)?;
     }
-    let unsharded = match site {
-        Some(site) => crate::exclusive::claim(&session, site, cfg.worker.as_deref()).await?,
+    let claim = match site {
+        Some(site) => Some(crate::exclusive::claim(&session, site, cfg.worker.as_deref()).await?),
         None => None,
     };
+    let issuer = format!(
+        "pour-inference/{}-{}",
+        sharded.map_or("all", |(_, w)| w),
+        claim.as_ref().map_or_else(
+            || (now_ns() / 1_000_000).to_string(),
+            |c| c.instance.clone()
+        )
+    );
     let shard = sharded.map(|(_, w)| Arc::new(Mutex::new(Ownership::new(w, now_ns()))));
     let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel();
     let workers = cfg.workers.max(1);
@@ -72,7 +92,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         .lock()
         .map_err(zerr)
         .and_then(|log| calibrations::load(&log))?;
-    let queues = worker::spawn(&cfg, &out_tx, &parts, &book)?;
+    let queues = worker::spawn(&cfg, &out_tx, &parts, &book, &issuer)?;
     let router = Arc::new(Router::new(queues, shard.clone()));
     let membership = match (sharded, shard) {
         (Some((site, _)), Some(shard)) => {
@@ -95,15 +115,12 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     let keys = cfg.command_keys.clone();
     let log_failures = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let failures = log_failures.clone();
-    tasks.push(publish::spawn(
-        s,
-        l,
-        r,
-        sharded.is_some(),
-        keys,
-        failures,
-        out_rx,
-    ));
+    let publisher = publish::spawn(s, l, r, sharded.is_some(), keys, failures, out_rx);
+    let claim = claim.map(Arc::new);
+    if let Some(claim) = claim.clone() {
+        tasks.push(give_up_when_lost(claim, publisher.abort_handle()));
+    }
+    tasks.push(publisher);
     let snapshot = Arc::new(Mutex::new(ServiceSnapshot::default()));
     let report = Report {
         key: keys::service_stats(site.unwrap_or("all"))?,
@@ -121,6 +138,19 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         log,
         tasks,
         _membership: membership,
-        _unsharded: unsharded,
+        claim,
+    })
+}
+
+/// Stops publishing (commands, estimates) the moment an older claim on
+/// the same cells is heard.
+fn give_up_when_lost(
+    claim: Arc<Claim>,
+    publisher: tokio::task::AbortHandle,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let why = claim.lost().await;
+        publisher.abort();
+        tracing::error!("stopped publishing: {why}");
     })
 }

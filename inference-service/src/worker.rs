@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::PourState;
-use pour_zenoh::{now_ns, steady_now_ns};
+use pour_zenoh::steady_now_ns;
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::cell::SharedCalibrations;
@@ -37,6 +37,7 @@ pub(crate) fn spawn(
     out: &Outputs,
     snapshots: &Snapshots,
     book: &SharedCalibrations,
+    issuer: &str,
 ) -> Result<Vec<WorkerQueue>, ServiceError> {
     let count = snapshots.lock().map(|s| s.len()).map_err(zerr)?;
     let mut queues = Vec::new();
@@ -59,7 +60,7 @@ pub(crate) fn spawn(
         let (ok_tx, ok_rx) = std::sync::mpsc::channel();
         ready.push(ok_rx);
         let (cfg, out, snapshots) = (cfg.clone(), out.clone(), snapshots.clone());
-        let book = book.clone();
+        let (book, issuer) = (book.clone(), format!("{issuer}/w{index}"));
         std::thread::Builder::new()
             .name(format!("pour-worker-{index}"))
             .spawn(move || {
@@ -93,7 +94,7 @@ pub(crate) fn spawn(
                         snaps: &snapshots,
                         restarts: &restarts,
                     };
-                    run(engine(&cfg, index, model, &book), w);
+                    run(engine(&cfg, model, &book, &issuer), w);
                     Ok(())
                 });
             })
@@ -124,21 +125,17 @@ fn supervise(index: usize, restarts: &AtomicU64, mut attempt: impl FnMut() -> Re
     }
 }
 
-/// A worker's engine; its issuer names the worker and when it started.
+/// A worker's engine; `issuer` names the process's claim and the worker.
 fn engine(
     cfg: &ServiceConfig,
-    index: usize,
     model: OnnxModel,
     book: &SharedCalibrations,
+    issuer: &str,
 ) -> Engine {
     // The worker id names the engine only when sharded.
     let name = cfg.site.as_ref().and(cfg.worker.as_deref());
     Engine::new(cfg.engine, model)
-        .with_issuer(format!(
-            "pour-inference/{}-{}/w{index}",
-            name.unwrap_or("all"),
-            now_ns() / 1_000_000
-        ))
+        .with_issuer(issuer.to_owned())
         .with_worker(name.unwrap_or_default())
         .with_calibrations(book.clone())
 }

@@ -6,6 +6,8 @@
 //! pour/v1/{site}/{cell}/{queryable}     queryable: target info
 //! pour/v1/{site}/{cell}/alive/{agent}   liveliness tokens
 //! pour/v1/{site}/_inference/workers/{worker}   inference worker tokens
+//! pour/v1/{site}/_inference/claims/{worker}/{instance}   one process's claim
+//! pour/v1/{site}/_inference/unsharded/{instance}        of its worker id
 //! pour/v1/{site}/**  pour/v1/{site}/{cell}/**  everything of a site or cell
 //! ```
 //!
@@ -337,6 +339,44 @@ pub fn unsharded_services_of_site(site: &str) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{site}/_inference/unsharded/*"))
 }
 
+/// The liveliness token by which one process claims worker id `worker`
+/// (`instance`: its start time and a nonce, ordered oldest first).
+pub fn worker_claim(site: &str, worker: &str, instance: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    validate_id(IdKind::Worker, worker)?;
+    validate_id(IdKind::Worker, instance)?;
+    Ok(format!(
+        "{ROOT}/{site}/_inference/claims/{worker}/{instance}"
+    ))
+}
+
+/// Matches every process's claim of worker id `worker`, or of every id
+/// when `worker` is `None`.
+pub fn worker_claims(site: &str, worker: Option<&str>) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    if let Some(w) = worker {
+        validate_id(IdKind::Worker, w)?;
+    }
+    Ok(format!(
+        "{ROOT}/{site}/_inference/claims/{}/*",
+        worker.unwrap_or("*")
+    ))
+}
+
+/// The instance at the end of a claim's or an unsharded service's key.
+pub fn instance_of_claim(key: &str) -> Option<&str> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let (_site, rest) = rest.split_once('/')?;
+    let rest = rest.strip_prefix("_inference/")?;
+    let instance = match rest.strip_prefix("unsharded/") {
+        Some(i) => i,
+        None => rest.strip_prefix("claims/")?.split_once('/')?.1,
+    };
+    validate_id(IdKind::Worker, instance)
+        .ok()
+        .map(|()| instance)
+}
+
 /// The worker id at the end of a worker token's key, if it is one.
 pub fn worker_of_key(key: &str) -> Option<&str> {
     let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
@@ -458,6 +498,17 @@ mod tests {
             "pour/v1/lab/_inference/workers/*"
         );
         assert!(worker_liveliness("lab", "w/*").is_err());
+        let claim = worker_claim("lab", "w-2", "0001-ab").unwrap();
+        assert_eq!(claim, "pour/v1/lab/_inference/claims/w-2/0001-ab");
+        assert_eq!(instance_of_claim(&claim), Some("0001-ab"));
+        let u = unsharded_service("lab", "0002-cd").unwrap();
+        assert_eq!(instance_of_claim(&u), Some("0002-cd"));
+        assert_eq!(instance_of_claim(&w), None);
+        assert_eq!(
+            worker_claims("lab", None).unwrap(),
+            "pour/v1/lab/_inference/claims/*/*"
+        );
+        assert!(worker_claims("lab", Some("*")).is_err());
         assert_eq!(worker_of_key("pour/v1/lab/cell-1/alive/sim"), None);
         let r = pour_record(&c);
         assert_eq!(r, "pour/v1/lab/_inference/records/cell-1");

@@ -119,7 +119,10 @@ async fn main() -> Result<()> {
             svc.snapshot.clone(),
         ));
     }
-    tokio::signal::ctrl_c().await?;
+    tokio::select! {
+        signal = tokio::signal::ctrl_c() => signal?,
+        why = svc.lost() => anyhow::bail!("another controller holds these cells: {why}"),
+    }
     tracing::info!("shutting down");
     drop(svc);
     Ok(())
