@@ -5,8 +5,8 @@
 //! relayed to the service, pour history, the OpenAPI document, SSE.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use axum::Router;
 use axum::body::Body;
@@ -14,7 +14,7 @@ use axum::http::{Request, StatusCode, header};
 use http_body_util::BodyExt;
 use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{CellId, Queryable, Stream};
-use pour_proto::v1::{CellInfo, HeightEstimate};
+use pour_proto::v1::{CellInfo, CommandKind, HeightEstimate, PourCommand};
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter, Role, TokenEntry, TokensFile, hash_token};
 use pour_web::link::Link;
@@ -25,7 +25,7 @@ use tower::ServiceExt;
 struct Site {
     app: Router,
     _svc: service::Service,
-    _cell: pour_zenoh::zenoh::Session,
+    cell: pour_zenoh::zenoh::Session,
 }
 
 fn tokens(open_read: bool) -> Auth {
@@ -113,8 +113,19 @@ async fn site_with_log(auth: Auth, limiter: RateLimiter, pour_log: Option<PathBu
     Site {
         app: router(state, &HttpConfig::default()),
         _svc: svc,
-        _cell: cell_session,
+        cell: cell_session,
     }
+}
+
+/// Polls `f` every 5 ms for up to a second.
+async fn poll<T>(mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    for _ in 0..200 {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    None
 }
 
 async fn call(
@@ -332,11 +343,44 @@ async fn closed_reading_rate_limits_and_live_events() {
         statuses.push(call(app, "PUT", "/api/cells/c1/target", op, body).await.0);
     }
     assert_eq!(statuses[2], StatusCode::TOO_MANY_REQUESTS, "{statuses:?}");
-    // Stop and abort are never limited, nor are they refused in any state.
+    // Stop and abort are never limited, nor are they refused in any state,
+    // and each reaches the robot's `cmd` within 100 ms of the request.
+    let sent: Arc<Mutex<Vec<(Instant, i32)>>> = Arc::default();
+    let heard = sent.clone();
+    let _robot = s
+        .cell
+        .declare_subscriber(CellId::new("lab", "c1").unwrap().stream(Stream::Cmd))
+        .callback(move |sample| {
+            if let Ok(cmd) = pour_zenoh::decode::<PourCommand>("cmd", sample.payload()) {
+                heard.lock().unwrap().push((Instant::now(), cmd.kind));
+            }
+        })
+        .await
+        .unwrap();
+    let mut delays = Vec::new();
     for action in ["stop", "abort", "stop", "abort", "stop"] {
+        let kind = if action == "stop" {
+            CommandKind::Stop
+        } else {
+            CommandKind::Abort
+        };
+        let asked = Instant::now();
         let (st, v) = call(app, "POST", &format!("/api/cells/c1/{action}"), op, None).await;
         assert_eq!(st, StatusCode::OK, "{action}: {v}");
+        let reached = poll(|| {
+            let sent = sent.lock().unwrap();
+            sent.iter()
+                .find(|(t, k)| *t > asked && *k == kind as i32)
+                .map(|(t, _)| *t - asked)
+        })
+        .await;
+        delays.push(reached.unwrap_or_else(|| panic!("{action} never reached cmd")));
     }
+    println!("operator's stop and abort, request to cmd: {delays:?}");
+    assert!(
+        delays.iter().all(|d| *d < Duration::from_millis(100)),
+        "{delays:?}"
+    );
     let (st, _) = call(app, "POST", "/api/cells/c1/start", op, None).await;
     assert_eq!(st, StatusCode::TOO_MANY_REQUESTS);
 
