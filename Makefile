@@ -16,6 +16,7 @@ setup-debian-test:
 setup: setup-debian-test
 	@scripts/setup.sh > /dev/null
 	@scripts/setup-python.sh > /dev/null
+	@scripts/setup-schemathesis.sh > /dev/null
 	@scripts/setup-ui.sh
 	@scripts/setup-zenohd.sh > /dev/null
 
@@ -33,13 +34,18 @@ demo: setup-debian
 test: setup-debian-test
 	@scripts/setup-ui.sh
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_PYTHONPATH="$$(scripts/setup-python.sh)" \
+		POUR_SCHEMATHESIS="$$(scripts/setup-schemathesis.sh)" \
 		$(CARGO) test --workspace --locked --no-fail-fast
 
 # The fuzz test at ten times its CI count: 10^6 mutated payloads per key
-# into the engine, the robot bridge, the gateway's view and every decoder.
+# into the engine, the robot bridge, the gateway's view and every decoder,
+# and every HTTP route by schemathesis, 200 examples per operation.
 fuzz: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_FUZZ_N=1000000 \
 		$(CARGO) test --locked -p pour-e2e --test fuzz -- --nocapture
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_SCHEMATHESIS="$$(scripts/setup-schemathesis.sh)" \
+		POUR_SCHEMATHESIS_EXAMPLES=200 \
+		$(CARGO) test --locked -p pour-e2e --test openapi_fuzz -- --nocapture
 
 # The kill test at its full count: 100 SIGKILLs of a lone worker mid-pour
 # (each robot halted by its deadman, each pour logged as aborted).

@@ -26,6 +26,7 @@ use crate::catalogue::{ContainerView, catalogue};
 use crate::error::{ApiError, ErrorBody};
 use crate::guard::{self, Guards};
 use crate::link::{Link, LinkError};
+use crate::openapi::LayerRefusals;
 use crate::view::{CellDetail, CellSummary};
 use crate::{calibration, session, sse};
 use axum::middleware::from_fn_with_state;
@@ -207,7 +208,7 @@ async fn list_cells(
     Ok(Json(list))
 }
 
-#[utoipa::path(get, path = "/api/cells/{cell}", params(("cell" = String, Path)),
+#[utoipa::path(get, path = "/api/cells/{cell}", params(("cell" = String, Path, description = "a cell id of the site", example = "c1")),
     responses((status = 200, body = CellDetail), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 async fn cell_detail(
     State(s): State<Shared>,
@@ -224,7 +225,7 @@ async fn cell_detail(
         .ok_or_else(|| ApiError::not_found(format!("no cell {cell:?}")))
 }
 
-#[utoipa::path(put, path = "/api/cells/{cell}/target", params(("cell" = String, Path)), request_body = TargetBody,
+#[utoipa::path(put, path = "/api/cells/{cell}/target", params(("cell" = String, Path, description = "a cell id of the site", example = "c1")), request_body = TargetBody,
     responses((status = 200, body = Accepted), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody),
         (status = 429, body = ErrorBody), (status = 503, body = ErrorBody)))]
@@ -249,7 +250,7 @@ pub struct ContainerBody {
     pub container: String,
 }
 
-#[utoipa::path(put, path = "/api/cells/{cell}/container", params(("cell" = String, Path)), request_body = ContainerBody,
+#[utoipa::path(put, path = "/api/cells/{cell}/container", params(("cell" = String, Path, description = "a cell id of the site", example = "c1")), request_body = ContainerBody,
     responses((status = 200, body = Accepted), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody),
         (status = 429, body = ErrorBody), (status = 503, body = ErrorBody)))]
@@ -277,7 +278,7 @@ async fn choose_container(
 }
 
 #[utoipa::path(post, path = "/api/cells/{cell}/{action}",
-    params(("cell" = String, Path), ("action" = String, Path, description = "start, stop or abort")),
+    params(("cell" = String, Path, description = "a cell id of the site", example = "c1"), ("action" = String, Path, description = "start, stop or abort", example = "stop")),
     responses((status = 200, body = Accepted), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody),
         (status = 429, body = ErrorBody), (status = 503, body = ErrorBody)))]
@@ -333,7 +334,7 @@ pub struct HistoryQuery {
     pub limit: Option<u32>,
 }
 
-#[utoipa::path(get, path = "/api/cells/{cell}/pours", params(("cell" = String, Path), HistoryQuery),
+#[utoipa::path(get, path = "/api/cells/{cell}/pours", params(("cell" = String, Path, description = "a cell id of the site", example = "c1"), HistoryQuery),
     responses((status = 200, description = "pour-log rows, newest first"), (status = 404, body = ErrorBody),
         (status = 503, body = ErrorBody)))]
 async fn pours(
@@ -382,6 +383,7 @@ async fn model(
 
 #[derive(OpenApi)]
 #[openapi(
+    modifiers(&LayerRefusals),
     info(
         title = "mpnet-pour gateway",
         description = "Cells, targets, commands and live streams of a pouring site"

@@ -73,7 +73,7 @@ fn best(id: &str, answers: Vec<serde_json::Value>) -> Option<EndCorrectionView> 
     })
 }
 
-#[utoipa::path(get, path = "/api/containers/{id}/calibration", params(("id" = String, Path)),
+#[utoipa::path(get, path = "/api/containers/{id}/calibration", params(("id" = String, Path, description = "a container id", example = "c1")),
     responses((status = 200, body = CalibrationBody), (status = 400, body = crate::error::ErrorBody),
         (status = 401, body = crate::error::ErrorBody), (status = 503, body = crate::error::ErrorBody)))]
 pub(crate) async fn get_calibration(
@@ -94,7 +94,7 @@ pub(crate) async fn get_calibration(
     }))
 }
 
-#[utoipa::path(delete, path = "/api/containers/{id}/calibration", params(("id" = String, Path)),
+#[utoipa::path(delete, path = "/api/containers/{id}/calibration", params(("id" = String, Path, description = "a container id", example = "c1")),
     responses((status = 200, body = ResetBody), (status = 400, body = crate::error::ErrorBody),
         (status = 401, body = crate::error::ErrorBody), (status = 403, body = crate::error::ErrorBody),
         (status = 503, body = crate::error::ErrorBody)))]

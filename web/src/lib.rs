@@ -11,7 +11,8 @@
 //! - [`signals`]: one watched cell's spectrogram and F/T. Sans-IO.
 //! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
 //!   inference service and the agents.
-//! - [`api`]: routes, handlers, layers and the OpenAPI document;
+//! - [`api`]: routes, handlers, layers and the OpenAPI document (with
+//!   [`openapi`]: the refusals of the layers, documented on every route);
 //!   [`sse`]: live streams; [`error`]: JSON errors;
 //!   [`catalogue`]: the container catalogue; [`calibration`]: containers'
 //!   end corrections, read and reset.
@@ -25,6 +26,7 @@ pub mod error;
 pub mod guard;
 pub mod history;
 pub mod link;
+pub mod openapi;
 pub mod serve;
 pub mod session;
 pub mod signals;

@@ -72,7 +72,7 @@ pub async fn overview(
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
 }
 
-#[utoipa::path(get, path = "/api/cells/{cell}/events", params(("cell" = String, Path)),
+#[utoipa::path(get, path = "/api/cells/{cell}/events", params(("cell" = String, Path, description = "a cell id of the site", example = "c1")),
     responses((status = 200, description = "event `cell`: {detail: CellDetail, columns, ft} whenever something changed: the detail, new spectrogram columns (128 bins, 0-4 kHz, dB -60..40 as 0-255) and new F/T points [t, Fx, Fy, Fz, |F|]"),
         (status = 404, body = crate::error::ErrorBody)))]
 pub async fn cell_events(
