@@ -291,18 +291,6 @@ impl RateLimiter {
         }
     }
 
-    /// Whether `who` has a call left at `now_ns` (without taking it).
-    pub fn peek(&self, who: &str, now_ns: i64) -> bool {
-        let b = self
-            .buckets
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        b.get(who).is_none_or(|(tokens, last)| {
-            let refill = (now_ns - *last).max(0) as f64 / 1e9 * self.per_s;
-            (*tokens + refill).min(self.burst) >= 1.0
-        })
-    }
-
     /// Takes one call for `who` at `now_ns`; false when over the limit.
     pub fn allow(&self, who: &str, now_ns: i64) -> bool {
         let mut b = self

@@ -2,8 +2,10 @@
 //!
 //! - `verify_tokens`: a bearer not seen before is verified with argon2 on a
 //!   blocking thread, never on the async workers, and the verdict is kept
-//!   (`Auth::verify`); an address that keeps presenting bad tokens is
-//!   refused (429) before any argon2 work, while tokens already verified
+//!   (`Auth::verify`), two at a time at most (argon2 is slow and takes
+//!   memory by design); each unknown bearer costs its address an attempt
+//!   before any work, so an address that keeps presenting bad tokens is
+//!   refused (429) at once, even in a burst, while tokens already verified
 //!   pass whatever their address did (an operator's stop next to a flood).
 //! - `same_origin`: a mutating call from a browser page of another origin
 //!   is refused (403), so an open gateway cannot be driven by any web page
@@ -38,7 +40,11 @@ pub struct Guards {
     live_streams: AtomicUsize,
     max_streams: usize,
     origins: Vec<String>,
+    verifying: tokio::sync::Semaphore,
 }
+
+/// argon2 verifications run at once, whatever the number of addresses.
+const VERIFYING_AT_ONCE: usize = 2;
 
 impl Guards {
     pub fn new(state: Shared, max_streams: usize, origins: Vec<String>) -> Arc<Self> {
@@ -48,6 +54,7 @@ impl Guards {
             live_streams: AtomicUsize::new(0),
             max_streams,
             origins,
+            verifying: tokio::sync::Semaphore::new(VERIFYING_AT_ONCE),
         })
     }
 }
@@ -65,9 +72,12 @@ pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Nex
         .map(|c| c.0.ip().to_string());
     let bearer = bearer_of(&req);
     // A bearer with a verdict already passes on to the handler's check.
-    if let Some(token) = bearer.filter(|t| !auth.is_open() && auth.known(t).is_none()) {
+    let unknown = bearer.filter(|t| !auth.is_open() && auth.known(t).is_none());
+    if let Some(token) = &unknown {
+        // Each unknown bearer costs its address an attempt before any work,
+        // so that a burst of them at once cannot outrun the limit.
         if let Some(a) = &addr
-            && !g.failures.peek(a, now_ns())
+            && !g.failures.allow(a, now_ns())
         {
             return ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
@@ -75,11 +85,16 @@ pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Nex
             )
             .into_response();
         }
-        let state = g.state.clone();
+        // argon2 takes ~19 MiB and tens of ms a try: a few at a time.
+        let Ok(_permit) = g.verifying.acquire().await else {
+            return ApiError::unavailable("the gateway is shutting down").into_response();
+        };
+        let (state, token) = (g.state.clone(), token.clone());
         let _ = tokio::task::spawn_blocking(move || state.auth.verify(&token)).await;
     }
     let response = next.run(req).await;
     if response.status() == StatusCode::UNAUTHORIZED
+        && unknown.is_none()
         && let Some(a) = &addr
     {
         g.failures.allow(a, now_ns());

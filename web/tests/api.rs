@@ -29,22 +29,28 @@ struct Site {
 }
 
 fn tokens(open_read: bool) -> Auth {
-    Auth::new(TokensFile {
-        open_read,
-        tokens: vec![
-            TokenEntry {
-                name: "viewer".into(),
-                role: Role::Viewer,
-                hash: hash_token("v-token").unwrap(),
-            },
-            TokenEntry {
-                name: "operator".into(),
-                role: Role::Operator,
-                hash: hash_token("o-token").unwrap(),
-            },
-        ],
-    })
-    .unwrap()
+    tokens_and_viewers(open_read, 0)
+}
+
+/// A viewer `v-token`, an operator `o-token`, and `more` viewers besides.
+fn tokens_and_viewers(open_read: bool, more: usize) -> Auth {
+    let entry = |name: String, role, token: &str| TokenEntry {
+        name,
+        role,
+        hash: hash_token(token).unwrap(),
+    };
+    let mut tokens = vec![
+        entry("viewer".into(), Role::Viewer, "v-token"),
+        entry("operator".into(), Role::Operator, "o-token"),
+    ];
+    for i in 0..more {
+        tokens.push(entry(
+            format!("viewer-{i}"),
+            Role::Viewer,
+            &format!("v-{i}"),
+        ));
+    }
+    Auth::new(TokensFile { open_read, tokens }).unwrap()
 }
 
 async fn site(auth: Auth, limiter: RateLimiter) -> Site {
@@ -476,4 +482,112 @@ async fn a_containers_calibration_is_read_and_reset_by_an_operator() {
     )
     .await;
     assert_eq!(st, StatusCode::BAD_REQUEST, "{e}");
+}
+
+/// One request over its own connection from `from`: the status and the
+/// time to the answer's head.
+async fn over_tcp(
+    from: std::net::IpAddr,
+    to: std::net::SocketAddr,
+    request: &str,
+) -> std::io::Result<(u16, Duration)> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let asked = Instant::now();
+    let socket = tokio::net::TcpSocket::new_v4()?;
+    socket.bind(std::net::SocketAddr::new(from, 0))?;
+    let mut stream = socket.connect(to).await?;
+    stream.write_all(request.as_bytes()).await?;
+    let mut head = [0u8; 12];
+    stream.read_exact(&mut head).await?;
+    let status = std::str::from_utf8(&head[9..12])
+        .ok()
+        .and_then(|s| s.parse().ok());
+    Ok((status.unwrap_or(0), asked.elapsed()))
+}
+
+/// 200 requests/s with bad bearer tokens, from four addresses, against a
+/// gateway of 10 configured tokens (issue 26, point 13): the operator's
+/// stop, every 100 ms from its own address, never gets 429 and answers with
+/// p99 under 200 ms. `POUR_FLOOD_S` sets the flood's length (CI: 10 s).
+#[tokio::test(flavor = "multi_thread")]
+async fn an_operators_stop_answers_through_a_flood_of_bad_tokens() {
+    let seconds: u64 = std::env::var("POUR_FLOOD_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10);
+    let s = site(tokens_and_viewers(false, 8), RateLimiter::new(10, 5.0)).await;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let limits = pour_web::serve::ConnectionLimits::default();
+    tokio::spawn(pour_web::serve::serve(
+        listener,
+        s.app.clone(),
+        limits,
+        std::future::pending(),
+    ));
+    let stop = "POST /api/cells/c1/stop HTTP/1.1\r\nhost: gw\r\nauthorization: Bearer o-token\r\n\
+                content-length: 0\r\nconnection: close\r\n\r\n";
+    let operator: std::net::IpAddr = "127.0.0.1".parse().unwrap();
+    let (st, _) = over_tcp(operator, addr, stop).await.unwrap();
+    assert_eq!(
+        st, 200,
+        "the operator's token verified once before the flood"
+    );
+    let until = Instant::now() + Duration::from_secs(seconds);
+    let attackers: Vec<_> = (2..6u8)
+        .map(|a| {
+            tokio::spawn(async move {
+                let from = std::net::IpAddr::from([127, 0, 0, a]);
+                let mut tick = tokio::time::interval(Duration::from_millis(20));
+                let mut requests = Vec::new();
+                while Instant::now() < until {
+                    tick.tick().await;
+                    let n = requests.len();
+                    let req = format!(
+                        "GET /api/cells HTTP/1.1\r\nhost: gw\r\n\
+                         authorization: Bearer guess-{a}-{n}\r\nconnection: close\r\n\r\n"
+                    );
+                    requests.push(tokio::spawn(
+                        async move { over_tcp(from, addr, &req).await },
+                    ));
+                }
+                let mut statuses = std::collections::BTreeMap::<u16, usize>::new();
+                for r in requests {
+                    if let Ok(Ok((st, _))) = r.await {
+                        *statuses.entry(st).or_default() += 1;
+                    }
+                }
+                statuses
+            })
+        })
+        .collect();
+    let mut answers = Vec::new();
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    while Instant::now() < until {
+        tick.tick().await;
+        answers.push(over_tcp(operator, addr, stop).await.unwrap());
+    }
+    let mut refused = std::collections::BTreeMap::<u16, usize>::new();
+    for a in attackers {
+        for (st, n) in a.await.unwrap() {
+            *refused.entry(st).or_default() += n;
+        }
+    }
+    let mut took: Vec<Duration> = answers.iter().map(|(_, t)| *t).collect();
+    took.sort();
+    let p99 = took[(took.len() * 99 / 100).min(took.len() - 1)];
+    let statuses: std::collections::BTreeSet<u16> = answers.iter().map(|(s, _)| *s).collect();
+    println!(
+        "bad-token requests in {seconds} s, by status: {refused:?}; the operator's {} stops: statuses {statuses:?}, p99 {p99:?}, worst {:?}",
+        answers.len(),
+        took.last().unwrap()
+    );
+    assert_eq!(statuses, [200].into(), "never 429");
+    assert!(p99 < Duration::from_millis(200), "{p99:?}");
+    let answered: usize = refused.values().sum();
+    assert!(answered >= 190 * seconds as usize, "{refused:?}");
+    assert!(
+        refused.keys().all(|s| [401, 429].contains(s)),
+        "{refused:?}"
+    );
 }

@@ -138,10 +138,9 @@ async fn a_flood_of_bad_tokens_is_refused_and_a_verified_operator_still_stops() 
         .filter(|s| **s == StatusCode::TOO_MANY_REQUESTS)
         .count();
     println!("40 bad tokens from one address in {took:?}: {refused} refused before argon2");
+    // The operator's sign-in took one of the address's ten attempts.
     assert!(
-        statuses[..10]
-            .iter()
-            .all(|s| *s == StatusCode::UNAUTHORIZED),
+        statuses[..9].iter().all(|s| *s == StatusCode::UNAUTHORIZED),
         "{statuses:?}"
     );
     assert!(refused >= 25, "{statuses:?}");
