@@ -182,6 +182,10 @@ impl<M: Model> Engine<M> {
         self.cells.get(cell).map(|s| s.pipe.status())
     }
 
+    pub fn align_stats(&self, cell: &CellId) -> Option<crate::align::AlignStats> {
+        self.cells.get(cell).map(|s| s.pipe.align_stats())
+    }
+
     fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
         let (cfg, model) = (self.cfg.cell, &self.model);
         let (issuer, made) = (&self.issuer, &mut self.slots_made);

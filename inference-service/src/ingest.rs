@@ -1,7 +1,10 @@
 //! The sensor side of the shell: one subscriber per stream (audio, F/T,
-//! scale, and the robot bridges' reports) over every cell of the site. A payload goes to its cell's worker
-//! through the [`Router`]; a cell heard for the first time is asked for its
-//! description and has its keys declared ([`pin_routes`]).
+//! scale, and the robot bridges' reports) over every cell of the site. A
+//! payload goes to its cell's worker through the [`Router`]; a new cell is
+//! served once it has streamed for half a second ([`probation`]), and is
+//! then asked for its description and has its keys declared ([`pin_routes`]).
+
+mod probation;
 
 use std::collections::HashSet;
 use std::sync::{Arc, Mutex};
@@ -41,7 +44,18 @@ struct Ingest {
     session: Session,
     router: Arc<Router>,
     known: Arc<Mutex<HashSet<CellId>>>,
+    probation: Arc<Mutex<probation::Probation>>,
     pinned: Pinned,
+}
+
+/// What a payload of a cell is to the ingest.
+enum Heard {
+    /// Of a cell already served.
+    Known,
+    /// The one that ends its probation: the cell is served from now on.
+    New,
+    /// Of a cell still on probation (dropped), or not well formed.
+    Unproven,
 }
 
 /// Subscribes to the sensor streams of every cell (of `site`, or of all
@@ -55,6 +69,7 @@ pub(crate) async fn subscribe(
         session: session.clone(),
         router,
         known: Arc::default(),
+        probation: Arc::default(),
         pinned: Arc::default(),
     };
     let mut subscribers = Vec::new();
@@ -93,6 +108,7 @@ impl Ingest {
             self.router.count_unroutable();
             return;
         };
+        let mut adopted = false;
         match self.router.route(&cell) {
             Route::Drop => return,
             Route::Serve => {}
@@ -100,6 +116,7 @@ impl Ingest {
                 // Ask its info again: the engine starts the cell afresh.
                 self.forget(&cell);
                 self.router.send(cell.clone(), Inbound::Adopt(previous));
+                adopted = true;
             }
             Route::Release => {
                 self.forget(&cell);
@@ -108,37 +125,71 @@ impl Ingest {
             }
         }
         let bytes = sample.payload().to_bytes().to_vec();
-        let first = self
-            .known
+        let heard = if adopted {
+            self.admit(&cell)
+        } else {
+            self.hear(&cell, stream, &bytes)
+        };
+        let msg = match stream {
+            Stream::Audio => Inbound::Audio(bytes),
+            Stream::Ft => Inbound::Ft(bytes),
+            _ => Inbound::Scale(bytes),
+        };
+        match heard {
+            Heard::Known => {}
+            Heard::New => {
+                ask_info(self.session.clone(), self.router.clone(), cell.clone());
+                pin_routes(self.session.clone(), cell.clone(), self.pinned.clone());
+            }
+            Heard::Unproven => return,
+        }
+        self.router.send(cell, msg);
+    }
+
+    /// Whether `cell` is served, becomes so with this payload, or is not
+    /// yet: only a well-formed payload counts towards its probation.
+    fn hear(&self, cell: &CellId, stream: Stream, bytes: &[u8]) -> Heard {
+        let known = self.known.lock().map(|k| k.contains(cell)).unwrap_or(false);
+        if known {
+            return Heard::Known;
+        }
+        if !well_formed(stream, bytes) {
+            return Heard::Unproven;
+        }
+        let proven = self
+            .probation
+            .lock()
+            .map(|mut p| p.admits(cell, pour_zenoh::steady_now_ns()))
+            .unwrap_or(false);
+        if proven {
+            self.admit(cell)
+        } else {
+            Heard::Unproven
+        }
+    }
+
+    /// Serves `cell` from now on (a cell handed over from another worker
+    /// has proven itself there).
+    fn admit(&self, cell: &CellId) -> Heard {
+        self.known
             .lock()
             .map(|mut k| {
-                // Only a well-formed payload makes a cell worth asking about,
-                // and only so many: invented ids cost no queries, no keys.
-                if k.contains(&cell) || !well_formed(stream, &bytes) {
-                    return false;
+                if k.contains(cell) {
+                    return Heard::Known;
                 }
                 if k.len() >= MAX_KNOWN {
-                    // Full (invented ids?): start afresh; real cells are
-                    // asked again on their next sample.
+                    // Full: start afresh; real cells are asked again on
+                    // their next sample.
                     tracing::warn!(cells = k.len(), "too many cells heard: forgetting them");
                     k.clear();
                     if let Ok(mut p) = self.pinned.lock() {
                         p.clear();
                     }
                 }
-                k.insert(cell.clone())
+                k.insert(cell.clone());
+                Heard::New
             })
-            .unwrap_or(false);
-        let msg = match stream {
-            Stream::Audio => Inbound::Audio(bytes),
-            Stream::Ft => Inbound::Ft(bytes),
-            _ => Inbound::Scale(bytes),
-        };
-        if first {
-            ask_info(self.session.clone(), self.router.clone(), cell.clone());
-            pin_routes(self.session.clone(), cell.clone(), self.pinned.clone());
-        }
-        self.router.send(cell, msg);
+            .unwrap_or(Heard::Unproven)
     }
 
     fn forget(&self, cell: &CellId) {

@@ -125,6 +125,8 @@ pub struct CellSnapshot {
     pub malformed: u64,
     pub rejected: u64,
     pub estimates: u64,
+    /// Holes in the audio or F/T sample indices (filled, or a restart).
+    pub gaps: u64,
     pub latency_p50_ms: Option<f64>,
     pub latency_p99_ms: Option<f64>,
     pub state: String,
@@ -218,6 +220,11 @@ impl ServiceSnapshot {
             "Refused messages per cell (rate, NaN, size, time).",
         );
         metric(
+            "input_gaps_total",
+            "counter",
+            "Holes in a cell's audio or F/T sample indices.",
+        );
+        metric(
             "estimates_total",
             "counter",
             "Height estimates published per cell.",
@@ -242,6 +249,7 @@ impl ServiceSnapshot {
             let _ = writeln!(s, "pour_malformed_total{{{l}}} {}", c.malformed);
             let _ = writeln!(s, "pour_rejected_total{{{l}}} {}", c.rejected);
             let _ = writeln!(s, "pour_estimates_total{{{l}}} {}", c.estimates);
+            let _ = writeln!(s, "pour_input_gaps_total{{{l}}} {}", c.gaps);
             for (q, v) in [("0.5", c.latency_p50_ms), ("0.99", c.latency_p99_ms)] {
                 if let Some(v) = v {
                     let _ = writeln!(s, "pour_latency_ms{{{l},quantile=\"{q}\"}} {v:.3}");
@@ -272,6 +280,7 @@ mod tests {
                 malformed: 1,
                 rejected: 2,
                 estimates: 100,
+                gaps: 0,
                 latency_p50_ms: c.latency_ms(50.0),
                 latency_p99_ms: c.latency_ms(99.0),
                 state: "Pouring".into(),
@@ -296,6 +305,7 @@ mod tests {
                     malformed: 0,
                     rejected: 0,
                     estimates: 0,
+                    gaps: 0,
                     latency_p50_ms: None,
                     latency_p99_ms: None,
                     state: String::new(),

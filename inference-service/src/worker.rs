@@ -258,6 +258,9 @@ fn snapshot_of(engine: &Engine) -> ServiceSnapshot {
                 malformed: s.malformed,
                 rejected: s.rejected,
                 estimates: s.estimates,
+                gaps: engine
+                    .align_stats(id)
+                    .map_or(0, |a| a.audio_gaps + a.ft_gaps),
                 latency_p50_ms,
                 latency_p99_ms,
                 state: engine
