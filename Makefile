@@ -48,11 +48,18 @@ fuzz: setup-debian
 		$(CARGO) test --locked -p pour-e2e --test openapi_fuzz -- --nocapture
 
 # The kill test at its full count: 100 SIGKILLs of a lone worker mid-pour
-# (each robot halted by its deadman, each pour logged as aborted).
+# (each robot halted by its deadman, each pour logged as aborted); then the
+# soak at its full size, on release binaries: 100 simulated cells pouring for
+# 10 minutes beside 10^5 invented cell ids; and the bad-token flood for 60 s.
 soak: setup-debian
 	$(CARGO) build --locked -p pour-edge -p pour-inference
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_KILLS=100 \
 		$(CARGO) test --locked -p pour-e2e --test kills -- --nocapture
+	$(CARGO) build --locked --release -p pour-edge -p pour-inference
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_SOAK_CELLS=100 POUR_SOAK_S=600 POUR_SOAK_IDS=100000 \
+		$(CARGO) test --locked --release -p pour-e2e --test soak -- --nocapture
+	ORT_DYLIB_PATH="$$(scripts/setup.sh)" POUR_FLOOD_S=60 \
+		$(CARGO) test --locked -p pour-web --test api flood -- --nocapture
 
 lint: setup-debian
 	$(CARGO) fmt --all -- --check
