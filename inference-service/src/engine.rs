@@ -56,6 +56,22 @@ pub enum Inbound {
     Release,
     /// A `RobotState` from the cell's robot bridge (it makes no cell).
     Robot(Vec<u8>),
+    /// A new cell's sensor payloads, held while it proved itself
+    /// (`ingest::probation`): handled in order in one go, so that the
+    /// aligner sees them as it would have live.
+    Held(Vec<Inbound>),
+}
+
+impl Inbound {
+    /// Bytes of sensor data this carries (what a worker's queue counts);
+    /// `None` for anything else.
+    pub fn data_len(&self) -> Option<usize> {
+        match self {
+            Inbound::Audio(b) | Inbound::Ft(b) | Inbound::Scale(b) => Some(b.len()),
+            Inbound::Held(msgs) => Some(msgs.iter().filter_map(Inbound::data_len).sum()),
+            _ => None,
+        }
+    }
 }
 
 /// An output for one cell.
@@ -205,6 +221,7 @@ impl<M: Model> Engine<M> {
                 robot_seq: 0,
                 issuer: format!("{issuer}#{made}"),
                 status_seq: 0,
+                live_since_ns: i64::MIN,
                 last_profile_ns: 0,
                 last_status_ns: 0,
             }
@@ -221,6 +238,15 @@ impl<M: Model> Engine<M> {
     ) {
         if let Inbound::Robot(bytes) = &msg {
             self.robot_state(cell, bytes, now_ns);
+            return;
+        }
+        if let Inbound::Held(msgs) = msg {
+            for m in msgs {
+                self.handle(cell, m, now_ns, out);
+            }
+            if let Some(slot) = self.cells.get_mut(cell) {
+                slot.live_since_ns = now_ns;
+            }
             return;
         }
         if !self.cells.contains_key(cell) && !self.admits(cell, &msg) {
@@ -256,7 +282,7 @@ impl<M: Model> Engine<M> {
                 self.containers.remove(cell);
                 return;
             }
-            Inbound::Robot(_) => None,
+            Inbound::Robot(_) | Inbound::Held(_) => None,
         };
         if let Some(d) = described {
             self.containers.insert(cell.clone(), d);
@@ -280,7 +306,7 @@ impl<M: Model> Engine<M> {
             Inbound::Audio(b) => AudioFrame::decode(b.as_slice()).is_ok(),
             Inbound::Ft(b) => WrenchBatch::decode(b.as_slice()).is_ok(),
             Inbound::Scale(b) => ScaleReading::decode(b.as_slice()).is_ok(),
-            Inbound::Release | Inbound::Robot(_) => false,
+            Inbound::Release | Inbound::Robot(_) | Inbound::Held(_) => false,
             _ => true,
         };
         if !well_formed {
@@ -390,7 +416,9 @@ impl<M: Model> Engine<M> {
         };
         let o = slot.pipe.on_estimate(frame, h, now_ns);
         if let Some(e) = o.estimate {
-            slot.stats.estimate(now_ns - e.acquisition_time_ns);
+            if e.acquisition_time_ns >= slot.live_since_ns {
+                slot.stats.estimate(now_ns - e.acquisition_time_ns);
+            }
             out.push((id.clone(), Outbound::Estimate(e)));
         }
         self.apply(id, o.actions, now_ns, out);

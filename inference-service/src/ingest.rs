@@ -48,16 +48,6 @@ struct Ingest {
     pinned: Pinned,
 }
 
-/// What a payload of a cell is to the ingest.
-enum Heard {
-    /// Of a cell already served.
-    Known,
-    /// The one that ends its probation: the cell is served from now on.
-    New,
-    /// Of a cell still on probation (dropped), or not well formed.
-    Unproven,
-}
-
 /// Subscribes to the sensor streams of every cell (of `site`, or of all
 /// sites); the subscribers live as long as the returned values.
 pub(crate) async fn subscribe(
@@ -125,59 +115,46 @@ impl Ingest {
             }
         }
         let bytes = sample.payload().to_bytes().to_vec();
-        let heard = if adopted {
-            self.admit(&cell)
-        } else {
-            self.hear(&cell, stream, &bytes)
-        };
+        let size = bytes.len();
+        let well_formed = well_formed(stream, &bytes);
         let msg = match stream {
             Stream::Audio => Inbound::Audio(bytes),
             Stream::Ft => Inbound::Ft(bytes),
             _ => Inbound::Scale(bytes),
         };
-        match heard {
-            Heard::Known => {}
-            Heard::New => {
-                ask_info(self.session.clone(), self.router.clone(), cell.clone());
-                pin_routes(self.session.clone(), cell.clone(), self.pinned.clone());
-            }
-            Heard::Unproven => return,
-        }
-        self.router.send(cell, msg);
-    }
-
-    /// Whether `cell` is served, becomes so with this payload, or is not
-    /// yet: only a well-formed payload counts towards its probation.
-    fn hear(&self, cell: &CellId, stream: Stream, bytes: &[u8]) -> Heard {
-        let known = self.known.lock().map(|k| k.contains(cell)).unwrap_or(false);
-        if known {
-            return Heard::Known;
-        }
-        if !well_formed(stream, bytes) {
-            return Heard::Unproven;
-        }
-        let proven = self
-            .probation
+        let known = self
+            .known
             .lock()
-            .map(|mut p| p.admits(cell, pour_zenoh::steady_now_ns()))
+            .map(|k| k.contains(&cell))
             .unwrap_or(false);
-        if proven {
-            self.admit(cell)
-        } else {
-            Heard::Unproven
+        if known || !well_formed {
+            // A malformed payload goes to the engine to be counted there.
+            self.router.send(cell, msg);
+            return;
         }
+        let proven = if adopted {
+            Some(vec![msg])
+        } else {
+            self.probation
+                .lock()
+                .ok()
+                .and_then(|mut p| p.hear(&cell, msg, size, pour_zenoh::steady_now_ns()))
+        };
+        let Some(held) = proven else { return };
+        if self.admit(&cell) {
+            ask_info(self.session.clone(), self.router.clone(), cell.clone());
+            pin_routes(self.session.clone(), cell.clone(), self.pinned.clone());
+        }
+        self.router.send(cell, Inbound::Held(held));
     }
 
     /// Serves `cell` from now on (a cell handed over from another worker
-    /// has proven itself there).
-    fn admit(&self, cell: &CellId) -> Heard {
+    /// has proven itself there); whether it is new.
+    fn admit(&self, cell: &CellId) -> bool {
         self.known
             .lock()
             .map(|mut k| {
-                if k.contains(cell) {
-                    return Heard::Known;
-                }
-                if k.len() >= MAX_KNOWN {
+                if k.len() >= MAX_KNOWN && !k.contains(cell) {
                     // Full: start afresh; real cells are asked again on
                     // their next sample.
                     tracing::warn!(cells = k.len(), "too many cells heard: forgetting them");
@@ -186,10 +163,9 @@ impl Ingest {
                         p.clear();
                     }
                 }
-                k.insert(cell.clone());
-                Heard::New
+                k.insert(cell.clone())
             })
-            .unwrap_or(Heard::Unproven)
+            .unwrap_or(false)
     }
 
     fn forget(&self, cell: &CellId) {

@@ -95,10 +95,7 @@ impl Router {
     /// count or bytes is dropped (counted), anything else always queued.
     pub(crate) fn send(&self, cell: CellId, msg: Inbound) {
         let q = &self.workers[self.worker_of(&cell)];
-        let data_len = match &msg {
-            Inbound::Audio(b) | Inbound::Ft(b) | Inbound::Scale(b) => Some(b.len()),
-            _ => None,
-        };
+        let data_len = msg.data_len();
         let routed = (cell, msg, pour_zenoh::steady_now_ns());
         let queued = match data_len {
             Some(n) if q.bytes.fetch_add(n, Ordering::AcqRel) + n > q.max_bytes => {

@@ -18,7 +18,7 @@ use tokio::sync::mpsc::UnboundedSender;
 
 use crate::cell::SharedCalibrations;
 use crate::config::ServiceConfig;
-use crate::engine::{Engine, Inbound, Outbound};
+use crate::engine::{Engine, Outbound};
 use crate::error::{ServiceError, zerr};
 use crate::router::{Routed, WorkerQueue};
 use crate::runner::OnnxModel;
@@ -168,8 +168,8 @@ impl Inlets {
     /// One data message: off the byte count, into the engine.
     fn data(&self, routed: Routed, engine: &mut Engine, outputs: &mut Vec<(CellId, Outbound)>) {
         let (cell, msg, _) = routed;
-        if let Inbound::Audio(b) | Inbound::Ft(b) | Inbound::Scale(b) = &msg {
-            self.bytes.fetch_sub(b.len(), Ordering::AcqRel);
+        if let Some(n) = msg.data_len() {
+            self.bytes.fetch_sub(n, Ordering::AcqRel);
         }
         self.control(engine, outputs);
         engine.handle(&cell, msg, steady_now_ns(), outputs);

@@ -145,14 +145,20 @@ async fn estimates_targets_bad_input_and_a_stall_over_zenoh() {
     {
         let e = estimates.lock().unwrap();
         assert!(e.len() > 80, "{} estimates in 2 s", e.len());
+        // A new cell's first half second is held while it proves itself
+        // (`ingest::probation`), so those estimates come that much later.
+        let first = e[0].acquisition_time_ns;
         let lat: Vec<i64> = e
             .iter()
+            .filter(|x| x.acquisition_time_ns > first + 500_000_000)
             .map(|x| x.published_time_ns - x.acquisition_time_ns)
             .collect();
         assert!(
-            lat.iter().all(|l| *l >= 0 && *l < 200_000_000),
+            lat.len() > 50 && lat.iter().all(|l| *l >= 0 && *l < 200_000_000),
             "latencies {lat:?}"
         );
+        let held = e[0].published_time_ns - e[0].acquisition_time_ns;
+        assert!(held < 700_000_000, "the first estimate {held} ns late");
         // The container came from the info queryable: volumes are published.
         assert!(e.last().unwrap().volume_ml.is_some());
     }

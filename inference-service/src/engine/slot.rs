@@ -22,6 +22,10 @@ pub(super) struct CellSlot {
     pub(super) status_seq: u64,
     pub(super) last_profile_ns: i64,
     pub(super) last_status_ns: i64,
+    /// When the cell's held payloads were handled (`Inbound::Held`):
+    /// estimates of data acquired before it waited out the probation and
+    /// are left out of the latency statistics.
+    pub(super) live_since_ns: i64,
 }
 
 /// One method per kind of [`Inbound`]: each returns what the cell was

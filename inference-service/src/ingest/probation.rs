@@ -1,55 +1,103 @@
 //! A cell id must stream before the service spends anything on it. Until a
 //! cell has been heard without a pause for `PERIOD_NS`, its payloads are
-//! dropped: no engine slot, no info query, no declared keys, no status. A
-//! stranger who publishes a payload or two for ever new invented ids (the
-//! insecure-lab profile, a broken agent) costs a map entry each, bounded;
-//! a real agent loses only its first half second.
+//! held here: no engine slot, no info query, no declared keys, no status.
+//! Once it has, they go to the engine in order, so a real cell loses
+//! nothing (its first estimate comes half a second later). A stranger who
+//! publishes a payload or two for ever new invented ids (the insecure-lab
+//! profile, a broken agent) costs an entry each, bounded in count and bytes.
 
 use std::collections::HashMap;
 
 use pour_proto::keys::CellId;
 
+use crate::engine::Inbound;
+
 /// How long a new cell streams before it is served.
 pub const PERIOD_NS: i64 = 500_000_000;
 /// A pause longer than this starts a cell's probation over.
 const PAUSE_NS: i64 = 250_000_000;
-/// Cells on probation at once; beyond, the stale ones are forgotten.
-const MAX: usize = 8192;
+/// Cells on probation at once, and the bytes they may hold in all; beyond
+/// either, the stale ones are forgotten (and then all).
+const MAX_CELLS: usize = 8192;
+const MAX_BYTES: usize = 16 << 20;
+/// Bytes one cell may hold (half a second of a real cell is ~20 KiB).
+const MAX_CELL_BYTES: usize = 256 << 10;
+
+#[derive(Debug, Default)]
+struct Held {
+    first_ns: i64,
+    last_ns: i64,
+    bytes: usize,
+    payloads: Vec<Inbound>,
+}
 
 #[derive(Debug, Default)]
 pub(crate) struct Probation {
-    /// First and last time each cell on probation was heard.
-    heard: HashMap<CellId, (i64, i64)>,
+    cells: HashMap<CellId, Held>,
+    bytes: usize,
+    /// When cells gone quiet were last forgotten (once a second).
+    swept_ns: i64,
 }
 
 impl Probation {
-    /// Whether `cell`, heard at `now_ns`, has streamed long enough to be
-    /// served; once it has, it leaves probation.
-    pub(crate) fn admits(&mut self, cell: &CellId, now_ns: i64) -> bool {
-        if let Some((first, last)) = self.heard.get_mut(cell) {
-            if now_ns - *last > PAUSE_NS {
-                *first = now_ns;
-            }
-            *last = now_ns;
-            if now_ns - *first >= PERIOD_NS {
-                self.heard.remove(cell);
-                return true;
-            }
-            return false;
+    /// Holds `msg` (of `size` bytes) of `cell`, heard at `now_ns`; once the
+    /// cell has streamed long enough, it leaves probation and everything it
+    /// sent comes back, oldest first.
+    pub(crate) fn hear(
+        &mut self,
+        cell: &CellId,
+        msg: Inbound,
+        size: usize,
+        now_ns: i64,
+    ) -> Option<Vec<Inbound>> {
+        if !self.cells.contains_key(cell) {
+            self.make_room(size, now_ns);
         }
-        if self.heard.len() >= MAX {
-            self.heard.retain(|_, (_, last)| now_ns - *last <= PAUSE_NS);
-            if self.heard.len() >= MAX {
-                self.heard.clear();
-            }
+        let held = self.cells.entry(cell.clone()).or_insert_with(|| Held {
+            first_ns: now_ns,
+            last_ns: now_ns,
+            ..Held::default()
+        });
+        if now_ns - held.last_ns > PAUSE_NS {
+            // It went quiet: what it held is too old to align with what comes.
+            self.bytes -= held.bytes;
+            *held = Held {
+                first_ns: now_ns,
+                ..Held::default()
+            };
         }
-        self.heard.insert(cell.clone(), (now_ns, now_ns));
-        false
+        held.last_ns = now_ns;
+        if held.bytes + size <= MAX_CELL_BYTES {
+            held.bytes += size;
+            self.bytes += size;
+            held.payloads.push(msg);
+        }
+        if now_ns - held.first_ns < PERIOD_NS {
+            return None;
+        }
+        let held = self.cells.remove(cell)?;
+        self.bytes -= held.bytes;
+        Some(held.payloads)
+    }
+
+    /// Forgets cells gone quiet (once a second, and whenever full), then
+    /// all, until `size` more bytes and one more cell fit.
+    fn make_room(&mut self, size: usize, now_ns: i64) {
+        let full = |p: &Self| p.cells.len() >= MAX_CELLS || p.bytes + size > MAX_BYTES;
+        if full(self) || now_ns - self.swept_ns > 1_000_000_000 {
+            self.swept_ns = now_ns;
+            self.cells.retain(|_, h| now_ns - h.last_ns <= PAUSE_NS);
+            self.bytes = self.cells.values().map(|h| h.bytes).sum();
+        }
+        if full(self) {
+            self.cells.clear();
+            self.bytes = 0;
+        }
     }
 
     #[cfg(test)]
     fn len(&self) -> usize {
-        self.heard.len()
+        self.cells.len()
     }
 }
 
@@ -63,31 +111,62 @@ mod tests {
         CellId::new("lab", &format!("x{i}")).unwrap()
     }
 
+    fn audio(i: u8) -> Inbound {
+        Inbound::Audio(vec![i; 10])
+    }
+
     #[test]
-    fn a_cell_that_streams_is_served_after_its_period() {
+    fn a_cell_that_streams_is_served_after_its_period_and_loses_nothing() {
         let mut p = Probation::default();
         let c = cell(0);
-        let admitted = (0..40).find(|i| p.admits(&c, i * 16 * MS));
-        assert_eq!(admitted, Some(32), "500 ms of 16 ms hops");
-        assert_eq!(p.len(), 0, "it left probation");
+        let mut out = None;
+        for i in 0..40u8 {
+            out = p.hear(&c, audio(i), 10, i64::from(i) * 16 * MS);
+            if out.is_some() {
+                assert_eq!(i, 32, "500 ms of 16 ms hops");
+                break;
+            }
+        }
+        let out = out.expect("admitted");
+        assert_eq!(out.len(), 33, "every payload, in order");
+        assert!(matches!(&out[32], Inbound::Audio(b) if b[0] == 32));
+        assert_eq!((p.len(), p.bytes), (0, 0), "it left probation");
     }
 
     #[test]
     fn a_pause_starts_the_probation_over() {
         let mut p = Probation::default();
         let c = cell(0);
-        assert!(!p.admits(&c, 0));
-        assert!(!p.admits(&c, 400 * MS), "a pause of 400 ms");
-        assert!(!p.admits(&c, 800 * MS));
-        assert!(p.admits(&c, 900 * MS));
+        assert!(p.hear(&c, audio(0), 10, 0).is_none());
+        assert!(
+            p.hear(&c, audio(1), 10, 400 * MS).is_none(),
+            "after a pause"
+        );
+        for t in [500, 600, 700, 800] {
+            assert!(p.hear(&c, audio(2), 10, t * MS).is_none());
+        }
+        let out = p
+            .hear(&c, audio(3), 10, 900 * MS)
+            .expect("500 ms since the pause");
+        assert_eq!(out.len(), 6, "what came before the pause is dropped");
     }
 
     #[test]
     fn invented_ids_cost_a_bounded_map() {
         let mut p = Probation::default();
+        // A thousand new ids a second for 100 s: those gone quiet go within
+        // a second, so at most about 1.25 s of them are held.
         for i in 0..100_000 {
-            assert!(!p.admits(&cell(i), i as i64 * MS / 10));
+            assert!(p.hear(&cell(i), audio(0), 1000, i as i64 * MS).is_none());
+            assert!(p.len() <= 1_300 && p.bytes <= 1_300 * 1000, "{}", p.len());
         }
-        assert!(p.len() <= MAX, "{}", p.len());
+        // Ten thousand a second: the caps hold.
+        for i in 0..100_000 {
+            assert!(
+                p.hear(&cell(i), audio(0), 1000, 200_000 * MS + i as i64 * MS / 10)
+                    .is_none()
+            );
+            assert!(p.len() <= MAX_CELLS && p.bytes <= MAX_BYTES);
+        }
     }
 }
