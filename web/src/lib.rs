@@ -1,7 +1,9 @@
 //! The web gateway: what operators see and touch. It talks to the rest of the
 //! system only through Zenoh.
 //!
-//! - [`view`]: every cell as heard on Zenoh, as JSON views. Sans-IO.
+//! - [`view`]: every cell as heard on Zenoh, as JSON views, with
+//!   [`course`]: each cell's pour so far, for a dashboard opened mid-pour,
+//!   and [`reading`]: what its estimate may be shown as. Sans-IO.
 //! - [`auth`]: bearer tokens (argon2 hashes, each verified once), roles,
 //!   rate limits; [`guard`]: the middleware that verifies tokens off the
 //!   async workers, refuses floods of bad ones per address, changes from
@@ -22,11 +24,13 @@ pub mod api;
 pub mod auth;
 pub mod calibration;
 pub mod catalogue;
+pub mod course;
 pub mod error;
 pub mod guard;
 pub mod history;
 pub mod link;
 pub mod openapi;
+pub mod reading;
 pub mod serve;
 pub mod session;
 pub mod signals;

@@ -73,7 +73,7 @@ pub async fn overview(
 }
 
 #[utoipa::path(get, path = "/api/cells/{cell}/events", params(("cell" = String, Path, description = "a cell id of the site", example = "c1")),
-    responses((status = 200, description = "event `cell`: {detail: CellDetail, columns, ft} whenever something changed: the detail, new spectrogram columns (128 bins, 0-4 kHz, dB -60..40 as 0-255) and new F/T points [t, Fx, Fy, Fz, |F|]"),
+    responses((status = 200, description = "event `cell`: {detail: CellDetail, columns, ft} whenever something changed: the detail, new spectrogram columns (128 bins, 0-4 kHz, dB -60..40 as 0-255) and new F/T points [t, Fx, Fy, Fz, |F|]; the first event also carries `course`, the current (or last) pour so far as points [t_s, estimate, raw, truth, target, sigma] (10 a second, at most 90 s), and `course_pour_id`"),
         (status = 404, body = crate::error::ErrorBody)))]
 pub async fn cell_events(
     State(s): State<Shared>,
@@ -94,15 +94,26 @@ pub async fn cell_events(
         .await
         .map_err(|e| ApiError::unavailable(e.to_string()))?;
     let view = s.link.view.clone();
+    // The first event carries the pour so far; the later ones what is new.
+    let first = std::sync::atomic::AtomicBool::new(true);
     let stream = changes("cell", move || {
         let _keep = &watch;
-        let detail = view.lock().detail(&id, now_ns())?;
+        let (detail, course) = {
+            let v = view.lock();
+            (v.detail(&id, now_ns())?, v.course(&id))
+        };
         let delta = signals.lock().ok()?.take_delta();
-        let body = serde_json::json!({
+        let mut body = serde_json::json!({
             "detail": detail,
             "columns": delta.columns,
             "ft": delta.ft,
         });
+        if first.swap(false, std::sync::atomic::Ordering::Relaxed)
+            && let Some((pour_id, points)) = course
+        {
+            body["course"] = serde_json::json!(points);
+            body["course_pour_id"] = serde_json::json!(pour_id);
+        }
         serde_json::to_string(&body).ok()
     });
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))

@@ -11,6 +11,9 @@ use pour_proto::v1::{
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::course::{Course, Point};
+use crate::reading::{Reading, STALE_ESTIMATE_NS, reading};
+
 /// A cell not heard from for this long is shown as stale.
 pub const STALE_NS: i64 = 2_000_000_000;
 /// A cell of which nothing at all was heard for this long is forgotten.
@@ -48,6 +51,10 @@ struct CellState {
     /// The container an operator chose (named in the service's status), when
     /// it differs from the one the cell's info describes.
     chosen: Option<ContainerSpec>,
+    /// When the newest estimate arrived.
+    estimate_heard_ns: i64,
+    /// The current (or last) pour so far.
+    course: Course,
 }
 
 impl CellState {
@@ -111,6 +118,13 @@ pub struct CellSummary {
     pub volume_ml: Option<f32>,
     /// Liquid height over container height, 0-1.
     pub fill: Option<f32>,
+    /// What the air-column estimate may be shown as: a height only when
+    /// the flow is established and it lies within the container.
+    pub reading: Reading,
+    /// No estimate for a second: the values shown are old.
+    pub stale_estimate: bool,
+    /// Milliseconds since the newest estimate arrived.
+    pub estimate_age_ms: Option<i64>,
     pub dh_air_dt_mm_s: Option<f32>,
     /// Simulator ground truth, where the cell is simulated.
     pub true_h_air_mm: Option<f32>,
@@ -204,13 +218,21 @@ impl View {
                 | Update::Agent { present: true, .. }
         );
         match update {
-            Update::Estimate(e) => c.estimate = Some(e),
+            Update::Estimate(e) => {
+                c.course.estimate(&e, now_ns);
+                c.estimate = Some(e);
+                c.estimate_heard_ns = now_ns;
+            }
             Update::Status(s) => {
                 c.follow_container(&s.container_id);
+                c.course.status(&s, now_ns);
                 c.status = Some(s);
             }
             Update::Profile(p) => c.profile = Some(p),
-            Update::Truth(t) => c.truth = Some(t),
+            Update::Truth(t) => {
+                c.course.truth(&t);
+                c.truth = Some(t);
+            }
             Update::Info(i) => {
                 c.info = Some(i);
                 if let Some(id) = c.status.as_ref().map(|s| s.container_id.clone()) {
@@ -273,6 +295,15 @@ impl View {
             liquid_height_mm: liquid,
             volume_ml: e.and_then(|e| e.volume_ml),
             fill: liquid.zip(height).map(|(l, h)| (l / h).clamp(0.0, 1.0)),
+            reading: reading(
+                e,
+                c.status
+                    .as_ref()
+                    .and_then(|s| PourState::try_from(s.state).ok()),
+                height,
+            ),
+            stale_estimate: e.is_some() && now_ns - c.estimate_heard_ns > STALE_ESTIMATE_NS,
+            estimate_age_ms: e.map(|_| (now_ns - c.estimate_heard_ns) / 1_000_000),
             dh_air_dt_mm_s: e.map(|e| e.dh_air_dt_mm_s),
             true_h_air_mm: c.truth.as_ref().map(|t| t.h_air_mm),
             latency_ms: e.map(|e| (e.published_time_ns - e.acquisition_time_ns) as f32 / 1e6),
@@ -305,6 +336,12 @@ impl View {
                 last_seen_ms: Some((now_ns - c.last_seen_ns) / 1_000_000),
             },
         })
+    }
+
+    /// The course of the cell's current (or last) pour: its id and points.
+    pub fn course(&self, cell: &CellId) -> Option<(Option<u64>, Vec<Point>)> {
+        let c = self.cells.get(cell)?;
+        Some((c.course.pour_id(), c.course.points()))
     }
 
     pub fn list(&self, now_ns: i64) -> Vec<CellSummary> {

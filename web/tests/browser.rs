@@ -2,8 +2,9 @@
 //! chromium-driver, driven over WebDriver with fantoccini) while a simulated
 //! cell pours: the overview shows the cell live, the cell view renders its
 //! charts (H_a, profile, F/T) and paints the spectrogram waterfall, a target
-//! set through the form starts a pour, the values move, and a screenshot is
-//! saved in the test output.
+//! set through the form starts a pour, the values move, the cell opened again
+//! mid-pour shows the pour from its start, and a screenshot is saved in the
+//! test output.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -240,6 +241,32 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
         "waterfall pixels painted: {lit}"
     );
     assert!(c.find(Locator::Css("#chart-ft canvas")).await.is_ok());
+
+    // Opened again mid-pour (issue 28, point 1): the H_a chart shows the
+    // pour from its start within a second, not from the moment of opening.
+    c.goto(&format!("http://{addr}/#/")).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    c.goto(&format!("http://{addr}/#/cell/c1")).await.unwrap();
+    let opened = Instant::now();
+    let span = "return series && series[0].length > 1 ? series[0][series[0].length - 1] - series[0][0] : 0;";
+    let mut covered = 0.0;
+    while opened.elapsed() < Duration::from_secs(1) && covered < 5.0 {
+        covered = c
+            .execute(span, vec![])
+            .await
+            .unwrap()
+            .as_f64()
+            .unwrap_or(0.0);
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    println!(
+        "reopened mid-pour: the H_a chart covers {covered:.1} s after {:?}",
+        opened.elapsed()
+    );
+    assert!(
+        covered >= 5.0,
+        "the chart covers {covered:.1} s of a pour 6 s old"
+    );
 
     // Usable at 1280x800 and on a portrait tablet: nothing wider than the window.
     for (w, h, name) in [

@@ -37,11 +37,20 @@ function listen(url, event, onData) {
   source.onerror = () => { $("conn").textContent = "reconnecting…"; $("conn").className = "conn"; };
 }
 
+// What the estimate says, in words where a number cannot be true: before the
+// flow is established it is a guess, and beyond the container it is empty or full.
+const READINGS = { no_estimate: "no estimate yet", waiting_for_flow: "waiting for flow",
+  no_flow: "no flow", empty: "empty", full: "full" };
+function readingText(c) {
+  if (c.reading !== "height") return READINGS[c.reading] || "–";
+  return fmt(c.h_air_mm) + (c.sigma_mm == null ? "" : " ± " + fmt(2 * c.sigma_mm)) + " mm";
+}
+
 // ---- overview ---------------------------------------------------------------
 
 function card(c) {
   const a = document.createElement("a");
-  a.className = "card";
+  a.className = "card" + (c.stale_estimate ? " stale" : "");
   a.href = "#/cell/" + encodeURIComponent(c.cell);
   a.dataset.cell = c.cell;
   const fill = c.fill === null ? 0 : c.fill * 100;
@@ -50,7 +59,8 @@ function card(c) {
     <h3><span>${esc(c.cell)}</span><span class="state ${c.state}">${c.state}</span></h3>
     <div class="muted">${esc(c.container_name || "container unknown")}</div>
     <div class="fill"><div style="width:${fill.toFixed(0)}%"></div></div>
-    <div>H<sub>a</sub> <b class="h-air">${fmt(c.h_air_mm)}</b> mm · target ${fmt(c.target_h_air_mm)} mm</div>
+    <div>H<sub>a</sub> <b class="h-air">${readingText(c)}</b> · target ${fmt(c.target_h_air_mm)} mm</div>
+    ${c.stale_estimate ? `<div class="muted bad">no estimate for ${fmt(c.estimate_age_ms / 1000, 0)} s</div>` : ""}
     <div class="muted health ${health === "ok" ? "" : "bad"}">${health} · ${esc(c.health.agents.join(", ") || "no agents")}</div>`;
   return a;
 }
@@ -66,7 +76,7 @@ function showOverview() {
 
 // ---- one cell ---------------------------------------------------------------
 
-const WINDOW_S = 60;
+const WINDOW_S = 90;
 let hChart = null, profileChart = null, ftChart = null, series = null, ftSeries = null, current = null;
 let shownContainer;
 
@@ -150,13 +160,25 @@ function profileData(d) {
   return [xs, xs.map(interp), xs.map(fit), xs.map((h) => pts.get(h) ?? null)];
 }
 
+// The pour so far, as the gateway kept it: [t, estimate, raw, truth, target, sigma].
+function fillCourse(points) {
+  series = [[], [], [], [], [], [], []];
+  for (const [t, est, raw, truth, target, sigma] of points) {
+    const band = sigma == null || est == null ? null : 2 * sigma;
+    [t, est, raw, truth, target, band == null ? null : est + band, band == null ? null : est - band]
+      .forEach((v, i) => series[i].push(v));
+  }
+  hChart.setData(series);
+}
+
 function onCell(msg) {
   const d = msg.detail;
+  if (msg.course) fillCourse(msg.course);
   drawColumns(msg.columns);
   onSignals(msg.ft);
   $("cell-title").textContent = `${d.cell} — ${d.container_name || "container unknown"}`;
   $("facts").innerHTML = [
-    ["state", d.state], ["H_a", fmt(d.h_air_mm) + " mm"], ["target", fmt(d.target_h_air_mm) + " mm"],
+    ["state", d.state], ["H_a", readingText(d)], ["target", fmt(d.target_h_air_mm) + " mm"],
     ["volume", fmt(d.volume_ml, 0) + " ml"], ["dH/dt", fmt(d.dh_air_dt_mm_s) + " mm/s"],
     ["± (1σ)", d.sigma_mm == null ? "–" : fmt(d.sigma_mm) + " mm"],
     ["resonance", d.resonance_hz == null ? "–" : fmt(d.resonance_hz, 0) + " Hz"],
@@ -168,8 +190,8 @@ function onCell(msg) {
   if (d.estimate_time_ns) {
     const t = d.estimate_time_ns / 1e9;
     const [xs, est, raw, truth, target, hi, lo] = series;
-    if (!xs.length || t > xs[xs.length - 1]) {
-      xs.push(t); est.push(d.h_air_mm); raw.push(d.h_air_raw_mm);
+    if ((!xs.length || t > xs[xs.length - 1]) && d.reading !== "no_estimate") {
+      xs.push(t); est.push(d.reading === "height" ? d.h_air_mm : null); raw.push(d.h_air_raw_mm);
       truth.push(d.true_h_air_mm); target.push(d.target_h_air_mm);
       const band = d.sigma_mm == null || d.h_air_mm == null ? null : 2 * d.sigma_mm;
       hi.push(band == null ? null : d.h_air_mm + band); lo.push(band == null ? null : d.h_air_mm - band);
