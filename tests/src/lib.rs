@@ -110,6 +110,22 @@ pub fn client_of(endpoint: &str) -> [&str; 5] {
     ]
 }
 
+/// `pour-edge sim`: simulated `cells` of site `lab` holding `containers`
+/// (catalogue ids, comma-separated, one per cell in turn), each refilled a
+/// second after its pour ends, as a client of the router at `endpoint`.
+pub fn spawn_sim(endpoint: &str, keys: &CommandKeys, cells: &[&str], containers: &str) -> Child {
+    let cells = cells.join(",");
+    let args = [
+        &["sim"][..],
+        &client_of(endpoint),
+        &keys.args(),
+        &["--site", "lab", "--cells", &cells],
+        &["--containers", containers, "--repeat-after", "1"],
+    ]
+    .concat();
+    Child::spawn("pour-edge", &args)
+}
+
 /// A child process killed (SIGKILL) when dropped.
 #[derive(Debug)]
 pub struct Child(pub std::process::Child);

@@ -49,17 +49,7 @@ async fn killing_a_worker_moves_its_cells_within_a_second_and_loses_no_pour() {
     let watch = SiteWatch::start(&router, "lab").await.unwrap();
     let heard = watch.heard.clone();
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    let _sim = Child::spawn(
-        "pour-edge",
-        &[
-            &["sim"][..],
-            &client,
-            &keys.args(),
-            &["--site", "lab", "--cells", &CELLS.join(",")],
-            &["--containers", "1,2,4,5", "--repeat-after", "1"],
-        ]
-        .concat(),
-    );
+    let _sim = pour_e2e::spawn_sim(&endpoint, &keys, &CELLS, "1,2,4,5");
     let (tx, mut ended) = tokio::sync::mpsc::unbounded_channel::<FinishedPour>();
     let pilot = pour_e2e::brisk_pilot(&router, tx).await;
     let mut finished: Vec<FinishedPour> = Vec::new();

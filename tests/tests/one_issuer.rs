@@ -50,17 +50,7 @@ async fn of_three_controllers_started_at_once_only_one_ever_commands_a_cell() {
         })
         .await
         .unwrap();
-    let _sim = Child::spawn(
-        "pour-edge",
-        &[
-            &["sim"][..],
-            &client,
-            &keys.args(),
-            &["--site", "lab", "--cells", &CELLS.join(",")],
-            &["--containers", "1,2", "--repeat-after", "1"],
-        ]
-        .concat(),
-    );
+    let _sim = pour_e2e::spawn_sim(&endpoint, &keys, &CELLS, "1,2");
     let site = ["--site", "lab"];
     let mut controllers: Vec<Child> = [
         &["--worker-id", "w-1"][..],

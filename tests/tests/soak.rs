@@ -1,16 +1,19 @@
-//! Soak (issue 26, point 13): a site of simulated cells (`pour-edge sim`)
-//! that the autopilot keeps pouring, served by one `pour-inference` process
-//! with a pour log, while a stranger publishes well-formed audio for cell
-//! ids it invents, a new one each time. Over the whole run:
-//! - no real cell's audio or F/T has a hole at the service (`gaps` 0);
+//! Soak (issue 26, point 13): a site of cells served by one
+//! `pour-inference` process with a pour log, while a stranger publishes
+//! well-formed audio for cell ids it invents, a new one each time. Some
+//! cells are simulated in closed loop (`pour-edge sim`, kept pouring by the
+//! autopilot); the rest replay recorded pours (`pour-edge load`), which
+//! costs the generator far less (one simulator thread keeps up with about a
+//! dozen closed-loop cells here). Over the whole run:
+//! - no cell's audio or F/T has a hole at the service (`gaps` 0);
 //! - every pour the autopilot saw end is in the pour log;
 //! - the service's resident memory is flat over the run's second half
 //!   (under 5 MB of growth) and grows under 50 MB in all;
 //! - a real cell's estimates arrive with a latency p99 under 100 ms.
 //!
-//! CI: 8 cells for 60 s and 10^4 invented ids. `make soak` sets
-//! `POUR_SOAK_CELLS=100 POUR_SOAK_S=600 POUR_SOAK_IDS=100000` and runs the
-//! release build.
+//! CI: 8 cells (all simulated) for 60 s and 10^4 invented ids. `make soak`
+//! sets `POUR_SOAK_CELLS=100 POUR_SOAK_S=600 POUR_SOAK_IDS=100000` (8 of the
+//! 100 simulated, `POUR_SOAK_SIM`) and runs the release build.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -30,18 +33,6 @@ fn setting(name: &str, default: u64) -> u64 {
         .unwrap_or(default)
 }
 
-/// Resident memory of process `pid`, KiB.
-fn rss_kib(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("VmRSS:"))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        })
-        .unwrap_or(0)
-}
-
 /// One well-formed hop of silence for cell `cell`.
 fn invented_audio(cell: &str) -> (String, Vec<u8>) {
     let key = CellId::new("lab", cell).map(|c| c.stream(Stream::Audio));
@@ -58,9 +49,10 @@ fn invented_audio(cell: &str) -> (String, Vec<u8>) {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_long_run_loses_nothing_and_holds_its_memory() {
     let cells = setting("POUR_SOAK_CELLS", 8) as usize;
+    let simulated = (setting("POUR_SOAK_SIM", 8) as usize).min(cells);
     let run = Duration::from_secs(setting("POUR_SOAK_S", 60));
     let invented = setting("POUR_SOAK_IDS", 10_000);
-    let names: Vec<String> = (0..cells).map(|i| format!("c{i:03}")).collect();
+    let names: Vec<String> = (0..simulated).map(|i| format!("c{i:03}")).collect();
     let refs: Vec<&str> = names.iter().map(String::as_str).collect();
     let (router, endpoint) = pour_e2e::router_here().await;
     let client = pour_e2e::client_of(&endpoint);
@@ -82,17 +74,19 @@ async fn a_long_run_loses_nothing_and_holds_its_memory() {
         ]
         .concat(),
     );
-    let _sim = Child::spawn(
-        "pour-edge",
-        &[
-            &["sim"][..],
-            &client,
-            &keys.args(),
-            &["--site", "lab", "--cells", &names.join(",")],
-            &["--containers", "1,2,3", "--repeat-after", "1"],
+    let _sim = pour_e2e::spawn_sim(&endpoint, &keys, &refs, "1,2,3");
+    let replayed = (cells - simulated).to_string();
+    let seconds = (run.as_secs() + 30).to_string();
+    let _load = (cells > simulated).then(|| {
+        let args = [
+            &["load"][..],
+            &pour_e2e::client_of(&endpoint),
+            &["--site", "lab", "--cells", &replayed, "--prefix", "r"],
+            &["--seconds", &seconds],
         ]
-        .concat(),
-    );
+        .concat();
+        Child::spawn("pour-edge", &args)
+    });
     // A real cell's estimate latencies, as heard here.
     let latencies: Arc<Mutex<Vec<i64>>> = Arc::default();
     let l = latencies.clone();
@@ -122,14 +116,14 @@ async fn a_long_run_loses_nothing_and_holds_its_memory() {
     let pilot = pour_e2e::brisk_pilot(&router, tx).await;
 
     let started = Instant::now();
-    let pid = service.0.id();
+    let pid = service.0.id().to_string();
     let mut rss = Vec::new();
     let mut sample = tokio::time::interval(Duration::from_secs(5));
     let mut stranger = tokio::time::interval(run / invented.max(1) as u32);
     let mut sent = 0u64;
     while started.elapsed() < run {
         tokio::select! {
-            _ = sample.tick() => rss.push((started.elapsed(), rss_kib(pid))),
+            _ = sample.tick() => rss.push((started.elapsed(), pour_e2e::fuzz::rss_kib_of(&pid))),
             _ = stranger.tick(), if sent < invented => {
                 let (key, payload) = invented_audio(&format!("x{sent:07}"));
                 let _ = router.put(key, payload).await;
@@ -137,7 +131,7 @@ async fn a_long_run_loses_nothing_and_holds_its_memory() {
             }
         }
     }
-    rss.push((started.elapsed(), rss_kib(pid)));
+    rss.push((started.elapsed(), pour_e2e::fuzz::rss_kib_of(&pid)));
     drop(pilot);
     let mut finished = Vec::new();
     while let Ok(p) = ended.try_recv() {
@@ -150,7 +144,7 @@ async fn a_long_run_loses_nothing_and_holds_its_memory() {
         .as_array()
         .into_iter()
         .flatten()
-        .filter(|c| c["cell"].as_str().is_some_and(|c| c.starts_with("lab/c")))
+        .filter(|c| c["cell"].as_str().is_some_and(|c| !c.starts_with("lab/x")))
         .map(|c| {
             (
                 c["cell"].as_str().unwrap_or("").to_owned(),
@@ -195,7 +189,11 @@ async fn a_long_run_loses_nothing_and_holds_its_memory() {
     );
     assert!(gaps.values().all(|g| *g == 0), "{gaps:?}");
     assert!(lost.is_empty(), "pours missing from the log: {lost:?}");
-    assert!(finished.len() >= cells, "{} pours ended", finished.len());
+    assert!(
+        finished.len() >= simulated,
+        "{} pours ended",
+        finished.len()
+    );
     assert!(p99_ms < 100.0, "c000's estimate latency p99 {p99_ms:.1} ms");
     assert!(
         last - mid < 5 * 1024,

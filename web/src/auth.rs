@@ -92,7 +92,8 @@ struct Verdicts {
 /// Verdicts kept of each kind before they are forgotten (and verified again).
 const VERDICTS_KEPT: usize = 4096;
 
-fn digest(bearer: &str) -> [u8; 32] {
+/// SHA-256 of a secret: what the gateway keeps instead of it.
+pub(crate) fn digest(bearer: &str) -> [u8; 32] {
     let d = ring::digest::digest(&ring::digest::SHA256, bearer.as_bytes());
     let mut out = [0u8; 32];
     out.copy_from_slice(d.as_ref());

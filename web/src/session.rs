@@ -19,7 +19,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::api::Shared;
-use crate::auth::{Auth, Caller, Role};
+use crate::auth::{Auth, Caller, Role, digest};
 use crate::error::{ApiError, ErrorBody};
 use pour_zenoh::now_ns;
 
@@ -29,13 +29,6 @@ pub const COOKIE: &str = "pour_session";
 pub const LIFETIME_S: i64 = 12 * 3600;
 /// Sessions kept; beyond it the one nearest its end is forgotten.
 const KEPT: usize = 4096;
-
-fn digest(id: &str) -> [u8; 32] {
-    let d = ring::digest::digest(&ring::digest::SHA256, id.as_bytes());
-    let mut out = [0u8; 32];
-    out.copy_from_slice(d.as_ref());
-    out
-}
 
 /// Open sessions, by the digest of their id.
 #[derive(Debug, Default)]
