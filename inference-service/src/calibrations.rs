@@ -139,6 +139,7 @@ mod tests {
             estimated_volume_ml: None,
             scale_h_air_mm: None,
             end_correction_fit: Some((1.5, 1.0)),
+            course: Vec::new(),
         };
         log.record("lab/c1", &pour, 5).unwrap();
         let book = load(&log).unwrap();

@@ -15,6 +15,7 @@ use pour_proto::v1::{
 };
 use prost::Message;
 
+mod course;
 mod slot;
 
 use self::slot::{CellSlot, Described};
@@ -99,6 +100,8 @@ pub struct PourSummary {
     /// What a Done pour that heard its resonance fitted of its container's
     /// end correction (offset, standard deviation; mm).
     pub end_correction_fit: Option<(f32, f32)>,
+    /// The pour's course ([`course`]), oldest first.
+    pub course: Vec<pour_proto::v1::CoursePoint>,
 }
 
 /// Engine settings.
@@ -222,6 +225,7 @@ impl<M: Model> Engine<M> {
                 issuer: format!("{issuer}#{made}"),
                 status_seq: 0,
                 live_since_ns: i64::MIN,
+                course: course::Course::default(),
                 last_profile_ns: 0,
                 last_status_ns: 0,
             }
@@ -416,6 +420,7 @@ impl<M: Model> Engine<M> {
         };
         let o = slot.pipe.on_estimate(frame, h, now_ns);
         if let Some(e) = o.estimate {
+            slot.note_course(&e, now_ns);
             if e.acquisition_time_ns >= slot.live_since_ns {
                 slot.stats.estimate(now_ns - e.acquisition_time_ns);
             }
@@ -512,9 +517,7 @@ impl<M: Model> Engine<M> {
                         .map(|s| s.volume_at(s.liquid_height(f64::from(status.final_h_air_mm))));
                     // Water: 1 g per ml (the liquid's density is not known here).
                     let scale_volume_ml = slot.pipe.scale_poured_g();
-                    let scale_h_air_mm = shape
-                        .zip(scale_volume_ml)
-                        .map(|(s, v)| s.air_column_at_volume(v));
+                    let scale_h_air_mm = slot.scale_h_air_mm();
                     // A pour that ended as planned teaches the book its
                     // container's end correction.
                     let end_correction_fit = slot
@@ -533,6 +536,7 @@ impl<M: Model> Engine<M> {
                             scale_h_air_mm,
                             estimated_volume_ml,
                             end_correction_fit,
+                            course: slot.course.take(status.pour_id),
                             status,
                             profile,
                         }),

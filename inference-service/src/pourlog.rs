@@ -10,7 +10,10 @@ use rusqlite::{Connection, params};
 use crate::cell::EndCorrection;
 use crate::engine::PourSummary;
 
+mod acks;
 mod running;
+
+pub use acks::{AckError, CourseRow};
 
 /// The record a worker publishes for the other workers' logs.
 pub fn to_record(s: &PourSummary, ended_ns: i64) -> PourRecord {
@@ -21,6 +24,7 @@ pub fn to_record(s: &PourSummary, ended_ns: i64) -> PourRecord {
         estimated_volume_ml: s.estimated_volume_ml,
         scale_h_air_mm: s.scale_h_air_mm,
         ended_ns,
+        course: s.course.clone(),
         end_correction_fit: s.end_correction_fit.map(|(offset_mm, std_mm)| {
             pour_proto::v1::EndCorrection {
                 container_id: s.status.container_id.clone(),
@@ -43,6 +47,7 @@ pub fn from_record(r: PourRecord) -> Option<(PourSummary, i64)> {
             estimated_volume_ml: r.estimated_volume_ml,
             scale_h_air_mm: r.scale_h_air_mm,
             end_correction_fit: r.end_correction_fit.map(|c| (c.offset_mm, c.std_mm)),
+            course: r.course,
         },
         r.ended_ns,
     ))
@@ -77,6 +82,14 @@ pub struct PourRow {
     pub stop_cause: Option<String>,
     pub profile_coefficients: Option<Vec<f64>>,
     pub profile_error_mm: Option<f64>,
+    /// Who acknowledged the pour's fault or abort, when, and what they noted.
+    pub acked_by: Option<String>,
+    pub acked_ns: Option<i64>,
+    pub ack_note: Option<String>,
+    /// The pour's course, asked for by pour (`course=true`): points
+    /// [t_s, estimate, sigma, raw, scale air column or null], mm.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub course: Option<Vec<CourseRow>>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -113,7 +126,11 @@ CREATE TABLE IF NOT EXISTS pours (
     fault_reason TEXT NOT NULL,
     profile BLOB,
     scale_h_air_mm REAL,
-    stop_cause TEXT
+    stop_cause TEXT,
+    course BLOB,
+    acked_by TEXT,
+    acked_ns INTEGER,
+    ack_note TEXT
 );
 CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
 CREATE UNIQUE INDEX IF NOT EXISTS pours_once ON pours (cell, pour_id, started_ns);
@@ -132,7 +149,14 @@ fn migrate(conn: &Connection) -> rusqlite::Result<()> {
     let cols: Vec<String> = stmt
         .query_map([], |r| r.get(0))?
         .collect::<rusqlite::Result<_>>()?;
-    for (col, ty) in [("scale_h_air_mm", "REAL"), ("stop_cause", "TEXT")] {
+    for (col, ty) in [
+        ("scale_h_air_mm", "REAL"),
+        ("stop_cause", "TEXT"),
+        ("course", "BLOB"),
+        ("acked_by", "TEXT"),
+        ("acked_ns", "INTEGER"),
+        ("ack_note", "TEXT"),
+    ] {
         if !cols.iter().any(|c| c == col) {
             conn.execute_batch(&format!("ALTER TABLE pours ADD COLUMN {col} {ty}"))?;
         }
@@ -182,8 +206,8 @@ impl PourLog {
         let inserted = self.conn.execute(
             "INSERT OR IGNORE INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
                 final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml,
-                stop_latency_ms, fault_reason, profile, scale_h_air_mm, stop_cause)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
+                stop_latency_ms, fault_reason, profile, scale_h_air_mm, stop_cause, course)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
             params![
                 cell,
                 st.pour_id as i64,
@@ -200,6 +224,7 @@ impl PourLog {
                 s.profile.as_ref().map(|p| p.encode_to_vec()),
                 s.scale_h_air_mm,
                 st.stop_cause_label(),
+                acks::encode_course(&s.course),
             ],
         )?;
         if inserted == 1
@@ -279,49 +304,58 @@ impl PourLog {
         to_ns: i64,
         limit: usize,
     ) -> Result<Vec<PourRow>, LogError> {
-        let mut stmt = self.conn.prepare(
-            "SELECT id, cell, pour_id, container_id, outcome, target_h_air_mm, final_h_air_mm,
-                    started_ns, ended_ns, estimated_volume_ml, scale_volume_ml, stop_latency_ms,
-                    fault_reason, profile, scale_h_air_mm, stop_cause
-             FROM pours
+        let mut stmt = self.conn.prepare(&format!(
+            "SELECT {ROW_COLUMNS}, NULL FROM pours
              WHERE (?1 IS NULL OR cell = ?1) AND ended_ns >= ?2 AND ended_ns < ?3
-             ORDER BY ended_ns DESC LIMIT ?4",
-        )?;
-        let rows = stmt.query_map(params![cell, from_ns, to_ns, limit as i64], |r| {
-            let profile: Option<Vec<u8>> = r.get(13)?;
-            let profile = profile.and_then(|b| ContainerProfile::decode(b.as_slice()).ok());
-            let (started, ended): (i64, i64) = (r.get(7)?, r.get(8)?);
-            let est: Option<f64> = r.get(9)?;
-            let scale: Option<f64> = r.get(10)?;
-            let final_h: f64 = r.get(6)?;
-            let scale_h: Option<f64> = r.get(14)?;
-            Ok(PourRow {
-                id: r.get(0)?,
-                cell: r.get(1)?,
-                pour_id: r.get::<_, i64>(2)? as u64,
-                container_id: r.get(3)?,
-                outcome: r.get(4)?,
-                target_h_air_mm: r.get(5)?,
-                final_h_air_mm: final_h,
-                started_ns: started,
-                ended_ns: ended,
-                duration_s: (ended - started) as f64 / 1e9,
-                estimated_volume_ml: est,
-                scale_volume_ml: scale,
-                volume_error_ml: est.zip(scale).map(|(e, s)| e - s),
-                scale_h_air_mm: scale_h,
-                h_air_error_mm: scale_h.map(|h| final_h - h),
-                stop_latency_ms: r.get(11)?,
-                fault_reason: r.get(12)?,
-                stop_cause: r.get(15)?,
-                profile_coefficients: profile.as_ref().map(|p| p.fit_coefficients.clone()),
-                profile_error_mm: profile
-                    .as_ref()
-                    .and_then(|p| p.mean_radius_error_mm.map(f64::from)),
-            })
-        })?;
+             ORDER BY ended_ns DESC LIMIT ?4"
+        ))?;
+        let rows = stmt.query_map(params![cell, from_ns, to_ns, limit as i64], row_of)?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
+}
+
+/// The columns [`row_of`] reads, then the course (or NULL).
+const ROW_COLUMNS: &str = "id, cell, pour_id, container_id, outcome, target_h_air_mm,
+    final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml, stop_latency_ms,
+    fault_reason, profile, scale_h_air_mm, stop_cause, acked_by, acked_ns, ack_note";
+
+fn row_of(r: &rusqlite::Row) -> rusqlite::Result<PourRow> {
+    let profile: Option<Vec<u8>> = r.get(13)?;
+    let profile = profile.and_then(|b| ContainerProfile::decode(b.as_slice()).ok());
+    let (started, ended): (i64, i64) = (r.get(7)?, r.get(8)?);
+    let est: Option<f64> = r.get(9)?;
+    let scale: Option<f64> = r.get(10)?;
+    let final_h: f64 = r.get(6)?;
+    let scale_h: Option<f64> = r.get(14)?;
+    let course: Option<Vec<u8>> = r.get(19)?;
+    Ok(PourRow {
+        id: r.get(0)?,
+        cell: r.get(1)?,
+        pour_id: r.get::<_, i64>(2)? as u64,
+        container_id: r.get(3)?,
+        outcome: r.get(4)?,
+        target_h_air_mm: r.get(5)?,
+        final_h_air_mm: final_h,
+        started_ns: started,
+        ended_ns: ended,
+        duration_s: (ended - started) as f64 / 1e9,
+        estimated_volume_ml: est,
+        scale_volume_ml: scale,
+        volume_error_ml: est.zip(scale).map(|(e, s)| e - s),
+        scale_h_air_mm: scale_h,
+        h_air_error_mm: scale_h.map(|h| final_h - h),
+        stop_latency_ms: r.get(11)?,
+        fault_reason: r.get(12)?,
+        stop_cause: r.get(15)?,
+        profile_coefficients: profile.as_ref().map(|p| p.fit_coefficients.clone()),
+        profile_error_mm: profile
+            .as_ref()
+            .and_then(|p| p.mean_radius_error_mm.map(f64::from)),
+        acked_by: r.get(16)?,
+        acked_ns: r.get(17)?,
+        ack_note: r.get(18)?,
+        course: course.map(|b| acks::decode_course(&b)),
+    })
 }
 
 #[cfg(test)]
@@ -355,6 +389,7 @@ mod tests {
             estimated_volume_ml: Some(205.0),
             scale_h_air_mm: Some(50.5),
             end_correction_fit: None,
+            course: Vec::new(),
         }
     }
 
@@ -364,7 +399,10 @@ mod tests {
         let path = dir.path().join("old.db");
         {
             let conn = Connection::open(&path).unwrap();
-            let old = SCHEMA.replace(",\n    scale_h_air_mm REAL,\n    stop_cause TEXT", "");
+            let old = SCHEMA.replace(
+                ",\n    scale_h_air_mm REAL,\n    stop_cause TEXT,\n    course BLOB,\n    acked_by TEXT,\n    acked_ns INTEGER,\n    ack_note TEXT",
+                "",
+            );
             assert!(!old.contains("scale_h_air_mm") && !old.contains("stop_cause"));
             conn.execute_batch(&old).unwrap();
         }
@@ -416,6 +454,7 @@ mod tests {
         let path = dir.path().join("pours.db");
         let heard = |pour_id, offset| PourSummary {
             end_correction_fit: Some((offset, 1.0)),
+            course: Vec::new(),
             ..summary(pour_id, PourState::Done)
         };
         {

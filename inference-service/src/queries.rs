@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pour_proto::keys::{self, CellId, Key, Queryable};
-use pour_proto::v1::{CommandKind, PourCommand, TargetReply};
+use pour_proto::v1::{CommandKind, PourAck, PourCommand, TargetReply};
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::{decode, encode};
 use tokio::task::JoinHandle;
@@ -73,13 +73,54 @@ pub(crate) async fn serve_pours(
     }))
 }
 
-/// Parameters of a pour-history query (`cell=lab/c1;from_ns=..;to_ns=..;limit=..`).
+/// Declares the site's acknowledgement queryable: an operator's `PourAck`
+/// is stored with the pour, and the answer is the pour's row (JSON) or
+/// `{"error": ..}`. Every service of the site answers, each for its log.
+pub(crate) async fn serve_acks(
+    session: &Session,
+    site: &str,
+    log: Arc<Mutex<PourLog>>,
+) -> Result<JoinHandle<()>, ServiceError> {
+    let acks = session
+        .declare_queryable(keys::pour_acks_of_site(site)?)
+        .await
+        .map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = acks.recv_async().await {
+            let body = answer_ack(&log, &query);
+            let _ = query.reply(query.key_expr().clone(), body).await;
+        }
+    }))
+}
+
+fn answer_ack(log: &Mutex<PourLog>, query: &pour_zenoh::zenoh::query::Query) -> Vec<u8> {
+    let key = query.key_expr().as_str();
+    let stored = keys::cell_of_pour_ack(key)
+        .ok_or_else(|| format!("{key} is not an acknowledgement key"))
+        .and_then(|cell| {
+            let payload = query.payload().ok_or("the query carries no PourAck")?;
+            let ack: PourAck = decode(key, payload).map_err(|e| e.to_string())?;
+            log.lock()
+                .map_err(|_| "pour log unavailable".to_owned())?
+                .acknowledge(&cell.to_string(), &ack)
+                .map_err(|e| e.to_string())
+        });
+    match stored {
+        Ok(row) => serde_json::to_vec(&row).unwrap_or_default(),
+        Err(e) => serde_json::to_vec(&serde_json::json!({ "error": e })).unwrap_or_default(),
+    }
+}
+
+/// Parameters of a pour-history query (`cell=lab/c1;from_ns=..;to_ns=..;limit=..`),
+/// or of one pour with its course (`cell=lab/c1;pour_id=3[;started_ns=..]`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PourQuery {
     pub cell: Option<String>,
     pub from_ns: i64,
     pub to_ns: i64,
     pub limit: usize,
+    pub pour_id: Option<u64>,
+    pub started_ns: Option<i64>,
 }
 
 impl PourQuery {
@@ -90,6 +131,8 @@ impl PourQuery {
             from_ns: 0,
             to_ns: i64::MAX,
             limit: 100,
+            pour_id: None,
+            started_ns: None,
         };
         for pair in params.split([';', '&']).filter(|p| !p.is_empty()) {
             let (k, v) = pair.split_once('=').unwrap_or((pair, ""));
@@ -102,8 +145,13 @@ impl PourQuery {
                 "from_ns" => q.from_ns = num(v)?,
                 "to_ns" => q.to_ns = num(v)?,
                 "limit" => q.limit = num(v)?.clamp(1, 1000) as usize,
+                "pour_id" => q.pour_id = Some(num(v)?.max(0) as u64),
+                "started_ns" => q.started_ns = Some(num(v)?),
                 other => return Err(format!("unknown parameter {other:?}")),
             }
+        }
+        if q.pour_id.is_some() && q.cell.is_none() {
+            return Err("pour_id needs a cell".into());
         }
         Ok(q)
     }
@@ -112,10 +160,14 @@ impl PourQuery {
 /// The JSON answer of the pour-history queryable: rows, or `{"error": ..}`.
 fn answer_pours(log: &Mutex<PourLog>, params: &str) -> Vec<u8> {
     let rows = PourQuery::parse(params).and_then(|q| {
-        log.lock()
-            .map_err(|_| "pour log unavailable".to_owned())?
-            .query(q.cell.as_deref(), q.from_ns, q.to_ns, q.limit)
-            .map_err(|e| e.to_string())
+        let log = log.lock().map_err(|_| "pour log unavailable".to_owned())?;
+        match (q.pour_id, q.cell.as_deref()) {
+            (Some(id), Some(cell)) => log
+                .pour(cell, id, q.started_ns)
+                .map(|row| row.into_iter().collect()),
+            _ => log.query(q.cell.as_deref(), q.from_ns, q.to_ns, q.limit),
+        }
+        .map_err(|e| e.to_string())
     });
     match rows {
         Ok(rows) => serde_json::to_vec(&rows).unwrap_or_default(),
@@ -203,6 +255,9 @@ mod tests {
         assert_eq!(q.cell.as_deref(), Some("lab/c1"));
         assert_eq!((q.from_ns, q.to_ns, q.limit), (5, i64::MAX, 1000));
         assert_eq!(PourQuery::parse("").unwrap().limit, 100);
+        let one = PourQuery::parse("cell=lab/c1;pour_id=3;started_ns=7").unwrap();
+        assert_eq!((one.pour_id, one.started_ns), (Some(3), Some(7)));
+        assert!(PourQuery::parse("pour_id=3").unwrap_err().contains("cell"));
         assert!(PourQuery::parse("limit=x").unwrap_err().contains("limit"));
         assert!(
             PourQuery::parse("colour=red")

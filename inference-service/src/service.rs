@@ -109,6 +109,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
     }));
     if let Some(site) = site {
         tasks.push(queries::serve_pours(&session, site, log.clone()).await?);
+        tasks.push(queries::serve_acks(&session, site, log.clone()).await?);
         tasks.push(calibrations::serve(&session, site, log.clone(), book).await?);
     }
     let (s, l, r) = (session.clone(), log.clone(), router.clone());

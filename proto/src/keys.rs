@@ -404,6 +404,26 @@ pub fn cell_of_pour_record(key: &str) -> Option<CellId> {
     CellId::new(site, cell).ok()
 }
 
+/// Where the gateway asks the inference services to store an operator's
+/// acknowledgement of one of `cell`'s pours (`PourAck`).
+pub fn pour_ack(cell: &CellId) -> String {
+    format!("{ROOT}/{}/_inference/acks/{}", cell.site(), cell.cell())
+}
+
+/// Matches the acknowledgement keys of every cell of a site.
+pub fn pour_acks_of_site(site: &str) -> Result<String, KeyError> {
+    validate_id(IdKind::Site, site)?;
+    Ok(format!("{ROOT}/{site}/_inference/acks/*"))
+}
+
+/// The cell an acknowledgement's key names.
+pub fn cell_of_pour_ack(key: &str) -> Option<CellId> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix('/')?;
+    let (site, rest) = rest.split_once('/')?;
+    let cell = rest.strip_prefix("_inference/acks/")?;
+    CellId::new(site, cell).ok()
+}
+
 /// Matches every liveliness token of a site (`None`: of every site).
 pub fn liveliness_of_all_cells(site: Option<&str>) -> Result<String, KeyError> {
     Ok(format!("{ROOT}/{}/*/{ALIVE}/*", site_chunk(site)?))
@@ -520,6 +540,14 @@ mod tests {
         assert_eq!(
             pour_records_of_site("lab").unwrap(),
             "pour/v1/lab/_inference/records/*"
+        );
+        let a = pour_ack(&c);
+        assert_eq!(a, "pour/v1/lab/_inference/acks/cell-1");
+        assert_eq!(cell_of_pour_ack(&a), Some(c.clone()));
+        assert_eq!(cell_of_pour_ack(&r), None);
+        assert_eq!(
+            pour_acks_of_site("lab").unwrap(),
+            "pour/v1/lab/_inference/acks/*"
         );
         assert_eq!(
             stream_of_all_cells(Some("lab"), Stream::Ft).unwrap(),

@@ -432,6 +432,7 @@ async fn a_containers_calibration_is_read_and_reset_by_an_operator() {
         estimated_volume_ml: None,
         scale_h_air_mm: None,
         end_correction_fit: Some((2.0, 1.0)),
+        course: Vec::new(),
     };
     PourLog::open(&path)
         .unwrap()

@@ -26,11 +26,29 @@ pub(super) struct CellSlot {
     /// estimates of data acquired before it waited out the probation and
     /// are left out of the latency statistics.
     pub(super) live_since_ns: i64,
+    /// The running pour's course, for its record.
+    pub(super) course: super::course::Course,
 }
 
 /// One method per kind of [`Inbound`]: each returns what the cell was
 /// told of its container, if anything, for the engine to keep.
 impl CellSlot {
+    /// Keeps a point of the pour's course when one is due.
+    pub(super) fn note_course(&mut self, e: &pour_proto::v1::HeightEstimate, now_ns: i64) {
+        if self.course.due(e.pour_id, now_ns) {
+            let started_ns = self.pipe.status().pour_started_ns;
+            let scale_h = self.scale_h_air_mm().map(|h| h as f32);
+            self.course.push(e, now_ns, started_ns, scale_h);
+        }
+    }
+
+    /// The air column the scale's poured mass gives through the container's
+    /// shape (water: 1 g per ml; the liquid's density is not known here).
+    pub(super) fn scale_h_air_mm(&self) -> Option<f64> {
+        let shape = self.pipe.shape()?;
+        Some(shape.air_column_at_volume(self.pipe.scale_poured_g()?))
+    }
+
     pub(super) fn audio(&mut self, cell: &CellId, bytes: &[u8], now_ns: i64) -> Option<Described> {
         match AudioFrame::decode(bytes) {
             Ok(m) => {

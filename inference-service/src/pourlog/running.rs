@@ -60,6 +60,7 @@ impl PourLog {
                 estimated_volume_ml: None,
                 scale_h_air_mm: None,
                 end_correction_fit: None,
+                course: Vec::new(),
             };
             self.record(cell, &summary, now_ns)?;
             tracing::warn!(%cell, pour = summary.status.pour_id, "a pour left running recorded as aborted");
@@ -94,6 +95,7 @@ mod tests {
             estimated_volume_ml: None,
             scale_h_air_mm: None,
             end_correction_fit: None,
+            course: Vec::new(),
         };
         log.record("lab/c1", &summary, 500).unwrap();
         assert_eq!(log.abort_left_running(900).unwrap(), 1);
