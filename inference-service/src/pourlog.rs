@@ -86,6 +86,10 @@ pub struct PourRow {
     pub acked_by: Option<String>,
     pub acked_ns: Option<i64>,
     pub ack_note: Option<String>,
+    /// When the stop was sent, seconds after the pour started.
+    pub stop_s: Option<f64>,
+    /// The height range the reconstructed profile is supported by, mm.
+    pub profile_valid_mm: Option<[f32; 2]>,
     /// The pour's course, asked for by pour (`course=true`): points
     /// [t_s, estimate, sigma, raw, scale air column or null], mm.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -130,7 +134,8 @@ CREATE TABLE IF NOT EXISTS pours (
     course BLOB,
     acked_by TEXT,
     acked_ns INTEGER,
-    ack_note TEXT
+    ack_note TEXT,
+    stop_sent_ns INTEGER
 );
 CREATE INDEX IF NOT EXISTS pours_by_cell_time ON pours (cell, ended_ns);
 CREATE UNIQUE INDEX IF NOT EXISTS pours_once ON pours (cell, pour_id, started_ns);
@@ -156,6 +161,7 @@ fn migrate(conn: &Connection) -> rusqlite::Result<()> {
         ("acked_by", "TEXT"),
         ("acked_ns", "INTEGER"),
         ("ack_note", "TEXT"),
+        ("stop_sent_ns", "INTEGER"),
     ] {
         if !cols.iter().any(|c| c == col) {
             conn.execute_batch(&format!("ALTER TABLE pours ADD COLUMN {col} {ty}"))?;
@@ -206,8 +212,9 @@ impl PourLog {
         let inserted = self.conn.execute(
             "INSERT OR IGNORE INTO pours (cell, pour_id, container_id, outcome, target_h_air_mm,
                 final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml,
-                stop_latency_ms, fault_reason, profile, scale_h_air_mm, stop_cause, course)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16)",
+                stop_latency_ms, fault_reason, profile, scale_h_air_mm, stop_cause, course,
+                stop_sent_ns)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17)",
             params![
                 cell,
                 st.pour_id as i64,
@@ -225,6 +232,7 @@ impl PourLog {
                 s.scale_h_air_mm,
                 st.stop_cause_label(),
                 acks::encode_course(&s.course),
+                (st.stop_sent_ns > 0).then_some(st.stop_sent_ns),
             ],
         )?;
         if inserted == 1
@@ -317,7 +325,7 @@ impl PourLog {
 /// The columns [`row_of`] reads, then the course (or NULL).
 const ROW_COLUMNS: &str = "id, cell, pour_id, container_id, outcome, target_h_air_mm,
     final_h_air_mm, started_ns, ended_ns, estimated_volume_ml, scale_volume_ml, stop_latency_ms,
-    fault_reason, profile, scale_h_air_mm, stop_cause, acked_by, acked_ns, ack_note";
+    fault_reason, profile, scale_h_air_mm, stop_cause, acked_by, acked_ns, ack_note, stop_sent_ns";
 
 fn row_of(r: &rusqlite::Row) -> rusqlite::Result<PourRow> {
     let profile: Option<Vec<u8>> = r.get(13)?;
@@ -327,7 +335,8 @@ fn row_of(r: &rusqlite::Row) -> rusqlite::Result<PourRow> {
     let scale: Option<f64> = r.get(10)?;
     let final_h: f64 = r.get(6)?;
     let scale_h: Option<f64> = r.get(14)?;
-    let course: Option<Vec<u8>> = r.get(19)?;
+    let stop_sent: Option<i64> = r.get(19)?;
+    let course: Option<Vec<u8>> = r.get(20)?;
     Ok(PourRow {
         id: r.get(0)?,
         cell: r.get(1)?,
@@ -354,6 +363,8 @@ fn row_of(r: &rusqlite::Row) -> rusqlite::Result<PourRow> {
         acked_by: r.get(16)?,
         acked_ns: r.get(17)?,
         ack_note: r.get(18)?,
+        stop_s: stop_sent.map(|t| (t - started) as f64 / 1e9),
+        profile_valid_mm: profile.as_ref().map(|p| [p.valid_from_mm, p.valid_to_mm]),
         course: course.map(|b| acks::decode_course(&b)),
     })
 }
@@ -400,7 +411,7 @@ mod tests {
         {
             let conn = Connection::open(&path).unwrap();
             let old = SCHEMA.replace(
-                ",\n    scale_h_air_mm REAL,\n    stop_cause TEXT,\n    course BLOB,\n    acked_by TEXT,\n    acked_ns INTEGER,\n    ack_note TEXT",
+                ",\n    scale_h_air_mm REAL,\n    stop_cause TEXT,\n    course BLOB,\n    acked_by TEXT,\n    acked_ns INTEGER,\n    ack_note TEXT,\n    stop_sent_ns INTEGER",
                 "",
             );
             assert!(!old.contains("scale_h_air_mm") && !old.contains("stop_cause"));

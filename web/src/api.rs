@@ -28,7 +28,7 @@ use crate::guard::{self, Guards};
 use crate::link::{Link, LinkError};
 use crate::openapi::LayerRefusals;
 use crate::view::{CellDetail, CellSummary};
-use crate::{calibration, session, sse};
+use crate::{alarms, calibration, figures, report, session, sse};
 use axum::middleware::from_fn_with_state;
 use pour_zenoh::now_ns;
 
@@ -398,6 +398,11 @@ async fn model(
         calibration::get_calibration,
         calibration::reset_calibration,
         pours,
+        report::get_report,
+        report::get_course_csv,
+        alarms::list,
+        alarms::acknowledge,
+        figures::site_figures,
         model,
         sse::overview,
         sse::cell_events,
@@ -415,6 +420,9 @@ async fn model(
         calibration::CalibrationBody,
         calibration::ResetBody,
         session::SignedIn,
+        alarms::Alarm,
+        alarms::AckBody,
+        figures::Figures,
         crate::auth::Role,
         crate::view::EndCorrectionView
     ))
@@ -444,6 +452,17 @@ pub fn router(state: Shared, http: &HttpConfig) -> Router {
         .route("/api/cells/{cell}/target", put(set_target))
         .route("/api/cells/{cell}/container", put(choose_container))
         .route("/api/cells/{cell}/pours", get(pours))
+        .route("/api/cells/{cell}/pours/{pour_id}", get(report::get_report))
+        .route(
+            "/api/cells/{cell}/pours/{pour_id}/course.csv",
+            get(report::get_course_csv),
+        )
+        .route(
+            "/api/cells/{cell}/pours/{pour_id}/ack",
+            post(alarms::acknowledge),
+        )
+        .route("/api/alarms", get(alarms::list))
+        .route("/api/site/figures", get(figures::site_figures))
         .route("/api/cells/{cell}/{action}", post(command))
         .route("/api/containers", get(containers))
         .route(

@@ -18,19 +18,25 @@
 //!   [`sse`]: live streams; [`error`]: JSON errors;
 //!   [`catalogue`]: the container catalogue; [`calibration`]: containers'
 //!   end corrections, read and reset.
+//! - [`report`]: a finished pour's report and its course as CSV;
+//!   [`alarms`]: faults and aborts, and operators' acknowledgements;
+//!   [`figures`]: the site's figures over a window.
 //! - [`serve`]: the TCP side: header and idle timeouts, a connection cap.
 
+pub mod alarms;
 pub mod api;
 pub mod auth;
 pub mod calibration;
 pub mod catalogue;
 pub mod course;
 pub mod error;
+pub mod figures;
 pub mod guard;
 pub mod history;
 pub mod link;
 pub mod openapi;
 pub mod reading;
+pub mod report;
 pub mod serve;
 pub mod session;
 pub mod signals;

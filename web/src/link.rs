@@ -251,8 +251,27 @@ impl Link {
     /// ([`crate::history`]).
     pub async fn pours(&self, params: &str, limit: usize) -> Result<serde_json::Value, LinkError> {
         let key = keys::service_pours(&self.site).map_err(|e| LinkError::Zenoh(e.to_string()))?;
-        let bodies = self.ask_every_service(&key, params, "pour history").await?;
+        let bodies = self
+            .ask_every_service(&key, params, None, "pour history")
+            .await?;
         crate::history::merge(bodies, limit).ok_or(LinkError::NoAnswer(key))
+    }
+
+    /// Asks every inference service of the site to store `ack` with one of
+    /// `cell`'s pours; their answers (the pour's row, or `{"error"}`).
+    pub async fn acknowledge(
+        &self,
+        cell: &CellId,
+        ack: &pour_proto::v1::PourAck,
+    ) -> Result<Vec<serde_json::Value>, LinkError> {
+        let key = keys::pour_ack(cell);
+        let bodies = self
+            .ask_every_service(&key, "", Some(encode(ack)), "acknowledgement")
+            .await?;
+        if bodies.is_empty() {
+            return Err(LinkError::NoAnswer(key));
+        }
+        Ok(bodies)
     }
 
     /// The containers' end corrections (all, or `container`'s), or, with
@@ -273,7 +292,7 @@ impl Link {
             params.push("reset=true".to_owned());
         }
         let bodies = self
-            .ask_every_service(&key, &params.join(";"), "calibrations")
+            .ask_every_service(&key, &params.join(";"), None, "calibrations")
             .await?;
         if bodies.is_empty() {
             return Err(LinkError::NoAnswer(key));
@@ -282,22 +301,25 @@ impl Link {
     }
 
     /// The JSON answers of every inference service of the site to a query
-    /// on `key` with selector parameters `params`.
+    /// on `key` with selector parameters `params` (and `payload`).
     async fn ask_every_service(
         &self,
         key: &str,
         params: &str,
+        payload: Option<Vec<u8>>,
         what: &str,
     ) -> Result<Vec<serde_json::Value>, LinkError> {
         use pour_zenoh::zenoh::query::{ConsolidationMode, QueryTarget};
-        let replies = self
+        let mut get = self
             .session
             .get(format!("{key}?{params}"))
             .target(QueryTarget::All)
             .consolidation(ConsolidationMode::None)
-            .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(|e| LinkError::Zenoh(e.to_string()))?;
+            .timeout(QUERY_TIMEOUT);
+        if let Some(p) = payload {
+            get = get.payload(p);
+        }
+        let replies = get.await.map_err(|e| LinkError::Zenoh(e.to_string()))?;
         let mut bodies = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {

@@ -255,6 +255,13 @@ impl View {
         }
     }
 
+    /// Every cell's newest pour status, for the alarms.
+    pub fn statuses(&self) -> impl Iterator<Item = (&CellId, &PourStatus)> {
+        self.cells
+            .iter()
+            .filter_map(|(id, c)| Some((id, c.status.as_ref()?)))
+    }
+
     pub fn contains(&self, cell: &CellId) -> bool {
         self.cells.contains_key(cell)
     }
