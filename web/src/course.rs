@@ -107,12 +107,58 @@ impl Course {
     pub fn points(&self) -> Vec<Point> {
         self.points.iter().map(|(_, p)| *p).collect()
     }
+
+    /// The established estimate at most `n` times over the course, to the
+    /// nearest 0.5 mm: an overview card's sparkline.
+    pub fn spark(&self, n: usize) -> Vec<f32> {
+        let est: Vec<f64> = self.points.iter().filter_map(|(_, p)| p.0[1]).collect();
+        if est.is_empty() || n == 0 {
+            return Vec::new();
+        }
+        let step = est.len().div_ceil(n);
+        let mut out: Vec<f32> = est
+            .iter()
+            .step_by(step)
+            .map(|v| ((v * 2.0).round() / 2.0) as f32)
+            .collect();
+        // The newest value ends the line, whatever the stride.
+        if let Some(last) = est.last()
+            && (est.len() - 1) % step != 0
+        {
+            out.push(((last * 2.0).round() / 2.0) as f32);
+        }
+        out
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use pour_proto::v1::{Target, target};
+
+    #[test]
+    fn a_sparkline_has_at_most_n_plus_one_points_and_ends_with_the_newest() {
+        let mut c = Course {
+            pour_id: Some(1),
+            ..Course::default()
+        };
+        for i in 0..100 {
+            let p = Point([
+                Some(i as f64),
+                Some(100.0 - i as f64 * 0.26),
+                None,
+                None,
+                None,
+                None,
+            ]);
+            c.points.push_back((i, p));
+        }
+        let s = c.spark(24);
+        assert!(s.len() <= 25, "{}", s.len());
+        assert_eq!(s[0], 100.0);
+        assert_eq!(*s.last().unwrap(), 74.5);
+        assert!(Course::default().spark(24).is_empty());
+    }
 
     const MS: i64 = 1_000_000;
 

@@ -21,6 +21,8 @@ pub const EXPIRE_NS: i64 = 600_000_000_000;
 /// The most cells the view keeps: a new one beyond them is not shown
 /// (statuses on invented cell ids cannot fill the gateway's memory).
 pub const MAX_CELLS: usize = 4096;
+/// Values of a card's sparkline.
+const SPARK_POINTS: usize = 24;
 
 /// One thing heard about a cell.
 #[derive(Debug, Clone)]
@@ -55,6 +57,8 @@ struct CellState {
     estimate_heard_ns: i64,
     /// The current (or last) pour so far.
     course: Course,
+    /// "pour N: why" of the newest pour that faulted or was aborted.
+    last_fault: Option<String>,
 }
 
 impl CellState {
@@ -88,6 +92,8 @@ pub struct Health {
     pub stale: bool,
     /// Milliseconds since the cell was last heard from.
     pub last_seen_ms: Option<i64>,
+    /// The newest fault or abort of the cell: its pour and why.
+    pub last_fault: Option<String>,
 }
 
 /// A cell on the overview.
@@ -139,6 +145,9 @@ pub struct CellSummary {
     /// What pours have taught of the container's end correction.
     pub end_correction: Option<EndCorrectionView>,
     pub health: Health,
+    /// The current (or last) pour's established estimate, mm, at most
+    /// 25 values from its start: the card's sparkline.
+    pub spark: Vec<f32>,
 }
 
 /// A container's end correction as pours taught it (the service's
@@ -226,6 +235,12 @@ impl View {
             Update::Status(s) => {
                 c.follow_container(&s.container_id);
                 c.course.status(&s, now_ns);
+                if matches!(
+                    PourState::try_from(s.state),
+                    Ok(PourState::Fault | PourState::Aborted)
+                ) {
+                    c.last_fault = Some(format!("pour {}: {}", s.pour_id, s.fault_reason));
+                }
                 c.status = Some(s);
             }
             Update::Profile(p) => c.profile = Some(p),
@@ -341,7 +356,9 @@ impl View {
                 degraded: e.is_some_and(|e| e.degraded),
                 stale: now_ns - c.last_seen_ns > STALE_NS,
                 last_seen_ms: Some((now_ns - c.last_seen_ns) / 1_000_000),
+                last_fault: c.last_fault.clone(),
             },
+            spark: c.course.spark(SPARK_POINTS),
         })
     }
 

@@ -6,14 +6,14 @@
 //! mid-pour shows the pour from its start, and a screenshot is saved in the
 //! test output.
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+mod common;
+use common::browser::{chromium, repo, screenshot, setup_ui, text_containing, text_of};
+
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use fantoccini::{ClientBuilder, Locator};
-use hyper_util::client::legacy::connect::HttpConnector;
+use fantoccini::Locator;
 use pour_edge::bridge::BridgeConfig;
 use pour_edge::sim_agent;
 use pour_edge::simcell::{SimCell, SimCellConfig, container};
@@ -24,47 +24,9 @@ use pour_web::auth::{Auth, RateLimiter};
 use pour_web::link::Link;
 use pour_zenoh::now_ns;
 
-struct Driver(Child);
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-async fn text_of(c: &fantoccini::Client, css: &str) -> String {
-    match c.find(Locator::Css(css)).await {
-        Ok(e) => e.text().await.unwrap_or_default(),
-        Err(_) => String::new(),
-    }
-}
-
-/// The text of `css` once it contains `needle` (the live UI re-renders its
-/// cards, so an element found a moment ago may be gone: find it afresh).
-async fn text_containing(c: &fantoccini::Client, css: &str, needle: &str) -> String {
-    let mut text = String::new();
-    for _ in 0..50 {
-        text = text_of(c, css).await;
-        if text.contains(needle) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    text
-}
-
 #[tokio::test(flavor = "multi_thread")]
 async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
-    // The dashboard's uPlot (npm), installed by the project's set-up.
-    let setup = Command::new(repo().join("scripts/setup-ui.sh"))
-        .status()
-        .unwrap();
-    assert!(setup.success(), "scripts/setup-ui.sh");
+    setup_ui();
 
     // A site: one simulated cell, the inference service, the gateway.
     let (hub, gw) = pour_zenoh::loopback_pair().await.unwrap();
@@ -112,43 +74,7 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     tokio::spawn(async move { axum::serve(listener, router(state, &http)).await });
 
     // Chromium through its WebDriver.
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let _driver = Driver(
-        Command::new("chromedriver")
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("chromedriver (Debian chromium-driver, installed by scripts/setup-debian.sh)"),
-    );
-    let mut caps = serde_json::Map::new();
-    caps.insert(
-        "goog:chromeOptions".into(),
-        serde_json::json!({
-            "binary": "/usr/bin/chromium",
-            "args": ["--headless", "--no-sandbox", "--disable-gpu",
-                     "--disable-background-networking", "--window-size=1280,800"]
-        }),
-    );
-    let mut client = None;
-    for _ in 0..50 {
-        match ClientBuilder::new(HttpConnector::new())
-            .capabilities(caps.clone())
-            .connect(&format!("http://127.0.0.1:{port}"))
-            .await
-        {
-            Ok(c) => {
-                client = Some(c);
-                break;
-            }
-            Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
-        }
-    }
-    let c = client.expect("a WebDriver session");
+    let (_driver, c) = chromium(1280, 800).await;
 
     // Overview: the cell's card appears and is live.
     c.goto(&format!("http://{addr}/")).await.unwrap();
@@ -275,19 +201,7 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     ] {
         c.set_window_size(w, h).await.unwrap();
         tokio::time::sleep(Duration::from_millis(700)).await;
-        let fits = c
-            .execute(
-                "return document.documentElement.scrollWidth <= window.innerWidth;",
-                vec![],
-            )
-            .await
-            .unwrap();
-        assert_eq!(fits, serde_json::Value::Bool(true), "overflow at {w}x{h}");
-        let shot = c.screenshot().await.unwrap();
-        let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-        std::fs::write(&out, &shot).unwrap();
-        assert!(shot.len() > 10_000, "a real screenshot");
-        println!("screenshot: {}", out.display());
+        screenshot(&c, name).await;
     }
     let _ = c.close().await;
     stop.store(true, Ordering::Relaxed);

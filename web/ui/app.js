@@ -46,33 +46,7 @@ function readingText(c) {
   return fmt(c.h_air_mm) + (c.sigma_mm == null ? "" : " ± " + fmt(2 * c.sigma_mm)) + " mm";
 }
 
-// ---- overview ---------------------------------------------------------------
-
-function card(c) {
-  const a = document.createElement("a");
-  a.className = "card" + (c.stale_estimate ? " stale" : "");
-  a.href = "#/cell/" + encodeURIComponent(c.cell);
-  a.dataset.cell = c.cell;
-  const fill = c.fill === null ? 0 : c.fill * 100;
-  const health = c.health.stale ? "stale" : c.health.degraded ? "degraded" : "ok";
-  a.innerHTML = `
-    <h3><span>${esc(c.cell)}</span><span class="state ${c.state}">${c.state}</span></h3>
-    <div class="muted">${esc(c.container_name || "container unknown")}</div>
-    <div class="fill"><div style="width:${fill.toFixed(0)}%"></div></div>
-    <div>H<sub>a</sub> <b class="h-air">${readingText(c)}</b> · target ${fmt(c.target_h_air_mm)} mm</div>
-    ${c.stale_estimate ? `<div class="muted bad">no estimate for ${fmt(c.estimate_age_ms / 1000, 0)} s</div>` : ""}
-    <div class="muted health ${health === "ok" ? "" : "bad"}">${health} · ${esc(c.health.agents.join(", ") || "no agents")}</div>`;
-  return a;
-}
-
-function showOverview() {
-  $("overview").hidden = false;
-  $("cell").hidden = true;
-  listen("/api/events", "cells", (cells) => {
-    $("empty").hidden = cells.length > 0;
-    $("cards").replaceChildren(...cells.map(card));
-  });
-}
+// The overview (cards, figures, alarms) is overview.js.
 
 // ---- one cell ---------------------------------------------------------------
 
@@ -224,9 +198,15 @@ async function loadHistory(cell) {
   if (!r.ok) return;
   const rows = await r.json();
   $("history").tBodies[0].innerHTML = rows.map((p) => `<tr>
-    <td>${new Date(p.ended_ns / 1e6).toLocaleTimeString()}</td><td title="${esc(p.fault_reason || "")}">${esc(p.outcome)}${p.stop_cause ? `<div class="muted">${esc(p.stop_cause)}</div>` : ""}</td>
+    <td><a href="${reportHref(p)}">${new Date(p.ended_ns / 1e6).toLocaleTimeString()}</a></td><td title="${esc(p.fault_reason || "")}">${esc(p.outcome)}${p.stop_cause ? `<div class="muted">${esc(p.stop_cause)}</div>` : ""}</td>
     <td>${fmt(p.target_h_air_mm)}</td><td>${fmt(p.final_h_air_mm)}</td>
     <td>${fmt(p.estimated_volume_ml, 0)}</td><td>${fmt(p.scale_volume_ml, 0)}</td><td>${fmt(p.duration_s)}</td></tr>`).join("");
+}
+
+/** The report page of a pour-log row. */
+function reportHref(p) {
+  const cell = p.cell.split("/").pop();
+  return `report.html?cell=${encodeURIComponent(cell)}&pour=${p.pour_id}&started_ns=${p.started_ns}`;
 }
 
 async function act(cell, path, method, body) {
@@ -280,4 +260,5 @@ function route() {
   if (m) showCell(decodeURIComponent(m[1])); else showOverview();
 }
 window.addEventListener("hashchange", route);
-signIn().finally(route);
+// After every script (overview.js too) has run.
+window.addEventListener("DOMContentLoaded", () => signIn().finally(route));

@@ -58,7 +58,9 @@ pub(super) fn decode_course(mut bytes: &[u8]) -> Vec<CourseRow> {
 
 impl PourLog {
     /// Pour `pour_id` of `cell` with its course: the one that started at
-    /// `started_ns`, or the newest of that id when `None`.
+    /// `started_ns` (to the microsecond: a client that reads JSON numbers
+    /// as doubles loses the last digits of a time in ns), or the newest of
+    /// that id when `None`.
     pub fn pour(
         &self,
         cell: &str,
@@ -70,7 +72,8 @@ impl PourLog {
             .query_row(
                 &format!(
                     "SELECT {ROW_COLUMNS}, course FROM pours
-                     WHERE cell = ?1 AND pour_id = ?2 AND (?3 IS NULL OR started_ns = ?3)
+                     WHERE cell = ?1 AND pour_id = ?2
+                       AND (?3 IS NULL OR abs(started_ns - ?3) <= 1000)
                      ORDER BY ended_ns DESC LIMIT 1"
                 ),
                 params![cell, pour_id as i64, started_ns],
@@ -106,14 +109,14 @@ impl PourLog {
                 params![
                     cell,
                     ack.pour_id as i64,
-                    ack.pour_started_ns,
+                    row.started_ns,
                     ack.by,
                     ack.time_ns,
                     ack.note
                 ],
             )
             .map_err(LogError::from)?;
-        self.pour(cell, ack.pour_id, Some(ack.pour_started_ns))?
+        self.pour(cell, ack.pour_id, Some(row.started_ns))?
             .ok_or_else(missing)
     }
 }
@@ -210,8 +213,10 @@ mod tests {
         assert_eq!(row.acked_by.as_deref(), Some("ana"));
         assert_eq!(row.acked_ns, Some(9_000));
         assert_eq!(row.ack_note.as_deref(), Some("spill wiped"));
-        // A later one keeps the first.
-        let again = log.acknowledge("lab/c1", &ack(1, "bob")).unwrap();
+        // A later one keeps the first; a start read as a double finds it.
+        let mut rounded = ack(1, "bob");
+        rounded.pour_started_ns += 300;
+        let again = log.acknowledge("lab/c1", &rounded).unwrap();
         assert_eq!(again.acked_by.as_deref(), Some("ana"));
         assert!(matches!(
             log.acknowledge("lab/c1", &ack(2, "ana")),
