@@ -70,11 +70,8 @@ pub(crate) type Pinned = Arc<Mutex<Vec<KeyExpr<'static>>>>;
 /// routes of declared resources; for keys it has never seen it matches each
 /// arriving message against every subscription again (measured: the largest
 /// cost of the service at 100 cells before this).
-pub(crate) fn pin_routes(session: Session, cell: CellId, pinned: Pinned) {
-    let Ok(handle) = tokio::runtime::Handle::try_current() else {
-        return;
-    };
-    handle.spawn(async move {
+pub(crate) async fn pin_routes(session: Session, cell: CellId, pinned: Pinned) {
+    {
         for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
             match session.declare_keyexpr(cell.stream(stream)).await {
                 Ok(ke) => {
@@ -85,5 +82,5 @@ pub(crate) fn pin_routes(session: Session, cell: CellId, pinned: Pinned) {
                 Err(e) => tracing::debug!(%cell, "declaring a key expression: {e}"),
             }
         }
-    });
+    }
 }

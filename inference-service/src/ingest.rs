@@ -46,6 +46,10 @@ struct Ingest {
     known: Arc<Mutex<HashSet<CellId>>>,
     probation: Arc<Mutex<probation::Probation>>,
     pinned: Pinned,
+    /// The service's runtime: a sample's callback may run on any thread
+    /// (a publisher in the same process delivers on its own), and a new
+    /// cell's info must be asked all the same.
+    runtime: tokio::runtime::Handle,
 }
 
 /// Subscribes to the sensor streams of every cell (of `site`, or of all
@@ -61,6 +65,7 @@ pub(crate) async fn subscribe(
         known: Arc::default(),
         probation: Arc::default(),
         pinned: Arc::default(),
+        runtime: tokio::runtime::Handle::current(),
     };
     let mut subscribers = Vec::new();
     for stream in [Stream::Audio, Stream::Ft, Stream::Scale] {
@@ -142,8 +147,10 @@ impl Ingest {
         };
         let Some(held) = proven else { return };
         if self.admit(&cell) {
-            ask_info(self.session.clone(), self.router.clone(), cell.clone());
-            pin_routes(self.session.clone(), cell.clone(), self.pinned.clone());
+            let (s, r) = (self.session.clone(), self.router.clone());
+            self.runtime.spawn(ask_info(s, r, cell.clone()));
+            let (s, p) = (self.session.clone(), self.pinned.clone());
+            self.runtime.spawn(pin_routes(s, cell.clone(), p));
         }
         self.router.send(cell, Inbound::Held(held));
     }
@@ -176,11 +183,8 @@ impl Ingest {
 }
 
 /// Asks a new cell's agents for its description (container, liquid).
-fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
-    let Ok(handle) = tokio::runtime::Handle::try_current() else {
-        return;
-    };
-    handle.spawn(async move {
+async fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
+    {
         for attempt in 0..3u64 {
             let key = cell.queryable(Queryable::Info);
             if let Ok(replies) = session.get(&key).timeout(Duration::from_secs(2)).await {
@@ -199,5 +203,5 @@ fn ask_info(session: Session, router: Arc<Router>, cell: CellId) {
             tokio::time::sleep(Duration::from_secs(2 + 3 * attempt)).await;
         }
         tracing::info!(%cell, "no cell info: container unknown (targets in mm only)");
-    });
+    }
 }

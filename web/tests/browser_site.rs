@@ -217,8 +217,6 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
     // within a second and the card that needs attention comes first.
     let start = "return fetch('/api/cells/c1/target', {method: 'PUT', headers: {'content-type': 'application/json'}, body: JSON.stringify({h_air_mm: 20, start: true})}).then(r => r.status);";
     assert_eq!(js(&c, start).await, 200, "the pour starts");
-    let status = js(&c, "return fetch('/api/cells/c1').then(r => r.json()).then(j => [j.container_id, j.state, j.reading]);").await;
-    println!("c1 before: {status}");
     tokio::time::sleep(Duration::from_secs(4)).await;
     let abort = "return fetch('/api/cells/c1/abort', {method: 'POST'}).then(r => r.status);";
     assert_eq!(js(&c, abort).await, 200);
@@ -293,6 +291,15 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
     assert!(title.contains("aborted"), "{title}");
     let points = js(&c, "return fetch(document.getElementById('json').href).then(r => r.json()).then(j => j.pour.course.length);").await;
     println!("report course points: {points}");
+    let known = js(&c, "return fetch(document.getElementById('json').href).then(r => r.json()).then(j => [j.pour.container_id, j.known_profile.length]);").await;
+    assert_eq!(
+        known[0], "c1",
+        "the service knew the cell's container: {known}"
+    );
+    assert!(
+        known[1].as_u64().unwrap_or(0) > 1,
+        "the known profile: {known}"
+    );
     assert!(
         points.as_u64().unwrap_or(0) >= 5,
         "the course of a pour of some seconds: {points}"
