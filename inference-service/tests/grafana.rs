@@ -27,7 +27,10 @@ fn named_in_dashboard() -> BTreeSet<String> {
                     .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
                     .collect();
                 rest = &rest[at + name.len()..];
-                names.insert(name);
+                // The gateway's own are checked by web/tests/grafana.rs.
+                if !name.starts_with("pour_gateway_") {
+                    names.insert(name);
+                }
             }
         }
     }

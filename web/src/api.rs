@@ -28,7 +28,7 @@ use crate::guard::{self, Guards};
 use crate::link::{Link, LinkError};
 use crate::openapi::LayerRefusals;
 use crate::view::{CellDetail, CellSummary};
-use crate::{alarms, calibration, figures, report, session, sse};
+use crate::{alarms, calibration, figures, metrics, report, session, sse};
 use axum::middleware::from_fn_with_state;
 use pour_zenoh::now_ns;
 
@@ -478,8 +478,14 @@ pub fn router(state: Shared, http: &HttpConfig) -> Router {
         .route("/api/{*rest}", axum::routing::any(no_route))
         .with_state(state)
         .merge(streams)
+        .merge(
+            Router::new()
+                .route("/metrics", get(metrics::serve))
+                .with_state(guards.clone()),
+        )
         .layer(from_fn_with_state(guards.clone(), guard::same_origin))
-        .layer(from_fn_with_state(guards, guard::verify_tokens));
+        .layer(from_fn_with_state(guards.clone(), guard::verify_tokens))
+        .layer(from_fn_with_state(guards, metrics::count));
     let cors = if http.cors_origins.is_empty() {
         CorsLayer::new()
     } else {

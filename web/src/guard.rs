@@ -14,7 +14,7 @@
 
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 use axum::body::Body;
 use axum::extract::{ConnectInfo, Request, State};
@@ -41,6 +41,10 @@ pub struct Guards {
     max_streams: usize,
     origins: Vec<String>,
     verifying: tokio::sync::Semaphore,
+    /// Answers by class, for `/metrics`.
+    pub counters: crate::metrics::Counters,
+    /// Requests refused for their credentials (401, or 429 for bad tokens).
+    refused_credentials: AtomicU64,
 }
 
 /// argon2 verifications run at once, whatever the number of addresses.
@@ -55,7 +59,19 @@ impl Guards {
             max_streams,
             origins,
             verifying: tokio::sync::Semaphore::new(VERIFYING_AT_ONCE),
+            counters: crate::metrics::Counters::default(),
+            refused_credentials: AtomicU64::new(0),
         })
+    }
+
+    /// Live event streams open now.
+    pub fn live_streams(&self) -> usize {
+        self.live_streams.load(Ordering::Acquire)
+    }
+
+    /// Requests refused for their credentials so far.
+    pub fn refused_credentials(&self) -> u64 {
+        self.refused_credentials.load(Ordering::Relaxed)
     }
 }
 
@@ -79,6 +95,7 @@ pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Nex
         if let Some(a) = &addr
             && !g.failures.allow(a, now_ns())
         {
+            g.refused_credentials.fetch_add(1, Ordering::Relaxed);
             return ApiError::new(
                 StatusCode::TOO_MANY_REQUESTS,
                 "too many bad tokens from this address; slow down",
@@ -93,6 +110,9 @@ pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Nex
         let _ = tokio::task::spawn_blocking(move || state.auth.verify(&token)).await;
     }
     let response = next.run(req).await;
+    if response.status() == StatusCode::UNAUTHORIZED {
+        g.refused_credentials.fetch_add(1, Ordering::Relaxed);
+    }
     if response.status() == StatusCode::UNAUTHORIZED
         && unknown.is_none()
         && let Some(a) = &addr

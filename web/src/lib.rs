@@ -21,6 +21,7 @@
 //! - [`report`]: a finished pour's report and its course as CSV;
 //!   [`alarms`]: faults and aborts, and operators' acknowledgements;
 //!   [`figures`]: the site's figures over a window.
+//! - [`metrics`]: the gateway's Prometheus metrics at `/metrics`.
 //! - [`serve`]: the TCP side: header and idle timeouts, a connection cap.
 
 pub mod alarms;
@@ -34,6 +35,7 @@ pub mod figures;
 pub mod guard;
 pub mod history;
 pub mod link;
+pub mod metrics;
 pub mod openapi;
 pub mod reading;
 pub mod report;

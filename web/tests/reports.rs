@@ -5,15 +5,12 @@
 mod common;
 use common::*;
 
-use axum::body::Body;
-use axum::http::{Request, StatusCode, header};
-use http_body_util::BodyExt;
+use axum::http::StatusCode;
 use pour_inference::engine::PourSummary;
 use pour_inference::pourlog::PourLog;
 use pour_proto::v1::{CoursePoint, PourState, PourStatus};
 use pour_web::auth::RateLimiter;
 use pour_zenoh::now_ns;
-use tower::ServiceExt;
 
 fn ended(pour_id: u64, state: PourState, started_ns: i64) -> PourSummary {
     let course = (0..50)
@@ -48,18 +45,6 @@ fn ended(pour_id: u64, state: PourState, started_ns: i64) -> PourSummary {
         end_correction_fit: None,
         course,
     }
-}
-
-async fn text(app: &axum::Router, uri: &str) -> (StatusCode, String) {
-    let req = Request::builder()
-        .uri(uri)
-        .header(header::AUTHORIZATION, "Bearer v-token")
-        .body(Body::empty())
-        .unwrap();
-    let resp = app.clone().oneshot(req).await.unwrap();
-    let status = resp.status();
-    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
-    (status, String::from_utf8_lossy(&bytes).into_owned())
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -145,7 +130,7 @@ async fn a_fault_is_listed_acknowledged_and_reported_with_its_course() {
     assert!(!r["known_profile"].as_array().unwrap().is_empty());
     let (st, _) = call(app, "GET", "/api/cells/c1/pours/7", Some("v-token"), None).await;
     assert_eq!(st, StatusCode::NOT_FOUND);
-    let (st, csv) = text(app, "/api/cells/c1/pours/1/course.csv").await;
+    let (st, csv) = text(app, "/api/cells/c1/pours/1/course.csv", Some("v-token")).await;
     assert_eq!(st, StatusCode::OK);
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines.len(), 51);
