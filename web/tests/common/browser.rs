@@ -13,9 +13,15 @@ use hyper_util::client::legacy::connect::HttpConnector;
 pub struct Driver(pub Child);
 
 impl Drop for Driver {
+    /// Chromium too, even when a test fails before closing its session:
+    /// killed alone, chromedriver would leave its browser running.
     fn drop(&mut self) {
+        let tree = descendants(self.0.id());
         let _ = self.0.kill();
         let _ = self.0.wait();
+        for pid in tree {
+            let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+        }
     }
 }
 
@@ -107,9 +113,8 @@ pub async fn screenshot(c: &Client, name: &str) {
     println!("screenshot: {}", out.display());
 }
 
-/// CPU seconds (user + system) of every process descended from `root`.
-pub fn cpu_s_of_tree(root: u32) -> f64 {
-    let tick = 100.0; // USER_HZ on Linux
+/// (pid, parent, CPU ticks) of every process.
+fn processes() -> Vec<(u32, u32, f64)> {
     let mut stats = Vec::new();
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
@@ -123,22 +128,37 @@ pub fn cpu_s_of_tree(root: u32) -> f64 {
             continue;
         };
         let f: Vec<&str> = rest.split_whitespace().collect();
-        let ppid = f.get(1).and_then(|v| v.parse::<u32>().ok()).unwrap_or(0);
-        let cpu = f.get(11).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0)
-            + f.get(12).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-        stats.push((pid, ppid, cpu));
+        let num = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+        stats.push((pid, num(1) as u32, num(11) + num(12)));
     }
-    let mut tree = vec![root];
-    let mut total = 0.0;
+    stats
+}
+
+/// Every process descended from `root`, with its CPU ticks.
+fn tree_of(root: u32) -> Vec<(u32, f64)> {
+    let stats = processes();
+    let mut tree = vec![(root, 0.0)];
     let mut i = 0;
     while i < tree.len() {
-        for (pid, ppid, cpu) in &stats {
-            if *ppid == tree[i] {
-                tree.push(*pid);
-                total += cpu;
-            }
-        }
+        let parent = tree[i].0;
+        tree.extend(
+            stats
+                .iter()
+                .filter(|(_, ppid, _)| *ppid == parent)
+                .map(|(pid, _, cpu)| (*pid, *cpu)),
+        );
         i += 1;
     }
-    total / tick
+    tree.remove(0);
+    tree
+}
+
+fn descendants(root: u32) -> Vec<u32> {
+    tree_of(root).into_iter().map(|(pid, _)| pid).collect()
+}
+
+/// CPU seconds (user + system) of every process descended from `root`.
+pub fn cpu_s_of_tree(root: u32) -> f64 {
+    // USER_HZ on Linux.
+    tree_of(root).iter().map(|(_, cpu)| cpu).sum::<f64>() / 100.0
 }
