@@ -6,8 +6,9 @@
 //!   site, cell and agent ids are validated there.
 //! - [`pcm`]: the s16le sample encoding of [`v1::AudioFrame`].
 //! - [`auth`]: the MAC on every [`v1::PourCommand`], and the keys by cell.
-//! - [`FILE_DESCRIPTOR_SET`]: the compiled schemas, for MCAP recordings and for
-//!   clients in other languages.
+//! - [`FILE_DESCRIPTOR_SET`]: the compiled schemas, for MCAP recordings, the
+//!   Foxglove bridge and clients in other languages; [`schema_name`] names
+//!   each stream's message in it.
 //!
 //! Every `*_time_ns` field is an acquisition time in ns since the Unix epoch;
 //! see `docs/wire.md` for who publishes what, and at what rate.
@@ -94,4 +95,66 @@ pub fn file_descriptor_set() -> prost_types::FileDescriptorSet {
     // The bytes were produced by the build script from the same prost version.
     prost_types::FileDescriptorSet::decode(FILE_DESCRIPTOR_SET)
         .unwrap_or_else(|e| unreachable!("embedded descriptor set is corrupt: {e}"))
+}
+
+/// The full protobuf name of a stream's messages: the schema name of its
+/// MCAP and Foxglove channels.
+pub fn schema_name(stream: keys::Stream) -> String {
+    use keys::Stream;
+    use v1::*;
+    match stream {
+        Stream::Audio => AudioFrame::full_name(),
+        Stream::Ft => WrenchBatch::full_name(),
+        Stream::Scale => ScaleReading::full_name(),
+        Stream::Truth => GroundTruth::full_name(),
+        Stream::EstHeight => HeightEstimate::full_name(),
+        Stream::Status => PourStatus::full_name(),
+        Stream::Profile => ContainerProfile::full_name(),
+        Stream::Cmd => PourCommand::full_name(),
+        Stream::Robot => RobotState::full_name(),
+    }
+}
+
+/// Whether `data` decodes as the stream's message: what recorders and
+/// bridges check before passing a payload on unchanged.
+pub fn decodes(stream: keys::Stream, data: &[u8]) -> bool {
+    use keys::Stream;
+    use v1::*;
+    match stream {
+        Stream::Audio => AudioFrame::decode(data).is_ok(),
+        Stream::Ft => WrenchBatch::decode(data).is_ok(),
+        Stream::Scale => ScaleReading::decode(data).is_ok(),
+        Stream::EstHeight => HeightEstimate::decode(data).is_ok(),
+        Stream::Status => PourStatus::decode(data).is_ok(),
+        Stream::Profile => ContainerProfile::decode(data).is_ok(),
+        Stream::Cmd => PourCommand::decode(data).is_ok(),
+        Stream::Truth => GroundTruth::decode(data).is_ok(),
+        Stream::Robot => RobotState::decode(data).is_ok(),
+    }
+}
+
+#[cfg(test)]
+mod stream_tests {
+    use super::*;
+
+    #[test]
+    fn every_stream_names_a_message_of_the_descriptor_set() {
+        let set = file_descriptor_set();
+        let names: Vec<String> = set
+            .file
+            .iter()
+            .flat_map(|f| {
+                let pkg = f.package().to_owned();
+                f.message_type
+                    .iter()
+                    .map(move |m| format!("{pkg}.{}", m.name()))
+            })
+            .collect();
+        for s in keys::Stream::ALL {
+            assert!(names.contains(&schema_name(s)), "{}", schema_name(s));
+            assert!(decodes(s, &[]), "an empty message decodes as {s:?}");
+        }
+        assert_eq!(schema_name(keys::Stream::EstHeight), "pour.v1.HeightEstimate");
+        assert!(!decodes(keys::Stream::EstHeight, &[0xff, 0xff, 0xff]));
+    }
 }

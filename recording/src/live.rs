@@ -8,9 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use pour_proto::Message;
-use pour_proto::keys::{self, Key, Stream};
-use pour_proto::v1::*;
+use pour_proto::keys::{self, Key};
 
 use crate::{PourWriter, WriteError, schema_name};
 
@@ -86,20 +84,6 @@ impl std::fmt::Debug for LiveRecorder {
 }
 
 /// Whether `data` decodes as the stream's message type.
-fn decodes(stream: Stream, data: &[u8]) -> bool {
-    match stream {
-        Stream::Audio => AudioFrame::decode(data).is_ok(),
-        Stream::Ft => WrenchBatch::decode(data).is_ok(),
-        Stream::Scale => ScaleReading::decode(data).is_ok(),
-        Stream::EstHeight => HeightEstimate::decode(data).is_ok(),
-        Stream::Status => PourStatus::decode(data).is_ok(),
-        Stream::Profile => ContainerProfile::decode(data).is_ok(),
-        Stream::Cmd => PourCommand::decode(data).is_ok(),
-        Stream::Truth => GroundTruth::decode(data).is_ok(),
-        Stream::Robot => RobotState::decode(data).is_ok(),
-    }
-}
-
 impl LiveRecorder {
     pub fn new(dir: &Path, prefix: &str, rotation: Rotation) -> Self {
         Self {
@@ -124,7 +108,7 @@ impl LiveRecorder {
             self.stats.skipped += 1;
             return Ok(());
         };
-        if !decodes(stream, data) {
+        if !pour_proto::decodes(stream, data) {
             self.stats.malformed += 1;
             return Ok(());
         }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use pour_proto::keys::{self, CellId, Key, Stream};
 use pour_proto::v1::*;
-use pour_proto::{Message, Name};
+use pour_proto::Message;
 
 use crate::METADATA_ATTACHMENT;
 
@@ -68,20 +68,9 @@ pub struct Recording {
     pub truncated: Option<String>,
 }
 
-/// The full protobuf name of a stream's messages (the MCAP schema name).
-pub fn schema_name(stream: Stream) -> String {
-    match stream {
-        Stream::Audio => AudioFrame::full_name(),
-        Stream::Ft => WrenchBatch::full_name(),
-        Stream::Scale => ScaleReading::full_name(),
-        Stream::Truth => GroundTruth::full_name(),
-        Stream::EstHeight => HeightEstimate::full_name(),
-        Stream::Status => PourStatus::full_name(),
-        Stream::Profile => ContainerProfile::full_name(),
-        Stream::Cmd => PourCommand::full_name(),
-        Stream::Robot => RobotState::full_name(),
-    }
-}
+/// The full protobuf name of a stream's messages (the MCAP schema name);
+/// its one home is `pour-proto`.
+pub use pour_proto::schema_name;
 
 impl Recording {
     pub fn read(path: &Path) -> Result<Self, ReadError> {

@@ -22,6 +22,10 @@
 //!   [`alarms`]: faults and aborts, and operators' acknowledgements;
 //!   [`figures`]: the site's figures over a window.
 //! - [`serve`]: the TCP side: header and idle timeouts, a connection cap.
+//! - [`foxglove`]: Foxglove live, every cell's streams as protobuf channels
+//!   of a Foxglove WebSocket server, subscribed on Zenoh only while a client
+//!   subscribes; its decisions (cells, caps, `--foxglove`) in
+//!   [`foxglove::plan`], sans-IO.
 
 pub mod alarms;
 pub mod api;
@@ -31,6 +35,7 @@ pub mod catalogue;
 pub mod course;
 pub mod error;
 pub mod figures;
+pub mod foxglove;
 pub mod guard;
 pub mod history;
 pub mod link;
