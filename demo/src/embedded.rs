@@ -17,6 +17,7 @@ use pour_proto::auth::{CommandKey, Keyring};
 use pour_proto::keys::CellId;
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter};
+use pour_web::foxglove::{Bridge, Listen};
 use pour_web::link::Link;
 use pour_zenoh::ZenohArgs;
 use tokio::sync::mpsc::UnboundedReceiver;
@@ -46,6 +47,9 @@ pub struct DemoConfig {
     pub model: PathBuf,
     pub ui: PathBuf,
     pub pour_log: Option<PathBuf>,
+    /// The Foxglove bridge: by default at 127.0.0.1:8765, skipped with a
+    /// warning when the port is taken (the demo still starts).
+    pub foxglove: Listen,
 }
 
 impl Default for DemoConfig {
@@ -71,6 +75,7 @@ impl Default for DemoConfig {
             model: PathBuf::from("models/mpnet.onnx"),
             ui: PathBuf::from("web/ui"),
             pour_log: None,
+            foxglove: Listen::default(),
         }
     }
 }
@@ -85,6 +90,8 @@ pub struct Demo {
     /// Every pour that ends, as the autopilot saw it.
     pub pours: UnboundedReceiver<FinishedPour>,
     pub cells: Vec<CellId>,
+    /// The Foxglove bridge, when it runs.
+    pub foxglove: Option<Bridge>,
     stop: Arc<AtomicBool>,
     sim: Option<std::thread::JoinHandle<Result<Vec<sim_agent::Finished>>>>,
     server: tokio::task::JoinHandle<()>,
@@ -175,7 +182,9 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
     .await
     .context("starting the inference service (ONNX Runtime: `make demo` sets ORT_DYLIB_PATH)")?;
 
-    let link = Link::start(joining().await?, &cfg.site).await?;
+    let gateway = joining().await?;
+    let link = Link::start(gateway.clone(), &cfg.site).await?;
+    let foxglove = pour_web::foxglove::start_as(cfg.foxglove, gateway, &cfg.site).await?;
     let state = Arc::new(AppState {
         link,
         auth: Auth::open(),
@@ -218,6 +227,7 @@ pub async fn start(cfg: DemoConfig) -> Result<Demo> {
         zenoh_endpoint: endpoint,
         pours,
         cells: ids,
+        foxglove,
         stop,
         sim: Some(sim),
         server,

@@ -351,6 +351,7 @@ impl Task {
                     if let Some(c) = change {
                         self.apply(c);
                     }
+                    self.count_refused();
                 }
                 _ = expire.tick() => {
                     for c in self.cells.expire(pour_zenoh::now_ns()) {
@@ -434,6 +435,9 @@ impl Task {
         self.stats
             .channels
             .store(self.by_id.len() as u64, Ordering::Relaxed);
+    }
+
+    fn count_refused(&self) {
         self.stats
             .refused_cells
             .store(self.cells.refused, Ordering::Relaxed);

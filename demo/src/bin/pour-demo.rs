@@ -10,6 +10,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use pour_demo::autopilot::{AutopilotConfig, FinishedPour};
 use pour_demo::embedded::{self, DemoConfig};
+use pour_web::foxglove::{Listen, parse_listen};
 use pour_zenoh::ZenohArgs;
 
 #[derive(Parser, Debug)]
@@ -60,6 +61,11 @@ struct Cli {
     /// Seed of the simulated pours.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Foxglove WebSocket address, or `off`. Without the flag,
+    /// 127.0.0.1:8765 is tried and the demo goes on without Foxglove (with a
+    /// warning) when it is taken (docs/foxglove.md).
+    #[arg(long, value_name = "ADDR|off", value_parser = parse_listen)]
+    foxglove: Option<Listen>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -93,7 +99,8 @@ fn print_tally(tally: (usize, usize, f32)) {
 async fn main() -> Result<()> {
     // The terminal is for the pour lines; the autopilot's INFO logs come
     // with RUST_LOG=pour_demo=info.
-    pour_zenoh::init_logging("warn");
+    // ...and a Foxglove client's malformed messages are told to it, not here.
+    pour_zenoh::init_logging("warn,foxglove::websocket::connected_client=off");
     let cli = Cli::parse();
     pour_proto::keys::validate_id(pour_proto::keys::IdKind::Site, &cli.site)?;
     let mut tally = (0, 0, 0.0);
@@ -138,6 +145,7 @@ async fn main() -> Result<()> {
         model: cli.model.clone(),
         ui: cli.ui.clone(),
         pour_log: cli.pour_log.clone(),
+        foxglove: cli.foxglove.unwrap_or_default(),
     };
     let mut demo = embedded::start(cfg).await?;
     println!("mpnet-pour demo: open {}", demo.url);
@@ -153,6 +161,12 @@ async fn main() -> Result<()> {
         cli.snr,
         demo.zenoh_endpoint
     );
+    if let Some(f) = &demo.foxglove {
+        println!(
+            "Foxglove: open ws://{} in Foxglove, layout deploy/foxglove/cell-layout.json",
+            f.addr
+        );
+    }
     if cli.no_autopilot {
         println!("no autopilot: set targets in the dashboard");
     } else {

@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use pour_web::api::{AppState, HttpConfig, router};
 use pour_web::auth::{Auth, RateLimiter, hash_token};
+use pour_web::foxglove::{Listen, parse_listen};
 use pour_web::link::Link;
 use pour_web::serve::{ConnectionLimits, serve};
 use pour_zenoh::ZenohArgs;
@@ -51,6 +52,11 @@ struct Cli {
     /// Mutating calls per second per token (burst 10).
     #[arg(long, default_value_t = 5.0)]
     rate: f64,
+    /// Foxglove WebSocket address, or `off`. Without the flag,
+    /// 127.0.0.1:8765 is tried and skipped with a warning when taken. No
+    /// authentication: keep it on loopback (docs/foxglove.md).
+    #[arg(long, value_name = "ADDR|off", value_parser = parse_listen)]
+    foxglove: Option<Listen>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -68,7 +74,12 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
-    pour_zenoh::init_logging("info,zenoh=warn,tower_http=info");
+    // A Foxglove client's every malformed message is an ERROR line of the
+    // foxglove crate (and a status sent back to it): off, lest a client
+    // fill the log; RUST_LOG brings them back.
+    pour_zenoh::init_logging(
+        "info,zenoh=warn,tower_http=info,foxglove::websocket::connected_client=off",
+    );
     let cli = Cli::parse();
     if let Some(Command::HashToken { token }) = &cli.command {
         println!("{}", hash_token(token).map_err(anyhow::Error::msg)?);
@@ -88,7 +99,9 @@ async fn main() -> Result<()> {
         }
     };
     let session = pour_zenoh::open(&cli.zenoh).await?;
-    let link = Link::start(session, &cli.site).await?;
+    let link = Link::start(session.clone(), &cli.site).await?;
+    let _foxglove =
+        pour_web::foxglove::start_as(cli.foxglove.unwrap_or_default(), session, &cli.site).await?;
     let state = Arc::new(AppState {
         link,
         auth,
