@@ -154,7 +154,10 @@ mod stream_tests {
             assert!(names.contains(&schema_name(s)), "{}", schema_name(s));
             assert!(decodes(s, &[]), "an empty message decodes as {s:?}");
         }
-        assert_eq!(schema_name(keys::Stream::EstHeight), "pour.v1.HeightEstimate");
+        assert_eq!(
+            schema_name(keys::Stream::EstHeight),
+            "pour.v1.HeightEstimate"
+        );
         assert!(!decodes(keys::Stream::EstHeight, &[0xff, 0xff, 0xff]));
     }
 }

@@ -4,9 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use pour_proto::Message;
 use pour_proto::keys::{self, CellId, Key, Stream};
 use pour_proto::v1::*;
-use pour_proto::Message;
 
 use crate::METADATA_ATTACHMENT;
 

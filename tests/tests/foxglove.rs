@@ -122,7 +122,10 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
         junk["statuses"].as_array().is_some_and(|s| s.len() >= 5),
         "{junk}"
     );
-    assert!(!matching().await, "a Zenoh subscriber before any subscription");
+    assert!(
+        !matching().await,
+        "a Zenoh subscriber before any subscription"
+    );
 
     // A client subscribed for LISTEN_S; the ghost's command key is matched
     // on Zenoh while it is, and only then.
@@ -141,7 +144,10 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
     };
     let (report, matched_while_subscribed) = tokio::join!(run, watch);
     println!("subscribed client: {report}");
-    assert!(matched_while_subscribed, "no Zenoh subscriber while subscribed");
+    assert!(
+        matched_while_subscribed,
+        "no Zenoh subscriber while subscribed"
+    );
     let mut gone = false;
     for _ in 0..50 {
         if !matching().await {
@@ -184,7 +190,10 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
         est["last"]["sequence"].as_u64().unwrap(),
     );
     if s1 > s0 {
-        assert!(count as f64 >= 0.95 * (s1 - s0 + 1) as f64, "{count} of {s0}..={s1}");
+        assert!(
+            count as f64 >= 0.95 * (s1 - s0 + 1) as f64,
+            "{count} of {s0}..={s1}"
+        );
     }
     let h = est["last"]["h_air_mm"].as_f64().unwrap();
     assert!((0.0..=300.0).contains(&h), "{est}");

@@ -28,8 +28,8 @@ use pour_zenoh::zenoh::sample::{Sample, SampleKind};
 use prost::Message;
 use tokio::sync::mpsc;
 
-pub use plan::{DEFAULT_ADDR, Listen, MAX_CELLS, MAX_CHANNELS, parse_listen};
 use plan::{Cells, Change, Subscriptions};
+pub use plan::{DEFAULT_ADDR, Listen, MAX_CELLS, MAX_CHANNELS, parse_listen};
 
 /// How often silent cells are looked for.
 const EXPIRE_EVERY: Duration = Duration::from_secs(5);
@@ -139,9 +139,7 @@ pub async fn start_as(
             Ok(Some(bridge))
         }
         Err(e @ FoxgloveError::Bind { .. }) if !required => {
-            tracing::warn!(
-                "{e}; going on without Foxglove (--foxglove ADDR for another address)"
-            );
+            tracing::warn!("{e}; going on without Foxglove (--foxglove ADDR for another address)");
             Ok(None)
         }
         Err(e) => Err(e),
@@ -149,7 +147,11 @@ pub async fn start_as(
 }
 
 /// Starts the bridge of `site` at `addr`.
-pub async fn start(session: Session, site: &str, addr: SocketAddr) -> Result<Bridge, FoxgloveError> {
+pub async fn start(
+    session: Session,
+    site: &str,
+    addr: SocketAddr,
+) -> Result<Bridge, FoxgloveError> {
     keys::validate_id(keys::IdKind::Site, site)?;
     let stats = Arc::new(BridgeStats::default());
     let ctx = Context::new();
@@ -287,19 +289,20 @@ async fn discover(
 }
 
 /// The descriptor set without its source info (comments): what Foxglove
-/// needs to decode, about a third of the bytes sent in every advertisement.
+/// needs to decode, in a quarter of the bytes (it is in every advertisement).
 fn schema_data() -> &'static [u8] {
-    static DATA: LazyLock<Vec<u8>> = LazyLock::new(|| {
-        match prost_types::FileDescriptorSet::decode(pour_proto::FILE_DESCRIPTOR_SET) {
-            Ok(mut set) => {
-                for f in &mut set.file {
-                    f.source_code_info = None;
+    static DATA: LazyLock<Vec<u8>> =
+        LazyLock::new(|| {
+            match prost_types::FileDescriptorSet::decode(pour_proto::FILE_DESCRIPTOR_SET) {
+                Ok(mut set) => {
+                    for f in &mut set.file {
+                        f.source_code_info = None;
+                    }
+                    set.encode_to_vec()
                 }
-                set.encode_to_vec()
+                Err(_) => pour_proto::FILE_DESCRIPTOR_SET.to_vec(),
             }
-            Err(_) => pour_proto::FILE_DESCRIPTOR_SET.to_vec(),
-        }
-    });
+        });
     &DATA
 }
 

@@ -13,9 +13,8 @@ use pour_zenoh::encode;
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::{Message, client::IntoClientRequest};
 
-type Ws = tokio_tungstenite::WebSocketStream<
-    tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
->;
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 async fn until(what: &str, mut f: impl FnMut() -> bool) {
     let deadline = Instant::now() + Duration::from_secs(10);
@@ -117,7 +116,10 @@ async fn a_key_is_forwarded_only_while_subscribed_and_the_cells_are_capped() {
         }
     }
     assert_eq!(got, sent);
-    until("counted", || snap().malformed == 1 && snap().forwarded == 10).await;
+    until("counted", || {
+        snap().malformed == 1 && snap().forwarded == 10
+    })
+    .await;
 
     // The client goes: so does the Zenoh subscription.
     drop(ws);
