@@ -39,10 +39,11 @@ const DISCOVERY_QUEUE: usize = 4096;
 
 #[derive(Debug, thiserror::Error)]
 pub enum FoxgloveError {
-    #[error("binding the Foxglove bridge at {addr}: {source}")]
+    /// Told in one line (the crate's error already names the OS error).
+    #[error("binding the Foxglove bridge at {addr}: {cause}")]
     Bind {
         addr: SocketAddr,
-        source: foxglove::FoxgloveError,
+        cause: foxglove::FoxgloveError,
     },
     #[error("the Foxglove bridge's Zenoh subscriptions: {0}")]
     Zenoh(String),
@@ -154,6 +155,10 @@ pub async fn start(
 ) -> Result<Bridge, FoxgloveError> {
     keys::validate_id(keys::IdKind::Site, site)?;
     let stats = Arc::new(BridgeStats::default());
+    // Discovery first: a server dropped on a later error would run on.
+    // What it hears waits in the queue for the task.
+    let (disc_tx, disc_rx) = mpsc::channel(DISCOVERY_QUEUE);
+    let discovery = discover(&session, site, disc_tx, stats.clone()).await?;
     let ctx = Context::new();
     let (sub_tx, sub_rx) = mpsc::unbounded_channel();
     let listener = Arc::new(Listener {
@@ -172,11 +177,8 @@ pub async fn start(
         .listener(listener)
         .start()
         .await
-        .map_err(|source| FoxgloveError::Bind { addr, source })?;
+        .map_err(|cause| FoxgloveError::Bind { addr, cause })?;
     let bound = SocketAddr::new(addr.ip(), server.port());
-
-    let (disc_tx, disc_rx) = mpsc::channel(DISCOVERY_QUEUE);
-    let discovery = discover(&session, site, disc_tx, stats.clone()).await?;
     let task = Task {
         session,
         ctx,
