@@ -23,6 +23,10 @@
 //!   [`figures`]: the site's figures over a window.
 //! - [`metrics`]: the gateway's Prometheus metrics at `/metrics`.
 //! - [`serve`]: the TCP side: header and idle timeouts, a connection cap.
+//! - [`foxglove`]: Foxglove live, every cell's streams as protobuf channels
+//!   of a Foxglove WebSocket server, subscribed on Zenoh only while a client
+//!   subscribes; its decisions (cells, caps, `--foxglove`) in
+//!   [`foxglove::plan`], sans-IO.
 
 pub mod alarms;
 pub mod api;
@@ -32,6 +36,7 @@ pub mod catalogue;
 pub mod course;
 pub mod error;
 pub mod figures;
+pub mod foxglove;
 pub mod guard;
 pub mod history;
 pub mod link;
