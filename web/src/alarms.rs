@@ -107,7 +107,7 @@ pub fn merge<'a>(
             out.push(a);
         }
     }
-    out.sort_by(|a, b| b.time_ns.cmp(&a.time_ns));
+    out.sort_by_key(|a| std::cmp::Reverse(a.time_ns));
     out.truncate(limit);
     out
 }

@@ -123,7 +123,7 @@ impl Course {
             .collect();
         // The newest value ends the line, whatever the stride.
         if let Some(last) = est.last()
-            && (est.len() - 1) % step != 0
+            && !(est.len() - 1).is_multiple_of(step)
         {
             out.push(((last * 2.0).round() / 2.0) as f32);
         }

@@ -28,7 +28,7 @@ const PROFILE_STEPS: usize = 40;
 
 /// `r(h) = sum c_i h^i` over `[from, to]`, as (height, radius) points.
 fn reconstructed(coefficients: &[f64], from: f64, to: f64) -> Vec<[f64; 2]> {
-    if coefficients.is_empty() || !(to > from) {
+    if coefficients.is_empty() || !from.is_finite() || !to.is_finite() || to <= from {
         return Vec::new();
     }
     (0..=PROFILE_STEPS)

@@ -246,7 +246,7 @@ mod tests {
             t_s: 1.0,
             ..CoursePoint::default()
         };
-        let mut b = encode_course(&[p.clone(), p]).unwrap();
+        let mut b = encode_course(&[p, p]).unwrap();
         b.truncate(b.len() - 2);
         assert_eq!(decode_course(&b).len(), 1);
         assert!(encode_course(&[]).is_none());
