@@ -10,7 +10,10 @@
 //!   other origins, and event streams beyond a cap; [`session`]: sign-in
 //!   cookies, so that the dashboard's event streams need no open reads.
 //! - [`history`]: pour history merged from several workers. Sans-IO.
-//! - [`signals`]: one watched cell's spectrogram and F/T. Sans-IO.
+//! - [`signals`]: a cell's spectrogram and F/T in bounded rings, read by
+//!   each watcher from its own cursor. Sans-IO. [`signal_store`]: which
+//!   cells' pours are recorded (at most 32, from their start, for a view
+//!   opened mid-pour), and the subscriptions that feed them.
 //! - [`link`]: the Zenoh side: subscribers feeding the view, queries to the
 //!   inference service and the agents.
 //! - [`api`]: routes, handlers, layers and the OpenAPI document (with
@@ -46,6 +49,7 @@ pub mod reading;
 pub mod report;
 pub mod serve;
 pub mod session;
+pub mod signal_store;
 pub mod signals;
 pub mod sse;
 pub mod view;

@@ -14,6 +14,7 @@ use pour_zenoh::zenoh::Session;
 use pour_zenoh::{decode, encode, now_ns};
 use prost::Message;
 
+use crate::signal_store::SignalStore;
 use crate::signals::Signals;
 use crate::view::{SharedView, Update};
 
@@ -43,6 +44,8 @@ pub struct Link {
     /// The latest service counters (JSON), for model info.
     pub service_stats: Arc<Mutex<Option<serde_json::Value>>>,
     pub stats: Arc<LinkStats>,
+    /// Cells' spectrograms and F/T, recorded while they pour.
+    pub signals: Arc<SignalStore>,
 }
 
 fn update_of(stream: Stream, bytes: &[u8]) -> Option<Update> {
@@ -65,7 +68,11 @@ impl Link {
             view: Arc::default(),
             service_stats: Arc::default(),
             stats: Arc::default(),
+            signals: Arc::default(),
         };
+        tokio::runtime::Handle::try_current()
+            .map_err(|e| LinkError::Zenoh(format!("the link needs a tokio runtime: {e}")))?
+            .spawn(crate::signal_store::keep(link.clone()));
         let zerr = |e: pour_zenoh::zenoh::Error| LinkError::Zenoh(e.to_string());
         let kerr = |e: keys::KeyError| LinkError::Zenoh(e.to_string());
         for stream in [
@@ -128,10 +135,14 @@ impl Link {
     }
 
     fn apply(&self, cell: &CellId, u: Update) {
+        let now = now_ns();
+        if let Update::Status(s) = &u {
+            self.signals.status(cell, s, now);
+        }
         let new = {
             let mut v = self.view.lock();
             let new = !v.has_info(cell) && !v.contains(cell);
-            v.apply(cell, u, now_ns());
+            v.apply(cell, u, now);
             new
         };
         if new {
@@ -237,9 +248,10 @@ impl Link {
         self.session
             .declare_subscriber(key)
             .callback(move |sample| {
-                if let Ok(m) = M::decode(&*sample.payload().to_bytes())
-                    && let Ok(mut s) = signals.lock()
-                {
+                if let Ok(m) = M::decode(&*sample.payload().to_bytes()) {
+                    let mut s = signals
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner);
                     push(&mut s, &m);
                 }
             })
