@@ -70,9 +70,6 @@ impl Link {
             stats: Arc::default(),
             signals: Arc::default(),
         };
-        tokio::runtime::Handle::try_current()
-            .map_err(|e| LinkError::Zenoh(format!("the link needs a tokio runtime: {e}")))?
-            .spawn(crate::signal_store::keep(link.clone()));
         let zerr = |e: pour_zenoh::zenoh::Error| LinkError::Zenoh(e.to_string());
         let kerr = |e: keys::KeyError| LinkError::Zenoh(e.to_string());
         for stream in [
@@ -131,6 +128,9 @@ impl Link {
             .background()
             .await
             .map_err(zerr)?;
+        tokio::runtime::Handle::try_current()
+            .map_err(|e| LinkError::Zenoh(format!("the link needs a tokio runtime: {e}")))?
+            .spawn(crate::signal_store::keep(link.clone()));
         Ok(link)
     }
 

@@ -277,6 +277,10 @@ impl Signals {
     /// The pour has ended: it is kept as it is; later signals go to the
     /// live ring after it.
     pub fn freeze(&mut self) {
+        // The pour's last F/T slot is the pour's, not of what comes after.
+        if let Some(done) = self.slot.take() {
+            self.ft.push(point(&done));
+        }
         self.columns.freeze();
         self.ft.freeze();
     }
@@ -517,8 +521,13 @@ mod tests {
         let mut s = Signals::recording(Since::PourStart);
         let mut watching = Cursor::default();
         tone(&mut s, 40);
+        s.push_ft(&batch(1_000_000_000, -1.0));
         let pour = s.delta(&mut watching).columns.len();
         s.freeze();
+        s.push_ft(&batch(9_000_000_000, -1.0));
+        let ft = s.delta(&mut watching).ft;
+        assert_eq!(ft.len(), 1, "the pour's last point, at its end");
+        assert!(s.ft.kept.items.len() == 1 && s.ft.after.as_ref().unwrap().items.is_empty());
         tone(&mut s, 400);
         // The watcher goes on from where it was.
         let d = s.delta(&mut watching);

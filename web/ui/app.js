@@ -87,30 +87,45 @@ function makeCharts() {
   }
 }
 
-// One spectrogram column per value array (0-255, low frequencies at the bottom).
-function drawColumns(cols) {
+// The cell's spectrogram and F/T as the gateway sends them: an event with
+// `signals_from` replaces what is drawn (the pour from its start, at most
+// 90 s, or from the opening), the others append. Columns are base64 bytes.
+const KEEP_COLUMNS = 2816;
+let columns = [];
+
+function onSignals(msg) {
+  if (msg.signals_from) { columns = []; ftSeries = [[], [], [], [], []]; }
+  for (const c of msg.columns) columns.push(Uint8Array.from(atob(c), (ch) => ch.charCodeAt(0)));
+  if (columns.length > KEEP_COLUMNS) columns.splice(0, columns.length - KEEP_COLUMNS);
+  if (msg.columns.length || msg.signals_from) drawColumns();
+  for (const p of msg.ft) ftSeries.forEach((s, i) => s.push(p[i]));
+  const last = ftSeries[0][ftSeries[0].length - 1];
+  while (ftSeries[0].length && ftSeries[0][0] < last - WINDOW_S) ftSeries.forEach((s) => s.shift());
+  if (msg.ft.length || msg.signals_from) ftChart.setData(ftSeries);
+}
+
+// The whole pour so far, low frequencies at the bottom: a pixel a column,
+// from the right, until the pour is wider than the canvas; then squeezed,
+// each pixel the loudest of its columns (a resonance stays visible).
+function drawColumns() {
   const cv = $("waterfall"), g = cv.getContext("2d");
-  if (!cols.length) return;
-  const n = Math.min(cols.length, cv.width);
-  g.drawImage(cv, -n, 0);
-  const img = g.createImageData(n, cv.height);
-  cols.slice(-n).forEach((col, x) => {
-    for (let b = 0; b < cv.height; b++) {
-      const v = col[b] / 255, i = ((cv.height - 1 - b) * n + x) * 4;
+  const n = columns.length, w = Math.min(n, cv.width), h = cv.height;
+  g.clearRect(0, 0, cv.width, h);
+  if (!w) return;
+  const img = g.createImageData(w, h);
+  for (let x = 0; x < w; x++) {
+    const a = Math.floor(x * n / w), b = Math.max(a + 1, Math.floor((x + 1) * n / w));
+    for (let bin = 0; bin < h; bin++) {
+      let m = 0;
+      for (let k = a; k < b; k++) m = Math.max(m, columns[k][bin] || 0);
+      const v = m / 255, i = ((h - 1 - bin) * w + x) * 4;
       img.data[i] = Math.min(255, 3 * v * 255);
       img.data[i + 1] = Math.max(0, Math.min(255, (3 * v - 1) * 255));
       img.data[i + 2] = Math.max(0, Math.min(255, (3 * v - 2) * 255 + 60 * (1 - v)));
       img.data[i + 3] = 255;
     }
-  });
-  g.putImageData(img, cv.width - n, 0);
-}
-
-function onSignals(ft) {
-  for (const p of ft) ftSeries.forEach((s, i) => s.push(p[i]));
-  const last = ftSeries[0][ftSeries[0].length - 1];
-  while (ftSeries[0].length && ftSeries[0][0] < last - 10) ftSeries.forEach((s) => s.shift());
-  if (ft.length) ftChart.setData(ftSeries);
+  }
+  g.putImageData(img, cv.width - w, 0);
 }
 
 function profileData(d) {
@@ -148,8 +163,7 @@ function fillCourse(points) {
 function onCell(msg) {
   const d = msg.detail;
   if (msg.course) fillCourse(msg.course);
-  drawColumns(msg.columns);
-  onSignals(msg.ft);
+  onSignals(msg);
   $("cell-title").textContent = `${d.cell} — ${d.container_name || "container unknown"}`;
   $("facts").innerHTML = [
     ["state", d.state], ["H_a", readingText(d)], ["target", fmt(d.target_h_air_mm) + " mm"],
