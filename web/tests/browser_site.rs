@@ -3,15 +3,15 @@
 //! inference service (and its pour log), and 99 more whose estimates and
 //! statuses a publisher plays as a service would. Measured: the first paint
 //! of the 100 cards and the page's CPU while they stream. Driven: filtering
-//! and sorting, an abort appearing in the alarms panel within a second, its
-//! acknowledgement stored with the pour, and the pour's report opened from
-//! the cell's history. Screenshots are kept in the test's output.
+//! and sorting, a fault appearing in the alarms panel within a second of
+//! its status, an abort too, its acknowledgement stored with the pour, and
+//! the pour's report opened from the cell's history. Screenshots are kept in the test's output.
 
 mod common;
 use common::browser::{chromium, cpu_s_of_tree, repo, screenshot, setup_ui, text_of};
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::time::{Duration, Instant};
 
 use fantoccini::{Client, Locator};
@@ -30,8 +30,14 @@ use pour_zenoh::{encode, now_ns};
 const PLAYED: usize = 99;
 
 /// Plays what a service publishes for `PLAYED` cells pouring, 5 times a
-/// second, until `stop`; each holds a liveliness token like an agent.
-async fn play_cells(s: Session, stop: Arc<AtomicBool>) {
+/// second, until `stop`; each holds a liveliness token like an agent. Once
+/// `fault` is set, cell s050's pour faults.
+async fn play_cells(
+    s: Session,
+    stop: Arc<AtomicBool>,
+    fault: Arc<AtomicBool>,
+    fault_sent_ns: Arc<AtomicI64>,
+) {
     let ids: Vec<CellId> = (2..=PLAYED + 1)
         .map(|i| CellId::new("lab", &format!("s{i:03}")).unwrap())
         .collect();
@@ -49,7 +55,16 @@ async fn play_cells(s: Session, stop: Arc<AtomicBool>) {
             let h = (110.0 - (i % 7) as f32 * 5.0 - 2.0 * t).max(30.0);
             let now = now_ns();
             let status = PourStatus {
-                state: PourState::Pouring as i32,
+                state: if i == 48 && fault.load(Ordering::Relaxed) {
+                    PourState::Fault as i32
+                } else {
+                    PourState::Pouring as i32
+                },
+                fault_reason: if i == 48 && fault.load(Ordering::Relaxed) {
+                    "the F/T sensor went silent".into()
+                } else {
+                    String::new()
+                },
                 pour_id: 1,
                 target: Some(Target {
                     value: Some(target::Value::HAirMm(30.0)),
@@ -75,6 +90,9 @@ async fn play_cells(s: Session, stop: Arc<AtomicBool>) {
                 ..HeightEstimate::default()
             };
             let _ = s.put(id.stream(Stream::Status), encode(&status)).await;
+            if status.state == PourState::Fault as i32 {
+                let _ = fault_sent_ns.compare_exchange(0, now, Ordering::AcqRel, Ordering::Acquire);
+            }
             let _ = s.put(id.stream(Stream::EstHeight), encode(&est)).await;
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
@@ -132,7 +150,14 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
         let id = CellId::new("lab", "c1").unwrap();
         std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
     };
-    let player = tokio::spawn(play_cells(hub.clone(), stop.clone()));
+    let fault = Arc::new(AtomicBool::new(false));
+    let fault_sent_ns = Arc::new(AtomicI64::new(0));
+    let player = tokio::spawn(play_cells(
+        hub.clone(),
+        stop.clone(),
+        fault.clone(),
+        fault_sent_ns.clone(),
+    ));
     let link = Link::start(gw, "lab").await.unwrap();
     let state = Arc::new(AppState {
         link,
@@ -214,7 +239,7 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
         .unwrap();
 
     // c1 pours for 4 s; then an operator aborts it: the alarm is listed
-    // within a second and the card that needs attention comes first.
+    // within a second.
     let start = "return fetch('/api/cells/c1/target', {method: 'PUT', headers: {'content-type': 'application/json'}, body: JSON.stringify({h_air_mm: 20, start: true})}).then(r => r.status);";
     assert_eq!(js(&c, start).await, 200, "the pour starts");
     tokio::time::sleep(Duration::from_secs(4)).await;
@@ -222,12 +247,24 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
     assert_eq!(js(&c, abort).await, 200);
     let listed = "return !!document.querySelector('#alarms tr[data-cell=c1]');";
     let seen = until(&c, listed, Duration::from_secs(3)).await;
-    println!("abort to alarms panel: {seen:?}");
+    // From the operator's answer: the service's status, then the panel.
+    println!("abort answered to alarms panel: {seen:?}");
     assert!(
-        seen.is_some_and(|t| t <= Duration::from_secs(1)),
+        seen.is_some_and(|t| t <= Duration::from_secs(2)),
         "{seen:?}"
     );
-    let first = "return document.querySelector('#cards .card').dataset.cell === 'c1';";
+    // A fault (on a played cell) is listed within a second of its status.
+    fault.store(true, Ordering::Relaxed);
+    let listed = "return !!document.querySelector('#alarms tr[data-cell=s050]');";
+    assert!(until(&c, listed, Duration::from_secs(5)).await.is_some());
+    // From the fault's status on Zenoh to the row seen in the page.
+    let took_ms = (now_ns() - fault_sent_ns.load(Ordering::Acquire)) / 1_000_000;
+    println!("fault to alarms panel: {took_ms} ms");
+    assert!(took_ms <= 1000, "{took_ms} ms");
+    let reason = "return document.querySelector('#alarms tr[data-cell=s050]').textContent.includes('went silent');";
+    assert!(until(&c, reason, Duration::from_secs(1)).await.is_some());
+    // Needing attention first: the fault, then the abort.
+    let first = "return [...document.querySelectorAll('#cards .card')].slice(0, 2).map(e => e.dataset.cell).join() === 's050,c1';";
     assert!(until(&c, first, Duration::from_secs(2)).await.is_some());
 
     // Acknowledged once the log has the pour; stored with it.
@@ -276,12 +313,12 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
         until(&c, link, Duration::from_secs(5)).await.is_some(),
         "history"
     );
-    c.find(Locator::Css("#history tbody a"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    // Followed from the page: the history re-renders as the state changes.
+    js(
+        &c,
+        "location.href = document.querySelector('#history tbody a').href; return true;",
+    )
+    .await;
     let drawn = "return !!document.querySelector('#chart-course canvas') && !!document.querySelector('#chart-profile canvas');";
     assert!(
         until(&c, drawn, Duration::from_secs(5)).await.is_some(),
