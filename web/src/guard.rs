@@ -41,6 +41,8 @@ pub struct Guards {
     max_streams: usize,
     origins: Vec<String>,
     verifying: tokio::sync::Semaphore,
+    /// New tokens waiting for `verifying`.
+    queued_checks: AtomicUsize,
     /// Answers by class, for `/metrics`.
     pub counters: crate::metrics::Counters,
     /// Requests refused for their credentials (401, or 429 for bad tokens).
@@ -49,6 +51,10 @@ pub struct Guards {
 
 /// argon2 verifications run at once, whatever the number of addresses.
 const VERIFYING_AT_ONCE: usize = 2;
+/// New tokens waiting for a verification at most; more are refused (429).
+const MAX_QUEUED_CHECKS: usize = 16;
+/// How long a new token waits for a verification before it is refused.
+const QUEUED_CHECK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 impl Guards {
     pub fn new(state: Shared, max_streams: usize, origins: Vec<String>) -> Arc<Self> {
@@ -59,6 +65,7 @@ impl Guards {
             max_streams,
             origins,
             verifying: tokio::sync::Semaphore::new(VERIFYING_AT_ONCE),
+            queued_checks: AtomicUsize::new(0),
             counters: crate::metrics::Counters::default(),
             refused_credentials: AtomicU64::new(0),
         })
@@ -102,9 +109,26 @@ pub async fn verify_tokens(State(g): State<Arc<Guards>>, req: Request, next: Nex
             )
             .into_response();
         }
-        // argon2 takes ~19 MiB and tens of ms a try: a few at a time.
-        let Ok(_permit) = g.verifying.acquire().await else {
-            return ApiError::unavailable("the gateway is shutting down").into_response();
+        // argon2 takes ~19 MiB and tens of ms a try: a few at a time, and
+        // a bounded queue, so that a flood is refused at once rather than
+        // left waiting into timeouts (a slow, loaded machine included).
+        let queued = g.queued_checks.fetch_add(1, Ordering::AcqRel);
+        let permit = if queued < MAX_QUEUED_CHECKS {
+            tokio::time::timeout(QUEUED_CHECK_WAIT, g.verifying.acquire())
+                .await
+                .ok()
+                .and_then(Result::ok)
+        } else {
+            None
+        };
+        g.queued_checks.fetch_sub(1, Ordering::AcqRel);
+        let Some(_permit) = permit else {
+            g.refused_credentials.fetch_add(1, Ordering::Relaxed);
+            return ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "too many new tokens to check at once; try again",
+            )
+            .into_response();
         };
         let (state, token) = (g.state.clone(), token.clone());
         let _ = tokio::task::spawn_blocking(move || state.auth.verify(&token)).await;

@@ -7,71 +7,21 @@
 //! test output.
 
 mod common;
-use common::browser::{chromium, repo, screenshot, setup_ui, text_containing, text_of};
+use common::browser::{chromium, screenshot, setup_ui, text_containing, text_of};
+use common::sim::SimSite;
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use fantoccini::Locator;
-use pour_edge::bridge::BridgeConfig;
-use pour_edge::sim_agent;
-use pour_edge::simcell::{SimCell, SimCellConfig, container};
-use pour_inference::service::{self, ServiceConfig};
-use pour_proto::keys::CellId;
-use pour_web::api::{AppState, HttpConfig, router};
-use pour_web::auth::{Auth, RateLimiter};
-use pour_web::link::Link;
-use pour_zenoh::now_ns;
+use pour_edge::simcell::container;
 
 #[tokio::test(flavor = "multi_thread")]
 async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     setup_ui();
 
     // A site: one simulated cell, the inference service, the gateway.
-    let (hub, gw) = pour_zenoh::loopback_pair().await.unwrap();
-    let _svc = service::start(
-        hub.clone(),
-        ServiceConfig {
-            site: Some("lab".into()),
-            model: repo().join("models/mpnet.onnx"),
-            ..ServiceConfig::default()
-        },
-    )
-    .await
-    .expect("the service starts (ORT_DYLIB_PATH set by make test)");
-    let sim = SimCell::new(
-        SimCellConfig {
-            container: container("1").unwrap(),
-            liquid: pour_sim::material::Liquid::WATER,
-            noise: None,
-            seed: 21,
-            repeat_after_s: None,
-            bridge: BridgeConfig::default(),
-        },
-        now_ns(),
-    )
-    .unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let sim_thread = {
-        let (stop, s) = (stop.clone(), hub.clone());
-        let id = CellId::new("lab", "c1").unwrap();
-        std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
-    };
-    let link = Link::start(gw, "lab").await.unwrap();
-    let state = Arc::new(AppState {
-        link,
-        auth: Auth::open(),
-        limiter: RateLimiter::new(10, 5.0),
-    });
-    let http = HttpConfig {
-        cors_origins: vec![],
-        ui_dir: Some(repo().join("web/ui")),
-        ..HttpConfig::default()
-    };
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(async move { axum::serve(listener, router(state, &http)).await });
+    let site = SimSite::start(21, None).await;
+    let addr = site.serve_ui().await;
 
     // Chromium through its WebDriver.
     let (_driver, c) = chromium(1280, 800).await;
@@ -204,6 +154,4 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
         screenshot(&c, name).await;
     }
     let _ = c.close().await;
-    stop.store(true, Ordering::Relaxed);
-    let _ = sim_thread.join();
 }

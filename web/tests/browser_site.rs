@@ -8,22 +8,16 @@
 //! the pour's report opened from the cell's history. Screenshots are kept in the test's output.
 
 mod common;
-use common::browser::{chromium, cpu_s_of_tree, repo, screenshot, setup_ui, text_of};
+use common::browser::{chromium, cpu_s_of_tree, screenshot, setup_ui, text_of};
+use common::sim::SimSite;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::time::{Duration, Instant};
 
 use fantoccini::{Client, Locator};
-use pour_edge::bridge::BridgeConfig;
-use pour_edge::sim_agent;
-use pour_edge::simcell::{SimCell, SimCellConfig, container};
-use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{CellId, Stream};
 use pour_proto::v1::{HeightEstimate, PourState, PourStatus, SourceWeights, Target, target};
-use pour_web::api::{AppState, HttpConfig, router};
-use pour_web::auth::{Auth, RateLimiter};
-use pour_web::link::Link;
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::{encode, now_ns};
 
@@ -120,36 +114,8 @@ async fn until(c: &Client, script: &str, within: Duration) -> Option<Duration> {
 async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
     setup_ui();
     let dir = tempfile::tempdir().unwrap();
-    let (hub, gw) = pour_zenoh::loopback_pair().await.unwrap();
-    let _svc = service::start(
-        hub.clone(),
-        ServiceConfig {
-            site: Some("lab".into()),
-            model: repo().join("models/mpnet.onnx"),
-            pour_log: Some(dir.path().join("pours.db")),
-            ..ServiceConfig::default()
-        },
-    )
-    .await
-    .expect("the service starts (ORT_DYLIB_PATH set by make test)");
-    let sim = SimCell::new(
-        SimCellConfig {
-            container: container("1").unwrap(),
-            liquid: pour_sim::material::Liquid::WATER,
-            noise: None,
-            seed: 5,
-            repeat_after_s: None,
-            bridge: BridgeConfig::default(),
-        },
-        now_ns(),
-    )
-    .unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let sim_thread = {
-        let (stop, s) = (stop.clone(), hub.clone());
-        let id = CellId::new("lab", "c1").unwrap();
-        std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
-    };
+    let site = SimSite::start(5, Some(dir.path().join("pours.db"))).await;
+    let (hub, stop) = (site.hub.clone(), site.stop.clone());
     let fault = Arc::new(AtomicBool::new(false));
     let fault_sent_ns = Arc::new(AtomicI64::new(0));
     let player = tokio::spawn(play_cells(
@@ -158,19 +124,7 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
         fault.clone(),
         fault_sent_ns.clone(),
     ));
-    let link = Link::start(gw, "lab").await.unwrap();
-    let state = Arc::new(AppState {
-        link,
-        auth: Auth::open(),
-        limiter: RateLimiter::new(10, 5.0),
-    });
-    let http = HttpConfig {
-        ui_dir: Some(repo().join("web/ui")),
-        ..HttpConfig::default()
-    };
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    tokio::spawn(async move { axum::serve(listener, router(state, &http)).await });
+    let addr = site.serve_ui().await;
     tokio::time::sleep(Duration::from_secs(2)).await;
 
     let (driver, c) = chromium(1400, 900).await;
@@ -354,5 +308,4 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
     let _ = c.close().await;
     stop.store(true, Ordering::Relaxed);
     let _ = player.await;
-    let _ = sim_thread.join();
 }

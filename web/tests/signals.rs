@@ -6,30 +6,18 @@
 //! record; after the pour, a view opened later gets the finished pour and
 //! then the live signals.
 
-use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+mod common;
+use common::sim::SimSite;
+
 use std::time::{Duration, Instant};
 
 use axum::Router;
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
 use http_body_util::BodyExt;
-use pour_edge::bridge::BridgeConfig;
-use pour_edge::sim_agent;
-use pour_edge::simcell::{SimCell, SimCellConfig, container};
-use pour_inference::service::{self, ServiceConfig};
-use pour_proto::keys::CellId;
-use pour_web::api::{AppState, HttpConfig, router};
-use pour_web::auth::{Auth, RateLimiter};
-use pour_web::link::Link;
 use pour_web::signals::{COLUMNS_PER_S, FT_SLOT_NS};
 use pour_zenoh::now_ns;
 use tower::ServiceExt;
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
 
 async fn call(
     app: &Router,
@@ -179,44 +167,8 @@ async fn follow(
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_view_opened_mid_pour_gets_its_signals_from_the_start_then_live() {
-    let (hub, gw) = pour_zenoh::loopback_pair().await.unwrap();
-    let _svc = service::start(
-        hub.clone(),
-        ServiceConfig {
-            site: Some("lab".into()),
-            model: repo().join("models/mpnet.onnx"),
-            ..ServiceConfig::default()
-        },
-    )
-    .await
-    .expect("the service starts (ORT_DYLIB_PATH set by make test)");
-    let sim = SimCell::new(
-        SimCellConfig {
-            container: container("1").unwrap(),
-            liquid: pour_sim::material::Liquid::WATER,
-            noise: None,
-            seed: 5,
-            repeat_after_s: None,
-            bridge: BridgeConfig::default(),
-        },
-        now_ns(),
-    )
-    .unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let sim_thread = {
-        let (stop, s) = (stop.clone(), hub.clone());
-        let id = CellId::new("lab", "c1").unwrap();
-        std::thread::spawn(move || sim_agent::run(&s, vec![(id, sim)], &stop))
-    };
-    let link = Link::start(gw, "lab").await.unwrap();
-    let app = router(
-        Arc::new(AppState {
-            link,
-            auth: Auth::open(),
-            limiter: RateLimiter::new(10, 5.0),
-        }),
-        &HttpConfig::default(),
-    );
+    let site = SimSite::start(5, None).await;
+    let app = site.app(false).await;
     let mut known = false;
     for _ in 0..100 {
         let (st, d) = call(&app, "GET", "/api/cells/c1", None).await;
@@ -319,7 +271,4 @@ async fn a_view_opened_mid_pour_gets_its_signals_from_the_start_then_live() {
         t_last < ended as f64 / 1e9 + 5.0,
         "F/T kept to the linger's end"
     );
-
-    stop.store(true, Ordering::Relaxed);
-    let _ = sim_thread.join();
 }
