@@ -8,6 +8,7 @@
 //! a fault is listed the moment it happens.
 
 use axum::Json;
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, Query, State};
 use axum::http::HeaderMap;
 use pour_proto::v1::{PourAck, PourState, PourStatus};
@@ -19,6 +20,7 @@ use utoipa::{IntoParams, ToSchema};
 use crate::api::{JsonBody, Shared, authorize, link_error};
 use crate::auth::Role;
 use crate::error::{ApiError, ErrorBody};
+use crate::report::pour_path;
 
 /// Most alarms listed.
 pub const MAX_ALARMS: usize = 200;
@@ -161,9 +163,10 @@ pub struct AckBody {
 pub(crate) async fn acknowledge(
     State(s): State<Shared>,
     headers: HeaderMap,
-    Path((cell, pour_id)): Path<(String, u64)>,
+    path: Result<Path<(String, u64)>, PathRejection>,
     JsonBody(body): JsonBody<AckBody>,
 ) -> Result<Json<Value>, ApiError> {
+    let Path((cell, pour_id)) = pour_path(path)?;
     let who = authorize(&s, &headers, Role::Operator)?;
     let id = pour_proto::keys::CellId::new(&s.link.site, &cell)
         .map_err(|e| ApiError::bad_request(format!("cell {cell:?}: {e}")))?;

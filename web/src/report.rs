@@ -4,6 +4,7 @@
 //! (`.../course.csv`). The page is `report.html?cell=..&pour=..`.
 
 use axum::Json;
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, header};
 use axum::response::{IntoResponse, Response};
@@ -21,6 +22,14 @@ use crate::error::{ApiError, ErrorBody};
 pub struct PourSelector {
     /// The pour's start, ns; the newest pour of the id when absent.
     pub started_ns: Option<i64>,
+}
+
+/// The cell and pour id of a pour's path; a pour id that is not a number
+/// is a JSON 400 like every other refusal.
+pub(crate) fn pour_path(
+    path: Result<Path<(String, u64)>, PathRejection>,
+) -> Result<Path<(String, u64)>, ApiError> {
+    path.map_err(|e| ApiError::bad_request(format!("the path: {}", e.body_text())))
 }
 
 /// Points of the reconstructed profile drawn over its valid range.
@@ -132,9 +141,10 @@ async fn one_pour(
 pub(crate) async fn get_report(
     State(s): State<Shared>,
     headers: HeaderMap,
-    Path((cell, pour_id)): Path<(String, u64)>,
+    path: Result<Path<(String, u64)>, PathRejection>,
     q: Result<Query<PourSelector>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Json<Value>, ApiError> {
+    let Path((cell, pour_id)) = pour_path(path)?;
     let row = one_pour(&s, &headers, &cell, pour_id, q).await?;
     Ok(Json(report(row)))
 }
@@ -147,9 +157,10 @@ pub(crate) async fn get_report(
 pub(crate) async fn get_course_csv(
     State(s): State<Shared>,
     headers: HeaderMap,
-    Path((cell, pour_id)): Path<(String, u64)>,
+    path: Result<Path<(String, u64)>, PathRejection>,
     q: Result<Query<PourSelector>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Response, ApiError> {
+    let Path((cell, pour_id)) = pour_path(path)?;
     let row = one_pour(&s, &headers, &cell, pour_id, q).await?;
     let name = format!("attachment; filename=\"{cell}-pour-{pour_id}.csv\"");
     let mut resp = course_csv(&row).into_response();
