@@ -90,6 +90,19 @@ impl v1::TargetRequest {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/pour_v1_descriptor.bin"));
 
+/// The full names (`package.Message`) of the top-level messages of `set`.
+pub fn message_names(set: &prost_types::FileDescriptorSet) -> Vec<String> {
+    set.file
+        .iter()
+        .flat_map(|f| {
+            let pkg = f.package().to_owned();
+            f.message_type
+                .iter()
+                .map(move |m| format!("{pkg}.{}", m.name()))
+        })
+        .collect()
+}
+
 /// Decodes [`FILE_DESCRIPTOR_SET`].
 pub fn file_descriptor_set() -> prost_types::FileDescriptorSet {
     // The bytes were produced by the build script from the same prost version.
@@ -139,17 +152,7 @@ mod stream_tests {
 
     #[test]
     fn every_stream_names_a_message_of_the_descriptor_set() {
-        let set = file_descriptor_set();
-        let names: Vec<String> = set
-            .file
-            .iter()
-            .flat_map(|f| {
-                let pkg = f.package().to_owned();
-                f.message_type
-                    .iter()
-                    .map(move |m| format!("{pkg}.{}", m.name()))
-            })
-            .collect();
+        let names = message_names(&file_descriptor_set());
         for s in keys::Stream::ALL {
             assert!(names.contains(&schema_name(s)), "{}", schema_name(s));
             assert!(decodes(s, &[]), "an empty message decodes as {s:?}");

@@ -484,16 +484,7 @@ mod tests {
         let data = schema_data();
         assert!(data.len() <= pour_proto::FILE_DESCRIPTOR_SET.len());
         let set = prost_types::FileDescriptorSet::decode(data).unwrap();
-        let names: Vec<String> = set
-            .file
-            .iter()
-            .flat_map(|f| {
-                let pkg = f.package().to_owned();
-                f.message_type
-                    .iter()
-                    .map(move |m| format!("{pkg}.{}", m.name()))
-            })
-            .collect();
+        let names = pour_proto::message_names(&set);
         for s in Stream::ALL {
             assert!(names.contains(&pour_proto::schema_name(s)));
         }

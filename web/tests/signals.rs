@@ -7,40 +7,18 @@
 //! then the live signals.
 
 mod common;
+use common::call;
 use common::sim::SimSite;
 
 use std::time::{Duration, Instant};
 
 use axum::Router;
 use axum::body::Body;
-use axum::http::{Request, StatusCode, header};
+use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use pour_web::signals::{COLUMNS_PER_S, FT_SLOT_NS};
 use pour_zenoh::now_ns;
 use tower::ServiceExt;
-
-async fn call(
-    app: &Router,
-    method: &str,
-    uri: &str,
-    body: Option<&str>,
-) -> (StatusCode, serde_json::Value) {
-    let req = Request::builder().method(method).uri(uri);
-    let req = match body {
-        Some(b) => req
-            .header(header::CONTENT_TYPE, "application/json")
-            .body(Body::from(b.to_owned())),
-        None => req.body(Body::empty()),
-    }
-    .unwrap();
-    let resp = app.clone().oneshot(req).await.unwrap();
-    let status = resp.status();
-    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
-    (
-        status,
-        serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null),
-    )
-}
 
 /// One open `/api/cells/{cell}/events` stream, read event by event.
 struct Events {
@@ -171,7 +149,7 @@ async fn a_view_opened_mid_pour_gets_its_signals_from_the_start_then_live() {
     let app = site.app(false).await;
     let mut known = false;
     for _ in 0..100 {
-        let (st, d) = call(&app, "GET", "/api/cells/c1", None).await;
+        let (st, d) = call(&app, "GET", "/api/cells/c1", None, None).await;
         if st == StatusCode::OK && d["state"] == "Idle" && d["container_id"] == "c1" {
             known = true;
             break;
@@ -185,6 +163,7 @@ async fn a_view_opened_mid_pour_gets_its_signals_from_the_start_then_live() {
         &app,
         "PUT",
         "/api/cells/c1/target",
+        None,
         Some(r#"{"h_air_mm": 15, "start": true}"#),
     )
     .await;
@@ -242,7 +221,7 @@ async fn a_view_opened_mid_pour_gets_its_signals_from_the_start_then_live() {
     drop(a);
 
     // The pour ends; opened 5 s later, the view shows it, then goes live.
-    let (st, r) = call(&app, "POST", "/api/cells/c1/abort", None).await;
+    let (st, r) = call(&app, "POST", "/api/cells/c1/abort", None, None).await;
     let ended = now_ns();
     assert_eq!(st, StatusCode::OK, "{r}");
     tokio::time::sleep(Duration::from_secs(5)).await;
