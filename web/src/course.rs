@@ -111,21 +111,20 @@ impl Course {
     /// The established estimate at most `n` times over the course, to the
     /// nearest 0.5 mm: an overview card's sparkline.
     pub fn spark(&self, n: usize) -> Vec<f32> {
-        let est: Vec<f64> = self.points.iter().filter_map(|(_, p)| p.0[1]).collect();
-        if est.is_empty() || n == 0 {
+        // Every overview event asks this of every cell: no copy of the course.
+        let est = || self.points.iter().filter_map(|(_, p)| p.0[1]);
+        let len = est().count();
+        if len == 0 || n == 0 {
             return Vec::new();
         }
-        let step = est.len().div_ceil(n);
-        let mut out: Vec<f32> = est
-            .iter()
-            .step_by(step)
-            .map(|v| ((v * 2.0).round() / 2.0) as f32)
-            .collect();
+        let step = len.div_ceil(n);
+        let half_mm = |v: f64| ((v * 2.0).round() / 2.0) as f32;
+        let mut out: Vec<f32> = est().step_by(step).map(half_mm).collect();
         // The newest value ends the line, whatever the stride.
-        if let Some(last) = est.last()
-            && !(est.len() - 1).is_multiple_of(step)
+        if !(len - 1).is_multiple_of(step)
+            && let Some(last) = est().next_back()
         {
-            out.push(((last * 2.0).round() / 2.0) as f32);
+            out.push(half_mm(last));
         }
         out
     }

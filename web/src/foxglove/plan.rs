@@ -269,7 +269,7 @@ mod tests {
         let ch = channels_of(&cell("c1"));
         assert_eq!(ch.len(), Stream::ALL.len());
         let est = ch.iter().find(|c| c.stream == Stream::EstHeight).unwrap();
-        assert_eq!(est.topic, "pour/v1/demo/c1/est/height");
+        assert_eq!(est.topic, cell("c1").stream(Stream::EstHeight));
         assert_eq!(est.schema_name, "pour.v1.HeightEstimate");
         let topics: BTreeSet<_> = ch.iter().map(|c| &c.topic).collect();
         assert_eq!(topics.len(), ch.len(), "distinct topics");
