@@ -131,6 +131,9 @@ async fn a_site_of_100_cells_its_alarms_and_a_pour_report() {
     c.goto(&format!("http://{addr}/")).await.unwrap();
     let cards = "return document.querySelectorAll('.card').length >= 100;";
     let painted = until(&c, cards, Duration::from_secs(15)).await;
+    // The time is taken just after the frame that painted them.
+    let timed = "return !!window.overviewFirstPaint && window.overviewFirstPaint.ms != null;";
+    until(&c, timed, Duration::from_secs(5)).await;
     let paint_ms = js(
         &c,
         "return window.overviewFirstPaint ? window.overviewFirstPaint.ms : null;",
