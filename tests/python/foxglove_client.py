@@ -8,13 +8,13 @@ the client; binary frames from the server, opcode 1 `MessageData`:
 u8 opcode, u32 LE subscription id, u64 LE timestamp ns, payload.
 
 usage:
-  foxglove_client.py subscribe URL SECONDS TOPIC [TOPIC...]
-      waits (up to 30 s) until every TOPIC is advertised, subscribes to them,
-      receives for SECONDS, decodes every message with the schema the server
-      advertised, prints one JSON report.
+  foxglove_client.py subscribe URL SUBPROTOCOL SECONDS TOPIC [TOPIC...]
+      connects offering only SUBPROTOCOL, waits (up to 30 s) until every
+      TOPIC is advertised, subscribes to them, receives for SECONDS, decodes
+      every message with the schema the server advertised, prints one JSON
+      report.
   foxglove_client.py garbage URL
-      sends malformed and unexpected messages, then tries the old subprotocol
-      name alone; prints one JSON report.
+      sends malformed and unexpected messages; prints one JSON report.
 """
 
 import asyncio
@@ -29,7 +29,6 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.asyncio.client import connect
 
 SUBPROTOCOL = "foxglove.sdk.v1"
-LEGACY_SUBPROTOCOL = "foxglove.websocket.v1"
 ADVERTISE_TIMEOUT_S = 30.0
 
 
@@ -57,15 +56,20 @@ def message_class(schema_b64, schema_name):
 def describe(msg):
     """A few fields of a decoded message, for the report."""
     out = {}
-    for field in ("h_air_mm", "sequence", "model_id", "acquisition_time_ns", "state"):
-        if field in msg.DESCRIPTOR.fields_by_name:
+    fields = msg.DESCRIPTOR.fields_by_name
+    for field in ("h_air_mm", "sequence", "model_id", "acquisition_time_ns", "state",
+                  "width", "height", "step", "encoding"):
+        if field in fields:
             out[field] = getattr(msg, field)
+    if "data" in fields:
+        out["data_len"] = len(msg.data)
+        out["data_max"] = max(msg.data) if msg.data else 0
     return out
 
 
-async def subscribe(url, seconds, topics):
+async def subscribe(url, subprotocol, seconds, topics):
     report = {"statuses": [], "topics": {}}
-    async with connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+    async with connect(url, subprotocols=[subprotocol], max_size=None) as ws:
         report["subprotocol"] = ws.subprotocol
         channels = {}
         deadline = time.monotonic() + ADVERTISE_TIMEOUT_S
@@ -202,20 +206,14 @@ async def garbage(url):
                         report["statuses"].append(m.get("message"))
     except websockets.exceptions.ConnectionClosed:
         report["closed_by_server"] = True
-    # The protocol's old name alone.
-    try:
-        async with connect(url, subprotocols=[LEGACY_SUBPROTOCOL]) as ws:
-            report["legacy_subprotocol"] = ws.subprotocol
-    except Exception as e:
-        report["legacy_refused"] = type(e).__name__
     return report
 
 
 def main():
     mode = sys.argv[1]
     if mode == "subscribe":
-        url, seconds, topics = sys.argv[2], float(sys.argv[3]), sys.argv[4:]
-        report = asyncio.run(subscribe(url, seconds, topics))
+        url, subprotocol, seconds = sys.argv[2], sys.argv[3], float(sys.argv[4])
+        report = asyncio.run(subscribe(url, subprotocol, seconds, sys.argv[5:]))
     elif mode == "garbage":
         report = asyncio.run(garbage(sys.argv[2]))
     else:

@@ -13,6 +13,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use pour_e2e::{Child, CommandKeys, client_of, repo, router_here, spawn_sim, wait_for};
 use pour_proto::keys::{CellId, Stream};
+use pour_web::foxglove::plan::spectrogram_topic;
+use pour_web::foxglove::waterfall;
 use serde_json::Value;
 
 /// Seconds the client stays subscribed.
@@ -129,10 +131,22 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
 
     // A client subscribed for LISTEN_S; the ghost's command key is matched
     // on Zenoh while it is, and only then.
+    // It offers only the protocol's old name, as older Foxglove and
+    // Lichtblick builds do.
     let est_topic = f1.stream(Stream::EstHeight);
     let cmd_topic = ghost.stream(Stream::Cmd);
+    let spectrogram = spectrogram_topic(&f1);
     let listen = LISTEN_S.to_string();
-    let args = ["subscribe", &url, &listen, &est_topic, &cmd_topic];
+    let legacy = "foxglove.websocket.v1";
+    let args = [
+        "subscribe",
+        &url,
+        legacy,
+        &listen,
+        &est_topic,
+        &cmd_topic,
+        &spectrogram,
+    ];
     let run = python(&args);
     let watch = async {
         let mut seen = false;
@@ -163,7 +177,7 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
     );
 
     // Advertised: every stream of both cells, protobuf with its schema.
-    assert_eq!(report["subprotocol"], "foxglove.sdk.v1");
+    assert_eq!(report["subprotocol"], legacy);
     let topics: Vec<&str> = report["advertised_topics"]
         .as_array()
         .unwrap()
@@ -174,6 +188,7 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
         for s in Stream::ALL {
             assert!(topics.contains(&cell.stream(s).as_str()), "{topics:?}");
         }
+        assert!(topics.contains(&spectrogram_topic(cell).as_str()));
     }
     assert_eq!(report["not_protobuf"], serde_json::json!([]), "{report}");
 
@@ -212,13 +227,38 @@ async fn a_foxglove_client_decodes_live_estimates_at_the_zenoh_rate() {
     let foxglove_hz = est["rate_hz"].as_f64().unwrap();
     println!(
         "advertised {} channels; {count} HeightEstimate over {:.2} s: {foxglove_hz:.2} Hz on Foxglove, \
-         {zenoh_hz:.2} Hz on Zenoh ({on_zenoh} samples); old subprotocol name alone: {}",
+         {zenoh_hz:.2} Hz on Zenoh ({on_zenoh} samples), subprotocol {legacy}",
         report["advertised"],
         last - first,
-        junk["legacy_refused"]
     );
     assert!(
         (foxglove_hz - zenoh_hz).abs() <= 0.2 * zenoh_hz,
         "{foxglove_hz} Hz on Foxglove, {zenoh_hz} Hz on Zenoh"
+    );
+
+    // The spectrogram: images the Image panel draws, at their rate, not black.
+    let sp = &report["topics"][spectrogram.as_str()];
+    assert_eq!(sp["schema_name"], "foxglove.RawImage", "{sp}");
+    assert_eq!(sp["undecodable"], 0, "{sp}");
+    let img = &sp["last"];
+    assert_eq!(img["encoding"], "rgb8", "{sp}");
+    let (w, h) = (waterfall::WIDTH as u64, pour_web::signals::BINS as u64);
+    assert_eq!(
+        (img["width"].as_u64(), img["height"].as_u64()),
+        (Some(w), Some(h))
+    );
+    assert_eq!(img["data_len"].as_u64(), Some(w * h * 3), "{sp}");
+    assert!(
+        img["data_max"].as_u64() > Some(100),
+        "a black spectrogram: {sp}"
+    );
+    let rate = sp["rate_hz"].as_f64().unwrap();
+    println!(
+        "spectrogram: {} images of {w}x{h}, {rate:.2} a second",
+        sp["count"]
+    );
+    assert!(
+        (rate - waterfall::IMAGES_PER_S).abs() <= 0.25 * waterfall::IMAGES_PER_S,
+        "{rate} images a second"
     );
 }

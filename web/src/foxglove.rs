@@ -1,8 +1,9 @@
 //! Foxglove live: a WebSocket server speaking the Foxglove protocol
-//! (subprotocol `foxglove.sdk.v1`, the renamed `foxglove.websocket.v1`)
-//! that advertises every stream of every cell of the site as a channel
-//! (topic = Zenoh key, encoding and schema `protobuf`, as in the recordings)
-//! and forwards Zenoh samples byte for byte as they arrive.
+//! (subprotocol `foxglove.sdk.v1`, or its first name `foxglove.websocket.v1`
+//! through the [`door`]) that advertises every stream of every cell of the
+//! site as a channel (topic = Zenoh key, encoding and schema `protobuf`, as
+//! in the recordings) and forwards Zenoh samples byte for byte as they
+//! arrive; and each cell's audio as a spectrogram image ([`waterfall`]).
 //!
 //! A cell's channels appear when the cell is heard (a status, an agent's
 //! token) and go when it is forgotten ([`plan`]). A Zenoh key is subscribed
@@ -10,17 +11,20 @@
 //! bridge costs the site two discovery subscribers. The server has no
 //! authentication: see `docs/foxglove.md`.
 
+pub mod door;
 pub mod plan;
+pub mod waterfall;
 
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, LazyLock};
+use std::sync::{Arc, LazyLock, Mutex};
 use std::time::Duration;
 
+use foxglove::schemas::RawImage;
 use foxglove::websocket::{ChannelView, Client, ServerListener};
-use foxglove::{ChannelBuilder, ChannelId, Context, PartialMetadata, RawChannel, Schema};
+use foxglove::{ChannelBuilder, ChannelId, Context, Encode, PartialMetadata, RawChannel, Schema};
 use pour_proto::keys::{self, CellId, Key, KeyError, Stream};
 use pour_zenoh::zenoh::Session;
 use pour_zenoh::zenoh::pubsub::Subscriber;
@@ -28,8 +32,9 @@ use pour_zenoh::zenoh::sample::{Sample, SampleKind};
 use prost::Message;
 use tokio::sync::mpsc;
 
-use plan::{Cells, Change, Subscriptions};
-pub use plan::{DEFAULT_ADDR, Listen, MAX_CELLS, MAX_CHANNELS, parse_listen};
+pub use plan::{CHANNELS_PER_CELL, DEFAULT_ADDR, Listen, MAX_CELLS, MAX_CHANNELS, parse_listen};
+use plan::{Cells, Change, Feed, Subscriptions};
+use waterfall::Waterfall;
 
 /// How often silent cells are looked for.
 const EXPIRE_EVERY: Duration = Duration::from_secs(5);
@@ -43,8 +48,10 @@ pub enum FoxgloveError {
     #[error("binding the Foxglove bridge at {addr}: {cause}")]
     Bind {
         addr: SocketAddr,
-        cause: foxglove::FoxgloveError,
+        cause: std::io::Error,
     },
+    #[error("starting the Foxglove server: {0}")]
+    Server(foxglove::FoxgloveError),
     #[error("the Foxglove bridge's Zenoh subscriptions: {0}")]
     Zenoh(String),
     #[error(transparent)]
@@ -67,6 +74,10 @@ pub struct BridgeStats {
     pub refused_cells: AtomicU64,
     /// Discovery samples dropped because the bridge's queue was full.
     pub dropped_discovery: AtomicU64,
+    /// Clients turned away because [`door::MAX_CLIENTS`] were connected.
+    pub refused_clients: AtomicU64,
+    /// Clients whose handshake was too slow, too large or malformed.
+    pub refused_handshakes: AtomicU64,
 }
 
 /// [`BridgeStats`] read at one moment.
@@ -80,6 +91,8 @@ pub struct StatsSnapshot {
     pub malformed: u64,
     pub refused_cells: u64,
     pub dropped_discovery: u64,
+    pub refused_clients: u64,
+    pub refused_handshakes: u64,
 }
 
 impl BridgeStats {
@@ -94,6 +107,8 @@ impl BridgeStats {
             malformed: r(&self.malformed),
             refused_cells: r(&self.refused_cells),
             dropped_discovery: r(&self.dropped_discovery),
+            refused_clients: r(&self.refused_clients),
+            refused_handshakes: r(&self.refused_handshakes),
         }
     }
 }
@@ -106,12 +121,14 @@ pub struct Bridge {
     pub stats: Arc<BridgeStats>,
     server: Option<foxglove::WebSocketServerHandle>,
     task: tokio::task::JoinHandle<()>,
+    door: tokio::task::JoinHandle<()>,
     _discovery: Vec<Subscriber<()>>,
 }
 
 impl Drop for Bridge {
     fn drop(&mut self) {
         self.task.abort();
+        self.door.abort();
         if let Some(server) = self.server.take() {
             // Dropping the shutdown handle aborts the clients' tasks at once.
             drop(server.stop());
@@ -159,26 +176,29 @@ pub async fn start(
     // What it hears waits in the queue for the task.
     let (disc_tx, disc_rx) = mpsc::channel(DISCOVERY_QUEUE);
     let discovery = discover(&session, site, disc_tx, stats.clone()).await?;
+    // The door first: failing to bind the address given is the one error
+    // a user can do something about (another port).
+    let door = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|cause| FoxgloveError::Bind { addr, cause })?;
+    let bound = door.local_addr().unwrap_or(addr);
     let ctx = Context::new();
     let (sub_tx, sub_rx) = mpsc::unbounded_channel();
     let listener = Arc::new(Listener {
         tx: sub_tx,
         stats: stats.clone(),
     });
-    // The server's format is "host:port": an IPv6 host needs its brackets.
-    let host = match addr {
-        SocketAddr::V4(a) => a.ip().to_string(),
-        SocketAddr::V6(a) => format!("[{}]", a.ip()),
-    };
+    // The crate's server listens behind the door, on a loopback port.
     let server = foxglove::WebSocketServer::new()
         .name(format!("pour-web {site}"))
-        .bind(host, addr.port())
+        .bind("127.0.0.1", 0)
         .context(&ctx)
         .listener(listener)
         .start()
         .await
-        .map_err(|cause| FoxgloveError::Bind { addr, cause })?;
-    let bound = SocketAddr::new(addr.ip(), server.port());
+        .map_err(FoxgloveError::Server)?;
+    let inner = SocketAddr::from(([127, 0, 0, 1], server.port()));
+    let door = tokio::spawn(door::serve(door, inner, stats.clone()));
     let task = Task {
         session,
         ctx,
@@ -195,6 +215,7 @@ pub async fn start(
         stats,
         server: Some(server),
         task,
+        door,
         _discovery: discovery,
     })
 }
@@ -329,7 +350,8 @@ struct Task {
     stats: Arc<BridgeStats>,
     cells: Cells,
     channels: BTreeMap<CellId, Vec<Arc<RawChannel>>>,
-    by_id: HashMap<ChannelId, (Arc<RawChannel>, Stream)>,
+    /// Each channel, what it carries and the Zenoh key it is made from.
+    by_id: HashMap<ChannelId, (Arc<RawChannel>, Feed, String)>,
     subs: Subscriptions<ChannelId>,
     zenoh: HashMap<ChannelId, Subscriber<()>>,
 }
@@ -392,24 +414,11 @@ impl Task {
     /// Subscribes to the channel's key on Zenoh, forwarding what decodes.
     async fn declare(&mut self, id: ChannelId) {
         // A channel removed since the client subscribed: nothing to forward.
-        let Some((channel, stream)) = self.by_id.get(&id).cloned() else {
+        let Some((channel, feed, key)) = self.by_id.get(&id).cloned() else {
             return;
         };
-        let stats = self.stats.clone();
-        let ch = channel.clone();
-        let declared = self
-            .session
-            .declare_subscriber(channel.topic().to_owned())
-            .callback(move |s: Sample| {
-                let bytes = s.payload().to_bytes();
-                if !pour_proto::decodes(stream, &bytes) {
-                    stats.malformed.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
-                ch.log_with_meta(&bytes, PartialMetadata::with_log_time(log_time(&s)));
-                stats.forwarded.fetch_add(1, Ordering::Relaxed);
-            })
-            .await;
+        let forward = forwarder(feed, channel.clone(), self.stats.clone());
+        let declared = self.session.declare_subscriber(key).callback(forward).await;
         match declared {
             Ok(sub) => {
                 tracing::info!("Foxglove: subscribed {}", channel.topic());
@@ -451,20 +460,25 @@ impl Task {
     fn advertise(&mut self, cell: CellId) {
         let mut built = Vec::new();
         for spec in plan::channels_of(&cell) {
-            let channel = ChannelBuilder::new(spec.topic.clone())
-                .context(&self.ctx)
-                .message_encoding("protobuf")
-                .schema(Schema::new(
+            let schema = match spec.feed {
+                Feed::Stream(_) => Some(Schema::new(
                     spec.schema_name,
                     "protobuf",
                     Cow::Borrowed(schema_data()),
-                ))
+                )),
+                Feed::Spectrogram => RawImage::get_schema(),
+            };
+            let channel = ChannelBuilder::new(spec.topic.clone())
+                .context(&self.ctx)
+                .message_encoding("protobuf")
+                .schema(schema)
                 .add_metadata("site", cell.site())
                 .add_metadata("cell", cell.cell())
                 .build_raw();
             match channel {
                 Ok(ch) => {
-                    self.by_id.insert(ch.id(), (ch.clone(), spec.stream));
+                    let key = cell.stream(spec.feed.source());
+                    self.by_id.insert(ch.id(), (ch.clone(), spec.feed, key));
                     built.push(ch);
                 }
                 Err(e) => tracing::warn!("Foxglove: channel {}: {e}", spec.topic),
@@ -472,6 +486,44 @@ impl Task {
         }
         tracing::info!("Foxglove: {cell} advertised ({} channels)", built.len());
         self.channels.insert(cell, built);
+    }
+}
+
+/// What a Zenoh subscriber of `feed` does with a sample: a stream's is
+/// passed on if it decodes; the audio of a spectrogram becomes an image
+/// every few frames.
+fn forwarder(
+    feed: Feed,
+    channel: Arc<RawChannel>,
+    stats: Arc<BridgeStats>,
+) -> impl Fn(Sample) + Send + Sync + 'static {
+    let waterfall = Mutex::new(Waterfall::default());
+    let frame_id = channel.metadata().get("cell").cloned().unwrap_or_default();
+    move |s: Sample| {
+        let bytes = s.payload().to_bytes();
+        let malformed = || stats.malformed.fetch_add(1, Ordering::Relaxed);
+        let out = match feed {
+            Feed::Stream(stream) => {
+                if !pour_proto::decodes(stream, &bytes) {
+                    malformed();
+                    return;
+                }
+                bytes.into_owned()
+            }
+            Feed::Spectrogram => {
+                let Ok(frame) = pour_proto::v1::AudioFrame::decode(&bytes[..]) else {
+                    malformed();
+                    return;
+                };
+                let Ok(mut w) = waterfall.lock() else { return };
+                if !w.push(&frame) {
+                    return;
+                }
+                w.image(log_time(&s), &frame_id).encode_to_vec()
+            }
+        };
+        channel.log_with_meta(&out, PartialMetadata::with_log_time(log_time(&s)));
+        stats.forwarded.fetch_add(1, Ordering::Relaxed);
     }
 }
 

@@ -29,7 +29,9 @@
 //! - [`foxglove`]: Foxglove live, every cell's streams as protobuf channels
 //!   of a Foxglove WebSocket server, subscribed on Zenoh only while a client
 //!   subscribes; its decisions (cells, caps, `--foxglove`) in
-//!   [`foxglove::plan`], sans-IO.
+//!   [`foxglove::plan`], the spectrogram images in [`foxglove::waterfall`]
+//!   and the handshake's bounds and old subprotocol name in
+//!   [`foxglove::door`], sans-IO cores.
 
 pub mod alarms;
 pub mod api;

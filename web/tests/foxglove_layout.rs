@@ -25,8 +25,10 @@ fn paths(layout: &Value) -> Vec<String> {
         for p in cfg["paths"].as_array().into_iter().flatten() {
             out.push(p["value"].as_str().unwrap().to_owned());
         }
-        if let Some(t) = cfg["topicPath"].as_str() {
-            out.push(t.to_owned());
+        for t in [&cfg["topicPath"], &cfg["imageMode"]["imageTopic"]] {
+            if let Some(t) = t.as_str() {
+                out.push(t.to_owned());
+            }
         }
     }
     out
@@ -50,7 +52,7 @@ fn message<'a>(set: &'a FileDescriptorSet, full_name: &str) -> &'a DescriptorPro
 fn the_layout_names_only_advertised_channels_and_their_fields() {
     let layout = layout();
     let panels: Vec<&String> = layout["configById"].as_object().unwrap().keys().collect();
-    for kind in ["Plot!", "StateTransitions!", "RawMessages!"] {
+    for kind in ["Plot!", "StateTransitions!", "RawMessages!", "Image!"] {
         assert!(
             panels.iter().any(|p| p.starts_with(kind)),
             "{kind} {panels:?}"
@@ -66,6 +68,9 @@ fn the_layout_names_only_advertised_channels_and_their_fields() {
             .find(|c| c.topic == topic)
             .unwrap_or_else(|| panic!("{topic} is not advertised"));
         topics.insert(topic.to_owned());
+        if fields.is_empty() {
+            continue;
+        }
         let mut msg = message(&set, &channel.schema_name);
         for field in fields.split('.').filter(|f| !f.is_empty()) {
             let name = field.split('[').next().unwrap_or(field);
@@ -79,7 +84,7 @@ fn the_layout_names_only_advertised_channels_and_their_fields() {
             }
         }
     }
-    for stream in ["est/height", "status", "ft", "audio"] {
+    for stream in ["est/height", "status", "ft", "audio", "audio/spectrogram"] {
         assert!(
             topics.contains(&format!("pour/v1/demo/c1/{stream}")),
             "{stream}: {topics:?}"

@@ -13,8 +13,14 @@ use pour_proto::keys::{CellId, Stream};
 /// table, nor every client's advertisements, without bound.
 pub const MAX_CELLS: usize = 256;
 
-/// Channels advertised at once, at most: one per stream of every cell.
-pub const MAX_CHANNELS: usize = MAX_CELLS * Stream::ALL.len();
+/// A cell's channels: one per stream, and its spectrogram.
+pub const CHANNELS_PER_CELL: usize = Stream::ALL.len() + 1;
+
+/// Channels advertised at once, at most.
+pub const MAX_CHANNELS: usize = MAX_CELLS * CHANNELS_PER_CELL;
+
+/// The spectrogram's message: Foxglove's Image panel draws it.
+pub const SPECTROGRAM_SCHEMA: &str = "foxglove.RawImage";
 
 /// A cell with no agent token that has not been heard (status) for this
 /// long is forgotten and its channels removed, ns.
@@ -59,25 +65,53 @@ pub fn parse_listen(s: &str) -> Result<Listen, String> {
     }
 }
 
-/// One channel of a cell: its topic is the Zenoh key, as in the recordings.
+/// What a channel carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Feed {
+    /// A stream's samples, byte for byte.
+    Stream(Stream),
+    /// Images of the cell's audio, made by the bridge.
+    Spectrogram,
+}
+
+impl Feed {
+    /// The stream a subscription to this channel subscribes to on Zenoh.
+    pub fn source(self) -> Stream {
+        match self {
+            Feed::Stream(s) => s,
+            Feed::Spectrogram => Stream::Audio,
+        }
+    }
+}
+
+/// One channel of a cell: a stream's topic is its Zenoh key, as in the
+/// recordings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ChannelSpec {
     pub topic: String,
-    pub stream: Stream,
+    pub feed: Feed,
     /// Full protobuf message name (`pour.v1.HeightEstimate`).
     pub schema_name: String,
 }
 
-/// The channels advertised for `cell`: one per stream.
+/// The spectrogram's topic: beside the audio's key (it is never on Zenoh).
+pub fn spectrogram_topic(cell: &CellId) -> String {
+    format!("{}/spectrogram", cell.stream(Stream::Audio))
+}
+
+/// The channels advertised for `cell`: one per stream, and its spectrogram.
 pub fn channels_of(cell: &CellId) -> Vec<ChannelSpec> {
-    Stream::ALL
-        .into_iter()
-        .map(|stream| ChannelSpec {
-            topic: cell.stream(stream),
-            stream,
-            schema_name: pour_proto::schema_name(stream),
-        })
-        .collect()
+    let streams = Stream::ALL.into_iter().map(|stream| ChannelSpec {
+        topic: cell.stream(stream),
+        feed: Feed::Stream(stream),
+        schema_name: pour_proto::schema_name(stream),
+    });
+    let spectrogram = ChannelSpec {
+        topic: spectrogram_topic(cell),
+        feed: Feed::Spectrogram,
+        schema_name: SPECTROGRAM_SCHEMA.to_owned(),
+    };
+    streams.chain([spectrogram]).collect()
 }
 
 /// What happened to the set of advertised cells.
@@ -267,13 +301,20 @@ mod tests {
     #[test]
     fn channels_are_the_zenoh_keys_with_their_message_names() {
         let ch = channels_of(&cell("c1"));
-        assert_eq!(ch.len(), Stream::ALL.len());
-        let est = ch.iter().find(|c| c.stream == Stream::EstHeight).unwrap();
+        assert_eq!(ch.len(), CHANNELS_PER_CELL);
+        let est = ch
+            .iter()
+            .find(|c| c.feed == Feed::Stream(Stream::EstHeight))
+            .unwrap();
         assert_eq!(est.topic, cell("c1").stream(Stream::EstHeight));
         assert_eq!(est.schema_name, "pour.v1.HeightEstimate");
         let topics: BTreeSet<_> = ch.iter().map(|c| &c.topic).collect();
         assert_eq!(topics.len(), ch.len(), "distinct topics");
-        assert_eq!(MAX_CHANNELS, 9 * 256);
+        assert_eq!(MAX_CHANNELS, 10 * 256);
+        let sp = ch.iter().find(|c| c.feed == Feed::Spectrogram).unwrap();
+        assert_eq!(sp.topic, "pour/v1/demo/c1/audio/spectrogram");
+        assert_eq!(sp.schema_name, "foxglove.RawImage");
+        assert_eq!(sp.feed.source(), Stream::Audio);
     }
 
     #[test]
