@@ -20,6 +20,7 @@
 //! however late the estimate is. Time is always an argument.
 
 mod adopt;
+mod dry;
 mod flow_end;
 mod halt;
 mod stop_rule;
@@ -28,6 +29,7 @@ mod watchdog;
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{CommandKind, PourState, PourStatus, StopCause, Target, target};
 
+use dry::FlowWatch;
 use flow_end::FlowEnd;
 pub use flow_end::loudness;
 pub use stop_rule::{Predicted, normal_quantile};
@@ -84,6 +86,11 @@ pub struct ControllerConfig {
     /// The flow counts as ended when the mass out of the bottle (F/T) grows
     /// by less than this...
     pub settled_mass_g: f32,
+    /// While pouring, the flow has stopped on its own (the bottle is
+    /// empty) once neither the F/T's nor the scale's mass has grown by
+    /// `dry_mass_g` for `dry_for_ns`.
+    pub dry_mass_g: f32,
+    pub dry_for_ns: i64,
     /// ...or, without F/T mass, when |dH/dt| stays below this...
     pub settled_rate_mm_s: f32,
     /// ...for this long.
@@ -124,6 +131,8 @@ impl Default for ControllerConfig {
             max_sigma_mm: 15.0,
             uncertain_for_ns: 3_000_000_000,
             settled_mass_g: 3.0,
+            dry_mass_g: 3.0,
+            dry_for_ns: 2_000_000_000,
             settled_rate_mm_s: 1.5,
             settled_for_ns: 400 * MS,
             settle_ns: 1000 * MS,
@@ -222,6 +231,8 @@ pub struct Controller {
     mass_quiet: Option<(i64, f32)>,
     /// The pour's loudness, which hears when the flow ended after the stop.
     flow_end: FlowEnd,
+    /// Whether the flow goes on while pouring.
+    flow_watch: FlowWatch,
     last_observation: Option<Observation>,
     /// Measured stopping latencies (stop sent to flow ended), newest last.
     latencies_ns: Vec<i64>,
@@ -256,6 +267,7 @@ impl Controller {
             quiet_since: None,
             mass_quiet: None,
             flow_end: FlowEnd::default(),
+            flow_watch: FlowWatch::default(),
             last_observation: None,
             latencies_ns: Vec::new(),
             next_pour_id: 1,
@@ -387,6 +399,7 @@ impl Controller {
                 self.agreeing = 0;
                 self.quiet_since = None;
                 self.flow_end = FlowEnd::default();
+                self.flow_watch = FlowWatch::default();
                 self.unsure_since = None;
                 self.without_ft = self
                     .last_ft_ns
@@ -478,7 +491,11 @@ impl Controller {
                 .observe(now, obs.loudness, obs.flowing, stopping);
         }
         match self.state() {
-            PourState::Pouring => self.observe_pouring(obs, actions),
+            PourState::Pouring => {
+                if !self.watch_flow(&obs, actions) {
+                    self.observe_pouring(obs, actions);
+                }
+            }
             PourState::Stopping => {
                 // The flow ended when the bottle stopped losing mass; the
                 // model's estimate drifts in the silence after a pour, so

@@ -1,6 +1,7 @@
 //! Closed loop without Zenoh: a simulated cell's wire messages go through the
 //! aligner, the committed MP-Net (ONNX Runtime) and the controller, whose
-//! robot commands drive the simulated robot. The pour must end near its target.
+//! robot commands drive the simulated robot. The pour must end near its
+//! target; a bottle that runs dry before it must fault the pour, saying so.
 
 use std::path::PathBuf;
 
@@ -21,6 +22,11 @@ fn model_path() -> PathBuf {
 }
 
 struct Outcome {
+    state: PourState,
+    fault_reason: String,
+    /// Simulated time when the pour ended, and when the bottle ran empty.
+    ended_s: f64,
+    bottle_empty_s: Option<f64>,
     final_truth_mm: f64,
     final_estimate_mm: f32,
     target_mm: f32,
@@ -28,11 +34,25 @@ struct Outcome {
     estimates: usize,
 }
 
+/// A pour that must end Done.
 fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
+    let o = run(container, seed, target_mm, mode, Scenario::fill_the_bottle);
+    assert_eq!(o.state, PourState::Done, "the pour did not finish");
+    o
+}
+
+/// A pour in the scenario `setup` makes of the container's.
+fn run(
+    container: usize,
+    seed: u64,
+    target_mm: f32,
+    mode: Mode,
+    setup: impl FnOnce(Scenario) -> Scenario,
+) -> Outcome {
     let mut model = OnnxModel::load(&model_path()).expect("the committed model loads");
     let c = Container::builtin(container).unwrap();
     let spec = c.to_spec();
-    let scenario = Scenario::new(c, seed).fill_the_bottle();
+    let scenario = setup(Scenario::new(c, seed));
     let mic = scenario.mic_rate_hz;
     let mut cell = Cell::new(scenario).unwrap();
     let mut enc = WireEncoder::new(mic, T0).unwrap();
@@ -53,8 +73,12 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
     let mut last_estimate = f32::NAN;
     let mut profile_error = None;
     let mut started = false;
-    while cell.time_s() < 70.0 {
+    let mut bottle_empty_s = None;
+    while cell.time_s() < 90.0 {
         cell.step(0.001, &mut out);
+        if started && bottle_empty_s.is_none() && cell.truth().source_volume_ml < 0.5 {
+            bottle_empty_s = Some(cell.time_s());
+        }
         let now = T0 + (cell.time_s() * 1e9) as i64 + 2_000_000;
         let mut msgs = Vec::new();
         enc.encode(&out, |m| msgs.push(m)).unwrap();
@@ -122,13 +146,18 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
                 .and_then(|p| p.mean_radius_error_mm);
             break;
         }
+        if matches!(
+            pipe.controller.state(),
+            PourState::Fault | PourState::Aborted
+        ) {
+            break;
+        }
     }
-    assert_eq!(
-        pipe.controller.state(),
-        PourState::Done,
-        "the pour did not finish"
-    );
     Outcome {
+        state: pipe.controller.state(),
+        fault_reason: pipe.controller.status().fault_reason.clone(),
+        ended_s: cell.time_s(),
+        bottle_empty_s,
         final_truth_mm: cell.truth().h_air_mm,
         final_estimate_mm: last_estimate,
         target_mm,
@@ -171,4 +200,31 @@ fn window_mode_also_closes_the_loop() {
         o.final_truth_mm, o.estimates
     );
     assert!(err.abs() < 8.0, "off by {err:.1} mm");
+}
+
+#[test]
+fn a_bottle_that_runs_dry_faults_the_pour_and_says_why() {
+    // 80 ml in the bottle, for a target that needs far more.
+    let o = run(1, 14, 20.0, Mode::Streaming, |s| Scenario {
+        source_fill_ml: Some(80.0),
+        ..s
+    });
+    let empty = o.bottle_empty_s.expect("the bottle ran empty");
+    eprintln!(
+        "dry bottle: empty at {empty:.2} s, {:?} at {:.2} s ({:.2} s later): {}; air column {:.1} mm",
+        o.state,
+        o.ended_s,
+        o.ended_s - empty,
+        o.fault_reason,
+        o.final_truth_mm
+    );
+    assert_eq!(o.state, PourState::Fault);
+    assert!(
+        o.fault_reason.contains("bottle is empty"),
+        "{}",
+        o.fault_reason
+    );
+    // The flow's tail and the 2 s without growth, not the 75 s limit.
+    assert!(o.ended_s - empty < 4.0, "{:.2} s", o.ended_s - empty);
+    assert!(o.final_truth_mm > 20.0, "it never reached its target");
 }
