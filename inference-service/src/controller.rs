@@ -491,10 +491,8 @@ impl Controller {
                 .observe(now, obs.loudness, obs.flowing, stopping);
         }
         match self.state() {
-            PourState::Pouring => {
-                if !self.watch_flow(&obs, actions) {
-                    self.observe_pouring(obs, actions);
-                }
+            PourState::Pouring if !self.watch_flow(&obs, actions) => {
+                self.observe_pouring(obs, actions);
             }
             PourState::Stopping => {
                 // The flow ended when the bottle stopped losing mass; the
