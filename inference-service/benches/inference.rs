@@ -1,9 +1,15 @@
 //! `cargo bench -p pour-inference --bench inference` (with ORT_DYLIB_PATH set,
 //! as `make bench` does): prints the cost of a model step per cell at several
 //! batch sizes, window mode against streaming, and the whole engine per
-//! cell-hop (decode, align, STFT, model, controller) from wire messages.
+//! cell-hop (decode, align, STFT, model, controller) from wire messages,
+//! beside the model step at the same batch and the engine's heap
+//! allocations per cell-hop in the steady state (the second half of the
+//! pour; the bench's own copies of the messages are not counted).
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use pour_features::contract::{AUDIO_BINS, FT_VALUES};
@@ -15,6 +21,29 @@ use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
 use pour_sim::wire::{WireEncoder, WireMessage};
 use prost::Message;
+
+/// The system allocator, counting allocations (ONNX Runtime's own, in
+/// C++, are not seen: they are not the engine's).
+struct Counting;
+
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
 
 fn model() -> OnnxModel {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
@@ -44,6 +73,7 @@ fn main() {
     let audio = vec![0.1f32; AUDIO_BINS];
     let ft = [0.1f32; FT_VALUES];
     let mut streaming_1 = 0.0;
+    let mut step_per_cell = BTreeMap::new();
     for batch in [1usize, 16, 64, 256] {
         let frames: Vec<(&[f32], &[f32])> = (0..batch).map(|_| (&audio[..], &ft[..])).collect();
         let mut states: Vec<_> = (0..batch).map(|_| m.zero_state()).collect();
@@ -55,6 +85,7 @@ fn main() {
             streaming_1 = us;
         }
         let per = us / batch as f64;
+        step_per_cell.insert(batch, per);
         println!(
             "| {batch} | {us:.0} | {per:.1} | {:.0} |",
             1e6 / (per * 62.5)
@@ -74,9 +105,9 @@ fn main() {
 
     // The whole engine from wire messages: N simulated cells, 4 s each.
     println!(
-        "\n| cells | µs per cell-hop (engine: decode, align, STFT, model, controller) | cells in real time per core |"
+        "\n| cells | µs per cell-hop (engine: decode, align, STFT, model, controller) | model step µs per cell-step (same batch, above) | engine beyond the model, µs | heap allocations per cell-hop (steady state) | cells in real time per core |"
     );
-    println!("|---|---|---|");
+    println!("|---|---|---|---|---|---|");
     let msgs = cell_messages(4.0);
     for cells in [1usize, 64, 256] {
         let mut engine = Engine::new(EngineConfig::default(), model());
@@ -85,8 +116,17 @@ fn main() {
             .collect();
         let mut out = Vec::new();
         let hops = msgs.iter().filter(|m| matches!(m.0, Stream::Audio)).count();
+        let half = msgs.len() / 2;
+        let (mut steady_hops, mut copies, mut allocs_from) = (0usize, 0u64, 0u64);
         let started = Instant::now();
-        for (kind, bytes, t) in &msgs {
+        for (i, (kind, bytes, t)) in msgs.iter().enumerate() {
+            if i == half {
+                allocs_from = ALLOCS.load(Ordering::Relaxed);
+            }
+            if i >= half {
+                steady_hops += usize::from(matches!(kind, Stream::Audio));
+                copies += ids.len() as u64;
+            }
             for id in &ids {
                 let msg = match kind {
                     Stream::Audio => Inbound::Audio(bytes.clone()),
@@ -101,7 +141,14 @@ fn main() {
             }
         }
         let us = started.elapsed().as_secs_f64() * 1e6 / (hops * cells) as f64;
-        println!("| {cells} | {us:.1} | {:.0} |", 1e6 / (us * 62.5));
+        let allocs = ALLOCS.load(Ordering::Relaxed) - allocs_from - copies;
+        let per_hop = allocs as f64 / (steady_hops * cells) as f64;
+        let step = step_per_cell.get(&cells).copied().unwrap_or(f64::NAN);
+        println!(
+            "| {cells} | {us:.1} | {step:.1} | {:.1} | {per_hop:.1} | {:.0} |",
+            us - step,
+            1e6 / (us * 62.5)
+        );
     }
 }
 
