@@ -6,6 +6,10 @@
 //! allocations per cell-hop in the steady state (the second half of the
 //! pour; the bench's own copies of the messages are not counted).
 
+// A counting global allocator is the one unsafe code here: it only
+// forwards to the system allocator.
+#![allow(unsafe_code)]
+
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
