@@ -25,11 +25,12 @@ mod profile_feed;
 mod quiet;
 mod rate;
 mod uncommanded;
+mod weigh;
 mod witness;
 pub use calibration::{Calibrations, EndCorrection, SharedCalibrations};
 use quiet::Quiet;
 use rate::{keep_recent, slope_per_s};
-use witness::{Resonance, scale_air_mm};
+use witness::Resonance;
 
 const GRAVITY: f64 = 9.80665;
 /// Frames in a 4 s window (window mode).
@@ -289,28 +290,6 @@ impl CellPipeline {
         r
     }
 
-    /// Scale readings are not a model input; they give the truth for the log.
-    pub fn push_scale(&mut self, msg: &ScaleReading, now_ns: i64) {
-        if msg.mass_g.is_finite() {
-            self.last_seen_ns = now_ns;
-            self.last_scale = Some(*msg);
-            // Only once the flow is established, as the filter's level
-            // at the onset anchors a scale that weighs only the gain.
-            if let (Some(shape), Some(_)) = (self.controller.shape(), self.scale_ref)
-                && let Some((air, absolute)) = scale_air_mm(
-                    shape,
-                    self.cfg.density_g_ml,
-                    msg.mass_g,
-                    self.scale_at_start,
-                    self.scale_ref,
-                )
-            {
-                let t = self.clock.scale_time(msg.time_ns, now_ns);
-                self.height.scale_air_mm(t, air, absolute);
-            }
-        }
-    }
-
     pub fn last_scale(&self) -> Option<&ScaleReading> {
         self.last_scale.as_ref()
     }
@@ -429,6 +408,7 @@ impl CellPipeline {
         {
             self.height.hold_still();
         }
+        let weighing = self.scale_ref.is_some();
         self.scale_ref = match (established, self.scale_ref) {
             (false, _) => None,
             (true, Some(r)) => Some(r),
@@ -443,6 +423,9 @@ impl CellPipeline {
                     )
                 }),
         };
+        if !weighing && self.scale_ref.is_some() {
+            self.weigh_at_onset(frame.received_ns);
+        }
         keep_recent(&mut self.recent, (frame.t_ns, h_raw), self.cfg.rate_span_ns);
         // The filter's rate once the flow is established; a regression over
         // the raw estimates before it (or without the filter).

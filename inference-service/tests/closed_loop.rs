@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use pour_geometry::ContainerShape;
 use pour_inference::cell::{CellConfig, CellPipeline, Mode};
 use pour_inference::controller::Action;
+use pour_inference::model::{LstmState, Model};
 use pour_inference::runner::OnnxModel;
 use pour_proto::v1::{CommandKind, PourState, Target};
 use pour_sim::cell::{Cell, Scenario, StepOutput};
@@ -36,20 +37,28 @@ struct Outcome {
 
 /// A pour that must end Done.
 fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
-    let o = run(container, seed, target_mm, mode, Scenario::fill_the_bottle);
+    let model = OnnxModel::load(&model_path()).expect("the committed model loads");
+    let o = run(
+        model,
+        container,
+        seed,
+        target_mm,
+        mode,
+        Scenario::fill_the_bottle,
+    );
     assert_eq!(o.state, PourState::Done, "the pour did not finish");
     o
 }
 
 /// A pour in the scenario `setup` makes of the container's.
-fn run(
+fn run<M: Model>(
+    mut model: M,
     container: usize,
     seed: u64,
     target_mm: f32,
     mode: Mode,
     setup: impl FnOnce(Scenario) -> Scenario,
 ) -> Outcome {
-    let mut model = OnnxModel::load(&model_path()).expect("the committed model loads");
     let c = Container::builtin(container).unwrap();
     let spec = c.to_spec();
     let scenario = setup(Scenario::new(c, seed));
@@ -62,10 +71,10 @@ fn run(
     };
     let mut pipe = CellPipeline::new(
         cfg,
-        model.info.norm,
+        model.norm(),
         Some(ContainerShape::from_spec(&spec).unwrap()),
         model.zero_state(),
-        model.id.clone(),
+        model.id().to_owned(),
     );
     let mut out = StepOutput::default();
     let mut actions = Vec::new();
@@ -205,7 +214,8 @@ fn window_mode_also_closes_the_loop() {
 #[test]
 fn a_bottle_that_runs_dry_faults_the_pour_and_says_why() {
     // 80 ml in the bottle, for a target that needs far more.
-    let o = run(1, 14, 20.0, Mode::Streaming, |s| Scenario {
+    let model = OnnxModel::load(&model_path()).expect("the committed model loads");
+    let o = run(model, 1, 14, 20.0, Mode::Streaming, |s| Scenario {
         source_fill_ml: Some(80.0),
         ..s
     });
@@ -227,4 +237,59 @@ fn a_bottle_that_runs_dry_faults_the_pour_and_says_why() {
     // The flow's tail and the 2 s without growth, not the 75 s limit.
     assert!(o.ended_s - empty < 4.0, "{:.2} s", o.ended_s - empty);
     assert!(o.final_truth_mm > 20.0, "it never reached its target");
+}
+
+/// The example of a model that contradicts the others: it answers
+/// 42.5 mm whatever it hears (a contract-following model gone wrong, or an
+/// audio-only model's guess before the flow), with the committed model's
+/// normalisation.
+struct Stuck(pour_features::contract::Normalization);
+
+impl Model for Stuck {
+    type Error = std::convert::Infallible;
+    fn id(&self) -> &str {
+        "stuck@1"
+    }
+    fn norm(&self) -> pour_features::contract::Normalization {
+        self.0
+    }
+    fn zero_state(&self) -> LstmState {
+        LstmState {
+            h: vec![0.0; 4],
+            c: vec![0.0; 4],
+        }
+    }
+    fn step(
+        &mut self,
+        frames: &[(&[f32], &[f32])],
+        _: &mut [&mut LstmState],
+    ) -> Result<Vec<f32>, Self::Error> {
+        Ok(vec![42.5; frames.len()])
+    }
+    fn window(&mut self, _: &[f32], _: &[f32], frames: usize) -> Result<Vec<f32>, Self::Error> {
+        Ok(vec![42.5; frames])
+    }
+}
+
+#[test]
+fn a_model_stuck_below_the_target_is_outvoted_by_the_scale_from_the_flow_onset() {
+    // A 60 mm target in the empty glass (127 mm of air): the model says
+    // 42.5 mm, past the target, from the first frame.
+    let norm = OnnxModel::load(&model_path()).unwrap().info.norm;
+    let o = run(
+        Stuck(norm),
+        1,
+        15,
+        60.0,
+        Mode::Streaming,
+        Scenario::fill_the_bottle,
+    );
+    let err = o.final_truth_mm - 60.0;
+    eprintln!(
+        "stuck model: {:?} at {:.1} s, true final {:.1} mm (target 60), {}",
+        o.state, o.ended_s, o.final_truth_mm, o.fault_reason
+    );
+    assert_eq!(o.state, PourState::Done, "{}", o.fault_reason);
+    // The scale alone (1 Hz, late) carries the pour to its target.
+    assert!(err.abs() < 8.0, "off by {err:.1} mm");
 }
