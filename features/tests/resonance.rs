@@ -169,6 +169,26 @@ fn sweep_scores(seed: u64) -> (f64, f64) {
     (share(0.01), share(0.03))
 }
 
+/// Seeds to tune and choose on; `SWEEP_SEEDS` are kept for reporting.
+const VALIDATION_SEEDS: std::ops::RangeInclusive<u64> = 10..=29;
+
+/// The sweep on the validation seeds, printed (run it while tuning:
+/// `cargo test -p pour-features --test resonance -- --ignored --nocapture validation`).
+#[test]
+#[ignore = "prints figures for tuning; asserts nothing"]
+fn validation_sweeps() {
+    let mut within_1: Vec<f64> = VALIDATION_SEEDS.map(|s| sweep_scores(s).0).collect();
+    within_1.sort_by(f64::total_cmp);
+    let n = within_1.len();
+    println!(
+        "validation seeds {VALIDATION_SEEDS:?}: within 1 % min {:.1} %, median {:.1} %, mean {:.1} %; {} of {n} below 95 %",
+        100.0 * within_1[0],
+        100.0 * within_1[n / 2],
+        100.0 * within_1.iter().sum::<f64>() / n as f64,
+        within_1.iter().filter(|&&w| w < 0.95).count()
+    );
+}
+
 /// The acceptance test: within 1 % on at least 95 % of the frames.
 /// Not met yet on every seed (measured 97.8 %, 92.5 %, 82.8 %: see
 /// `cargo test -p pour-features --test resonance -- --ignored --nocapture`);
