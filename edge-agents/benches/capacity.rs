@@ -5,6 +5,10 @@
 //!
 //! `make bench`, or
 //! `ORT_DYLIB_PATH=$(scripts/setup.sh) cargo bench -p pour-edge --bench capacity -- 100 500`
+//!
+//! `POUR_BENCH_PERF_CTL=<fifo>`: the control FIFO of a
+//! `perf record --control fifo:<fifo> --delay=-1` running this bench; sampling
+//! is enabled for the measured phase only (`scripts/profile.sh`).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -49,6 +53,20 @@ fn cpu_seconds(pid: &str) -> f64 {
     let f: Vec<&str> = rest.split_whitespace().collect();
     let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
     (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Sends `enable` or `disable` to perf's control FIFO, if there is one.
+fn perf_ctl(command: &str) {
+    use std::io::Write;
+    if let Ok(fifo) = std::env::var("POUR_BENCH_PERF_CTL") {
+        let sent = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&fifo)
+            .and_then(|mut f| f.write_all(format!("{command}\n").as_bytes()));
+        if let Err(e) = sent {
+            eprintln!("perf control {fifo}: {e}");
+        }
+    }
 }
 
 fn percentile_ms(sorted: &[i64], p: f64) -> f64 {
@@ -137,9 +155,11 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         *t = Tally::default();
     }
     let (svc_cpu0, gen_cpu0) = (cpu_seconds("self"), cpu_seconds(&gen_pid));
+    perf_ctl("enable");
     let began = Instant::now();
     tokio::time::sleep(MEASURE).await;
     let elapsed = began.elapsed().as_secs_f64();
+    perf_ctl("disable");
     let (svc_cpu1, gen_cpu1) = (cpu_seconds("self"), cpu_seconds(&gen_pid));
     let mut t = std::mem::take(&mut *tally.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
     let dropped = dropped(&svc) - dropped_before;
