@@ -26,11 +26,13 @@ import sys
 # (stage, [patterns]); first matching stage wins. Kernel frames end in `_[k]`.
 # `(^|<)` anchors a path at a frame's start or after `<` (`<x::T as y::Tr>::f`,
 # `poll<x::F>`). The resonance tracker comes before the STFT: its own FFTs
-# (realfft) count as the tracker's.
+# (realfft) count as the tracker's. Inlined frames carry short names without
+# their module (`decode<pour_proto::v1::AudioFrame, ..>`), hence the `^name<`
+# patterns; the bench's subscriber is a callback's type argument.
 STAGES = [
     (
         "bench subscriber (latency tally; not the service)",
-        [r"(^|<)capacity::measure::\{\{closure\}\}", r"(^|<)capacity::"],
+        [r"[<, ]capacity::measure::", r"^capacity::"],
     ),
     (
         "model step (ONNX Runtime)",
@@ -47,6 +49,7 @@ STAGES = [
             r"(^|<)prost::encoding::.*::encode",
             r"(^|<)zenoh::api::publisher::",
             r"(^|<)zenoh::api::builders::publisher::",
+            r"^(encode_to_vec|encode_raw|encode)(<|$)",
         ],
     ),
     (
@@ -56,6 +59,7 @@ STAGES = [
             r"::merge_field$",
             r"(^|<)prost::encoding::.*(merge|decode)",
             r"(^|<)pour_zenoh::decode",
+            r"^(decode|merge|merge_loop|merge_repeated|decode_varint)(<|$)",
         ],
     ),
     ("alignment", [r"(^|<)pour_inference::align::"]),

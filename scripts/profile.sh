@@ -14,7 +14,9 @@
 #
 # Needs perf (linux-perf) and inferno (`cargo install inferno`; looked up on
 # PATH, then in $POUR_CACHE/tools/bin). POUR_PERF_FREQ (default 499 Hz) and
-# POUR_PERF_STACK (bytes of stack copied per sample, default 16384) tune perf.
+# POUR_PERF_STACK (bytes of stack copied per sample, default 16384) tune perf;
+# POUR_PROFILE_NOTE is a line added to profile.md (e.g. what else ran);
+# POUR_PROFILE_KEEP=1 keeps perf.data and the collapsed stacks.
 set -euo pipefail
 cells="${1:-500}"
 root="$(cd "$(dirname "$0")/.." && pwd)"
@@ -82,8 +84,9 @@ inferno-flamegraph --title "inference service, $cells cells over Zenoh (capacity
   echo "Flame graph: [profile-$cells.svg](profile-$cells.svg)."
   echo
   echo "Machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), $(uname -sr)."
-  echo "Other work shared the machine during the run (load average at the end:"
-  echo "$(cut -d' ' -f1-3 /proc/loadavg)), so CPU figures are upper bounds on cost."
+  echo "Load average at the end of the run: $(cut -d' ' -f1-3 /proc/loadavg) (1, 5, 15 min)$(
+    awk -v n="$(nproc)" '$1 > n {printf ", above the core count: other work shared the machine, so CPU figures are upper bounds on cost"}' /proc/loadavg)."
+  [ -z "${POUR_PROFILE_NOTE:-}" ] || echo "$POUR_PROFILE_NOTE"
   echo
   echo "How: the capacity bench (\`edge-agents/benches/capacity.rs\`) runs the service"
   echo "(2 workers, \`models/mpnet.onnx\`) in its process and a generator, \`pour-edge load"
