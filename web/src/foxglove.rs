@@ -501,6 +501,7 @@ fn forwarder(
     let frame_id = channel.metadata().get("cell").cloned().unwrap_or_default();
     move |s: Sample| {
         let bytes = s.payload().to_bytes();
+        let time_ns = log_time(&s);
         let malformed = || stats.malformed.fetch_add(1, Ordering::Relaxed);
         let out = match feed {
             Feed::Stream(stream) => {
@@ -519,10 +520,10 @@ fn forwarder(
                 if !w.push(&frame) {
                     return;
                 }
-                w.image(log_time(&s), &frame_id).encode_to_vec()
+                w.image(time_ns, &frame_id).encode_to_vec()
             }
         };
-        channel.log_with_meta(&out, PartialMetadata::with_log_time(log_time(&s)));
+        channel.log_with_meta(&out, PartialMetadata::with_log_time(time_ns));
         stats.forwarded.fetch_add(1, Ordering::Relaxed);
     }
 }
