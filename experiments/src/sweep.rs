@@ -24,6 +24,8 @@ pub struct Sweep {
     pub snr_db: f64,
     pub stop_probability: f32,
     pub senses: crate::trial::Senses,
+    /// The height filter's settings to try.
+    pub height: pour_inference::height::HeightConfig,
 }
 
 /// The jobs of a sweep with the model at `model`.
@@ -40,6 +42,7 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
                     snr_db: sweep.snr_db,
                     stop_probability: sweep.stop_probability,
                     senses: sweep.senses,
+                    height: sweep.height,
                     ..Condition::default()
                 };
                 jobs.push(Job {
@@ -58,11 +61,13 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
 
 /// Per container (and over all): pours, bias (reached - target), mean and
 /// worst |error|, the share within 5 mm; and of the frames once flowing,
-/// the share within 5 mm and within 2 sigma of the truth, as a Markdown
-/// table.
+/// the share within 5 mm and within 2 sigma of the truth, and the factor
+/// that would put 95 % of them within 2 sigma (the 95th percentile of
+/// |error| / sigma over 2: below 1, the stated sigma is too wide), as a
+/// Markdown table.
 pub fn summary(outcomes: &[Outcome]) -> String {
-    let mut rows: Vec<(String, Vec<f32>, FrameScore)> = Vec::new();
-    let mut all = (Vec::new(), FrameScore::default());
+    let mut rows: Vec<(String, Vec<f32>, FrameScore, Vec<f32>)> = Vec::new();
+    let mut all = (Vec::new(), FrameScore::default(), Vec::new());
     let mut failed = 0;
     for o in outcomes {
         let Ok(r) = &o.result else {
@@ -71,23 +76,29 @@ pub fn summary(outcomes: &[Outcome]) -> String {
         };
         let name = format!("container {}", o.job.trial.condition.container);
         let frames = r.frame_score();
-        match rows.iter_mut().find(|(n, ..)| *n == name) {
-            Some((_, e, f)) => {
-                e.push(r.h_error_mm);
-                f.add(frames);
+        let row = match rows.iter_mut().position(|(n, ..)| *n == name) {
+            Some(i) => &mut rows[i],
+            None => {
+                rows.push((name, Vec::new(), FrameScore::default(), Vec::new()));
+                let last = rows.len() - 1;
+                &mut rows[last]
             }
-            None => rows.push((name, vec![r.h_error_mm], frames)),
-        }
+        };
+        row.1.push(r.h_error_mm);
+        row.2.add(frames);
+        row.3.extend(r.z_scores());
         all.0.push(r.h_error_mm);
         all.1.add(frames);
+        all.2.extend(r.z_scores());
     }
-    rows.push(("all".into(), all.0, all.1));
+    rows.push(("all".into(), all.0, all.1, all.2));
     let mut out = String::from(
         "| | pours | bias mm | mean abs mm | worst abs mm | within 5 mm \
-         | frames within 5 mm | frames within 2 sigma |\n|---|---|---|---|---|---|---|---|\n",
+         | frames within 5 mm | frames within 2 sigma | sigma x for 95 % |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     let share = |n: usize, of: usize| 100.0 * n as f64 / of.max(1) as f64;
-    for (name, e, f) in &rows {
+    for (name, e, f, z) in &mut rows {
         let (bias, _) = study::mean_std(e);
         let abs: Vec<f32> = e.iter().map(|x| x.abs()).collect();
         let (mean_abs, _) = study::mean_std(&abs);
@@ -96,15 +107,26 @@ pub fn summary(outcomes: &[Outcome]) -> String {
         let _ = writeln!(
             out,
             "| {name} | {} | {bias:+.2} | {mean_abs:.2} | {worst:.2} | {within} of {} \
-             | {:.1} % | {:.1} % |",
+             | {:.1} % | {:.1} % | {:.2} |",
             e.len(),
             e.len(),
             share(f.within_5mm, f.frames),
             share(f.within_2sigma, f.frames),
+            percentile(z, 0.95) / 2.0,
         );
     }
     if failed > 0 {
         let _ = writeln!(out, "\n{failed} pours failed to run.");
     }
     out
+}
+
+/// The `q` quantile of `v` (sorted in place; NaN when empty).
+fn percentile(v: &mut [f32], q: f32) -> f32 {
+    if v.is_empty() {
+        return f32::NAN;
+    }
+    v.sort_by(f32::total_cmp);
+    let i = ((v.len() - 1) as f32 * q).round() as usize;
+    v[i]
 }

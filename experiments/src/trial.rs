@@ -9,6 +9,7 @@ use std::path::Path;
 use pour_edge::bridge::BridgeConfig;
 use pour_edge::simcell::{SimCell, SimCellConfig};
 use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
+use pour_inference::height::HeightConfig;
 use pour_inference::runner::OnnxModel;
 use pour_proto::keys::CellId;
 use pour_proto::v1::{ContainerProfile, PourState, PourStatus, TargetRequest};
@@ -54,6 +55,8 @@ pub struct Condition {
     pub stop_probability: f32,
     /// Which of the cell's sensors reach the service.
     pub senses: Senses,
+    /// The height filter's settings (the served defaults but in a sweep).
+    pub height: HeightConfig,
 }
 
 /// Which sensors reach the service: a dead F/T sensor (unplugged before the
@@ -93,6 +96,7 @@ impl Default for Condition {
             stop_probability: pour_inference::controller::ControllerConfig::default()
                 .stop_probability,
             senses: Senses::All,
+            height: HeightConfig::default(),
         }
     }
 }
@@ -169,16 +173,26 @@ impl TrialResult {
     /// The frames of the trace (kept when asked for) scored against truth.
     pub fn frame_score(&self) -> FrameScore {
         let mut s = FrameScore::default();
-        for p in &self.trace {
-            if !(p.sigma_mm > 0.0 && p.truth_mm.is_finite() && p.smoothed_mm.is_finite()) {
-                continue;
-            }
-            let e = (p.smoothed_mm - p.truth_mm).abs();
+        for (e, sigma) in self.scored_frames() {
             s.frames += 1;
             s.within_5mm += usize::from(e <= 5.0);
-            s.within_2sigma += usize::from(e <= 2.0 * p.sigma_mm);
+            s.within_2sigma += usize::from(e <= 2.0 * sigma);
         }
         s
+    }
+
+    /// |error| / sigma of the frames [`Self::frame_score`] scores.
+    pub fn z_scores(&self) -> impl Iterator<Item = f32> + '_ {
+        self.scored_frames().map(|(e, sigma)| e / sigma)
+    }
+
+    /// (|error|, sigma) of the frames that carry a sigma (the flow
+    /// established), mm.
+    fn scored_frames(&self) -> impl Iterator<Item = (f32, f32)> + '_ {
+        self.trace
+            .iter()
+            .filter(|p| p.sigma_mm > 0.0 && p.truth_mm.is_finite() && p.smoothed_mm.is_finite())
+            .map(|p| ((p.smoothed_mm - p.truth_mm).abs(), p.sigma_mm))
     }
 }
 
@@ -218,6 +232,7 @@ pub fn run(model_path: &Path, trial: &Trial, trace: bool) -> anyhow::Result<Tria
     let model = OnnxModel::load(model_path)?;
     let mut engine_cfg = EngineConfig::default();
     engine_cfg.cell.controller.stop_probability = trial.condition.stop_probability;
+    engine_cfg.cell.height = trial.condition.height;
     let mut engine = Engine::new(engine_cfg, model);
     let (cfg, staging) = trial.cell_config()?;
     let container = cfg.container.clone();

@@ -272,9 +272,10 @@ impl HeightFilter {
 
     /// The air column the scale implies for its reading taken at `t_ns`,
     /// applied with the next frame; ignored until the flow is established.
-    /// `absolute`: the reading was converted with the container's known
-    /// empty mass, so it needs no offset of what the container held.
-    pub fn scale_air_mm(&mut self, t_ns: i64, air_mm: f32, absolute: bool) {
+    /// `absolute_std_mm`: the reading was converted with the container's
+    /// known empty mass, so it needs no offset of what the container held;
+    /// only this much (mm) for the mass's tolerance.
+    pub fn scale_air_mm(&mut self, t_ns: i64, air_mm: f32, absolute_std_mm: Option<f32>) {
         let seen = self.model_error_seen();
         let Some(k) = &mut self.kalman else {
             return;
@@ -286,9 +287,9 @@ impl HeightFilter {
             // From now on the scale tells the model's wandering error from
             // the level, and the model's estimates count as sharper.
             self.weighed = true;
-            self.weighed_absolutely = absolute;
-            if absolute {
-                k.forget(B, self.cfg.scale_absolute_std_mm.into());
+            self.weighed_absolutely = absolute_std_mm.is_some();
+            if let Some(std) = absolute_std_mm {
+                k.forget(B, std.into());
             }
             if !seen {
                 // The level so far is the model's: its error, now a state,

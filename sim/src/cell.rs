@@ -29,6 +29,12 @@ pub const SOURCE_FILL_SHARE: (f64, f64) = (0.40, 0.92);
 /// say, ml/s.
 pub const NOMINAL_FLOW_ML_S: (f64, f64) = (12.0, 24.0);
 
+/// A real container's empty mass about the one its catalogue entry
+/// declares, as a share (1 sd, drawn within 2.5 sd): glasses and mugs of
+/// one make differ by a few per cent. The scale weighs the real one; the
+/// service knows only the declared one.
+pub const CONTAINER_MASS_TOLERANCE: f64 = 0.02;
+
 /// What the user chooses about a pour; everything else is drawn from the seed.
 #[derive(Debug, Clone)]
 pub struct Scenario {
@@ -156,6 +162,8 @@ pub struct Cell {
     source_ml: f64,
     target_ml: f64,
     spilled_ml: f64,
+    /// This container's real empty mass, g ([`CONTAINER_MASS_TOLERANCE`]).
+    container_mass_g: f64,
     /// Parcels in flight: (arrival tick, ml).
     in_flight: VecDeque<(u64, f64)>,
     flow_ml_s: f64,
@@ -241,7 +249,9 @@ impl Cell {
         mic_hp.set_highpass(a.mic_highpass_hz, 0.7, fs);
         let mut mic_peak = Biquad::default();
         mic_peak.set_peaking(a.mic_peak_hz, 1.0, a.mic_peak_db, fs);
-        let initial_load = s.container.mass_g + target_ml * s.liquid.density;
+        let mass_error = root.fork("container mass").normal().clamp(-2.5, 2.5);
+        let container_mass_g = s.container.mass_g * (1.0 + CONTAINER_MASS_TOLERANCE * mass_error);
+        let initial_load = container_mass_g + target_ml * s.liquid.density;
         Ok(Self {
             room: Room::new(a.room_rt60_s, a.room_wet, a.room_size, fs),
             mic_lp: OnePole::new(a.mic_lowpass_hz, fs),
@@ -268,6 +278,7 @@ impl Cell {
             source_ml,
             target_ml,
             spilled_ml: 0.0,
+            container_mass_g,
             in_flight: VecDeque::new(),
             flow_ml_s: 0.0,
             flow_wobble: 0.0,
@@ -399,7 +410,7 @@ impl Cell {
             impact_speed_m_s: impact,
             h_air_mm: s.container.height_mm() - liquid_h,
             liquid_depth_mm: liquid_h,
-            mass_ratio: self.target_ml * s.liquid.density / s.container.mass_g,
+            mass_ratio: self.target_ml * s.liquid.density / self.container_mass_g,
         });
 
         // Audio up to the end of this tick on the microphone's sample clock.
@@ -440,7 +451,7 @@ impl Cell {
 
         // Scale: container and liquid, plus the jet's momentum while it lands.
         let impact_g = arriving_flow * s.liquid.density * impact / G;
-        let load = s.container.mass_g + self.target_ml * s.liquid.density + impact_g;
+        let load = self.container_mass_g + self.target_ml * s.liquid.density + impact_g;
         self.ticks += 1;
         if let Some(reading) = self.scale.tick(load, self.time_s(), TICK_S) {
             out.scale.push(reading);

@@ -11,6 +11,7 @@ use pour_experiments::study::{self, ModelRef};
 use pour_experiments::suite::{self, RunInfo};
 use pour_experiments::sweep::{self, Sweep};
 use pour_experiments::trial::{self, Condition, Senses, Trial};
+use pour_inference::height::HeightConfig;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -78,6 +79,11 @@ enum Command {
         /// Which sensors reach the service: all, ft-dead, sound-only.
         #[arg(long, default_value = "all", value_parser = senses)]
         senses: Senses,
+        /// Height-filter settings to try, as JSON over the served defaults
+        /// (field names of `pour_inference::height::HeightConfig`), e.g.
+        /// '{"model_drift_mm": 6.0}'.
+        #[arg(long, default_value = "{}", value_parser = height_config)]
+        height: HeightConfig,
     },
     /// One pour with the first model: its course as CSV on stdout
     /// (time, estimate, truth) and as a PNG.
@@ -98,6 +104,10 @@ enum Command {
         #[arg(long, default_value = "all", value_parser = senses)]
         senses: Senses,
     },
+}
+
+fn height_config(s: &str) -> Result<HeightConfig, String> {
+    serde_json::from_str(s).map_err(|e| format!("not height-filter settings: {e}"))
 }
 
 fn senses(s: &str) -> Result<Senses, String> {
@@ -183,6 +193,7 @@ fn main() -> Result<()> {
             snr,
             stop_probability,
             senses,
+            height,
         } => {
             let sweep = Sweep {
                 containers: containers.clone(),
@@ -192,6 +203,7 @@ fn main() -> Result<()> {
                 snr_db: *snr,
                 stop_probability: *stop_probability,
                 senses: *senses,
+                height: *height,
             };
             let model = models(&cli.models)?
                 .into_iter()

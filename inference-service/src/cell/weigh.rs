@@ -10,7 +10,7 @@
 use pour_proto::v1::ScaleReading;
 
 use super::CellPipeline;
-use super::witness::scale_air_mm;
+use super::witness::{MassPrior, scale_air_mm};
 
 impl CellPipeline {
     /// Scale readings are not a model input; they give the truth for the log.
@@ -33,16 +33,20 @@ impl CellPipeline {
     /// onset anchors a scale that weighs only the gain.
     fn weigh(&mut self, msg: &ScaleReading, now_ns: i64) {
         if let (Some(shape), Some(_)) = (self.controller.shape(), self.scale_ref)
-            && let Some((air, absolute)) = scale_air_mm(
+            && let Some(w) = scale_air_mm(
                 shape,
                 self.cfg.density_g_ml,
+                MassPrior {
+                    tolerance: self.cfg.height.container_mass_tolerance.into(),
+                    accuracy_g: self.cfg.height.scale_accuracy_g.into(),
+                },
                 msg.mass_g,
                 self.scale_at_start,
                 self.scale_ref,
             )
         {
             let t = self.clock.scale_time(msg.time_ns, now_ns);
-            self.height.scale_air_mm(t, air, absolute);
+            self.height.scale_air_mm(t, w.air_mm, w.absolute_std_mm);
         }
     }
 }

@@ -101,35 +101,74 @@ impl Resonance {
     }
 }
 
-/// The air column (mm) a scale reading of `gross_g` implies, and whether it
-/// is absolute. A container of known empty mass that the scale weighed at
-/// the pour's start (`gross_at_start_g`) makes the reading the level itself;
+/// What a scale reading says of the level: the air column it implies, mm,
+/// and, when the reading is absolute (the container's empty mass known),
+/// how far off that can be for good, mm: the container's mass tolerance and
+/// the scale's accuracy at the level's cross-section.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Weighed {
+    pub air_mm: f32,
+    pub absolute_std_mm: Option<f32>,
+}
+
+/// How well an absolute reading knows the empty container.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MassPrior {
+    /// A real container's mass about its declared one, as a share (1 sd).
+    pub tolerance: f64,
+    /// The scale's accuracy, g (1 sd).
+    pub accuracy_g: f64,
+}
+
+/// The air column a scale reading of `gross_g` implies. A container of
+/// known empty mass that the scale weighed at the pour's start
+/// (`gross_at_start_g`) makes the reading the level itself (absolute);
 /// otherwise only the gain since the flow began (`since_onset`: what the
 /// filter said the container held then, ml, and the reading then, g) is.
 pub fn scale_air_mm(
     shape: &ContainerShape,
     density_g_ml: f64,
+    prior: MassPrior,
     gross_g: f64,
     gross_at_start_g: Option<f64>,
     since_onset: Option<(f64, f64)>,
-) -> Option<(f32, bool)> {
+) -> Option<Weighed> {
     let absolute = gross_at_start_g
-        .and_then(|g0| held_by_mass(shape, g0, density_g_ml))
+        .and_then(|g0| held_by_mass(shape, prior, g0, density_g_ml))
         .is_some();
     let held = match (absolute, shape.mass_g, since_onset) {
         (true, Some(mass), _) => (gross_g - mass) / density_g_ml,
         (_, _, Some((ml, g))) => ml + (gross_g - g) / density_g_ml,
         _ => return None,
     };
-    Some((shape.air_column_at_volume(held) as f32, absolute))
+    let air_mm = shape.air_column_at_volume(held);
+    let absolute_std_mm = match (absolute, shape.mass_g) {
+        (true, Some(mass)) => {
+            let grams = (prior.tolerance * mass).hypot(prior.accuracy_g);
+            let level = shape.liquid_height(air_mm);
+            let ml_per_mm = std::f64::consts::PI * shape.radius_at(level).powi(2) / 1000.0;
+            Some((grams / density_g_ml / ml_per_mm.max(1e-3)) as f32)
+        }
+        _ => None,
+    };
+    Some(Weighed {
+        air_mm: air_mm as f32,
+        absolute_std_mm,
+    })
 }
 
 /// The liquid (ml) that a scale reading `gross_g` shows in a container of
 /// known empty mass, if the reading fits it: a tared scale, or one under
 /// something else, reads far below the container's own mass.
-fn held_by_mass(shape: &ContainerShape, gross_g: f64, density_g_ml: f64) -> Option<f64> {
-    let held = (gross_g - shape.mass_g?) / density_g_ml;
-    let slack = 5.0 + 0.01 * shape.volume_ml();
+fn held_by_mass(
+    shape: &ContainerShape,
+    prior: MassPrior,
+    gross_g: f64,
+    density_g_ml: f64,
+) -> Option<f64> {
+    let mass = shape.mass_g?;
+    let held = (gross_g - mass) / density_g_ml;
+    let slack = 5.0 + 0.01 * shape.volume_ml() + 3.0 * prior.tolerance * mass;
     (-slack..=shape.volume_ml() + slack)
         .contains(&held)
         .then(|| held.clamp(0.0, shape.volume_ml()))
@@ -154,14 +193,37 @@ mod tests {
         .unwrap()
     }
 
+    const PRIOR: MassPrior = MassPrior {
+        tolerance: 0.02,
+        accuracy_g: 1.0,
+    };
+
     #[test]
     fn a_container_of_known_mass_is_weighed_absolutely() {
         let c = cylinder(200.0);
         // 200 g empty, 10 ml at the start; now 200 + 141.4 g: half full.
         let half = c.volume_ml() / 2.0;
-        let (air, absolute) =
-            scale_air_mm(&c, 1.0, 200.0 + half, Some(210.0), Some((0.0, 210.0))).unwrap();
-        assert!(absolute && (air - 50.0).abs() < 0.01, "{air}");
+        let w = scale_air_mm(
+            &c,
+            1.0,
+            PRIOR,
+            200.0 + half,
+            Some(210.0),
+            Some((0.0, 210.0)),
+        );
+        let w = w.unwrap();
+        assert!((w.air_mm - 50.0).abs() < 0.01, "{w:?}");
+        // 2 % of 200 g and 1 g of the scale: 4.12 g over 2.83 ml per mm.
+        let std = w.absolute_std_mm.unwrap();
+        assert!((std - 1.457).abs() < 0.01, "{std}");
+    }
+
+    #[test]
+    fn a_heavier_container_than_declared_within_its_tolerance_is_still_absolute() {
+        // 12 g (6 %) over the declared 200 g, and 3 ml in it.
+        let c = cylinder(200.0);
+        let w = scale_air_mm(&c, 1.0, PRIOR, 215.0, Some(215.0), Some((0.0, 215.0)));
+        assert!(w.unwrap().absolute_std_mm.is_some());
     }
 
     #[test]
@@ -169,13 +231,16 @@ mod tests {
         // A tared scale reads 0 g with the 200 g container on it.
         let c = cylinder(200.0);
         let gain = c.volume_ml() / 4.0;
-        let (air, absolute) = scale_air_mm(&c, 1.0, gain, Some(0.0), Some((0.0, 0.0))).unwrap();
-        assert!(!absolute && (air - 75.0).abs() < 0.01, "{air}");
+        let w = scale_air_mm(&c, 1.0, PRIOR, gain, Some(0.0), Some((0.0, 0.0))).unwrap();
+        assert!(
+            w.absolute_std_mm.is_none() && (w.air_mm - 75.0).abs() < 0.01,
+            "{w:?}"
+        );
         let unknown = cylinder(0.0);
-        let (_, absolute) =
-            scale_air_mm(&unknown, 1.0, 300.0, Some(250.0), Some((0.0, 250.0))).unwrap();
-        assert!(!absolute);
-        assert_eq!(scale_air_mm(&unknown, 1.0, 300.0, Some(250.0), None), None);
+        let w = scale_air_mm(&unknown, 1.0, PRIOR, 300.0, Some(250.0), Some((0.0, 250.0)));
+        assert!(w.unwrap().absolute_std_mm.is_none());
+        let none = scale_air_mm(&unknown, 1.0, PRIOR, 300.0, Some(250.0), None);
+        assert_eq!(none, None);
     }
 
     #[test]

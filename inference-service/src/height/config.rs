@@ -1,7 +1,10 @@
 //! The height filter's settings, chosen on `pour-experiments sweep`.
 
-/// Settings of the filter.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Settings of the filter. Deserialisable with every field optional, so a
+/// validation sweep can try one setting without a rebuild
+/// (`pour-experiments sweep --height '{"model_drift_mm": 6}'`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct HeightConfig {
     /// Time constant of the average before the flow is established, s.
     pub guess_smoothing_s: f32,
@@ -41,9 +44,14 @@ pub struct HeightConfig {
     /// resonance leads then.
     pub model_drift_without_ft_mm: f32,
     pub model_drift_without_ft_s: f32,
-    /// The scale's offset when it weighs a container of known mass: the
-    /// container's and the scale's tolerances, as an air column, mm.
-    pub scale_absolute_std_mm: f32,
+    /// The scale's offset when it weighs a container of known mass comes
+    /// from the container's mass about its declared one, as a share (1 sd;
+    /// a glass or mug of one make varies by a few per cent, and the
+    /// simulator draws it so: `pour_sim::cell::CONTAINER_MASS_TOLERANCE`)...
+    pub container_mass_tolerance: f32,
+    /// ...and the scale's accuracy, g (1 sd); as an air column, through the
+    /// container's cross-section at the level.
+    pub scale_accuracy_g: f32,
     /// A scale reading this many standard deviations off outvotes the model.
     pub outvote_gate: f32,
     /// The model's noise when its F/T input is missing (held): a model
@@ -52,7 +60,12 @@ pub struct HeightConfig {
     /// The resonance's air column: the error of the assumed end
     /// correction at the flow's onset (0.1 r for a 35 mm rim), mm...
     pub physics_offset_std_mm: f32,
-    /// ...its walk, mm^2/s...
+    /// ...its walk, mm^2/s (temperature drifting, a profile the quarter
+    /// wave fits less well at some levels). `pour-experiments sweep --seeds
+    /// 10 --height '{"physics_offset_walk_mm2_s": W}'` on the validation
+    /// seeds, containers 1-3: W = 0.2 put 97.9 % of frames within 2 sigma
+    /// (sigma 17 % too wide), 0.05 97.2 % with the same mean error, 0.0
+    /// 94.7 % but the steel cup's 91.7 %; 0.05 keeps room for real rims.
     pub physics_offset_walk_mm2_s: f32,
     /// ...the least noise of one reading, mm (added to the tracker's)...
     pub physics_noise_floor_mm: f32,
@@ -80,11 +93,12 @@ impl Default for HeightConfig {
             model_error_unseen_mm: 5.0,
             model_drift_without_ft_mm: 50.0,
             model_drift_without_ft_s: 10.0,
-            scale_absolute_std_mm: 2.0,
+            container_mass_tolerance: 0.02,
+            scale_accuracy_g: 1.0,
             outvote_gate: 4.0,
             model_noise_without_ft_mm: 60.0,
             physics_offset_std_mm: 4.0,
-            physics_offset_walk_mm2_s: 0.2,
+            physics_offset_walk_mm2_s: 0.05,
             physics_noise_floor_mm: 1.0,
             physics_gate: 4.0,
             rejoin_s: 1.0,

@@ -75,7 +75,7 @@ fn error_at_end_with_a_drifting_model(weighed: bool) -> f32 {
             // The scale shows the level of 0.8 s ago; the container
             // held 6 mm more than the model's first estimate said.
             let shown = truth(k - 50) + 6.0;
-            f.scale_air_mm(t, shown, false);
+            f.scale_air_mm(t, shown, None);
         }
         let drift = if k > 500 { -7.0 } else { 0.0 };
         let first = if k == 0 { 6.0 } else { 0.0 };
@@ -107,7 +107,7 @@ fn weighed_pour(model: impl Fn(i64, f32) -> f32) -> (HeightFilter, f32) {
     for k in 0..700 {
         let t = k * HOP;
         if k >= 50 && k % 62 == 0 {
-            f.scale_air_mm(t, truth(k - 50) + noise.next(), true);
+            f.scale_air_mm(t, truth(k - 50) + noise.next(), Some(2.0));
         }
         f.update(t, model(k, truth(k)) + noise.next(), true);
     }
@@ -315,7 +315,7 @@ fn long_at_the_onset() -> f32 {
             f.physics_air_mm(truth(k) + noise.next(), 1.0);
         }
         if k >= 50 && k % 62 == 0 {
-            f.scale_air_mm(t, truth(k - 50) + noise.next(), true);
+            f.scale_air_mm(t, truth(k - 50) + noise.next(), Some(2.0));
         }
         let bias = if k < 312 { 15.0 } else { 0.0 };
         let h = f.update(t, truth(k) + bias + noise.next(), true).unwrap();
