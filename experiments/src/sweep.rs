@@ -18,6 +18,9 @@ pub const SEED_BASE: u64 = 5_000_000_000;
 pub struct Sweep {
     pub containers: Vec<usize>,
     pub targets_mm: Vec<f32>,
+    /// Instead of `targets_mm`, one target per container at this share of
+    /// its height (0.1: the shape study's pours to about 90 % full).
+    pub target_share: Option<f64>,
     /// Pours per (container, target).
     pub seeds: usize,
     pub noise: String,
@@ -32,7 +35,15 @@ pub struct Sweep {
 pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
     let mut jobs = Vec::new();
     for (ci, &container) in sweep.containers.iter().enumerate() {
-        for (ti, &target) in sweep.targets_mm.iter().enumerate() {
+        let targets = match sweep.target_share {
+            Some(share) => {
+                let height = pour_sim::container::Container::builtin(container)
+                    .map_or(100.0, |c| c.height_mm());
+                vec![(share * height) as f32]
+            }
+            None => sweep.targets_mm.clone(),
+        };
+        for (ti, &target) in targets.iter().enumerate() {
             for k in 0..sweep.seeds {
                 let seed = SEED_BASE + 1_000_000 * ci as u64 + 1000 * ti as u64 + k as u64;
                 let condition = Condition {
@@ -63,11 +74,12 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
 /// worst |error|, the share within 5 mm; and of the frames once flowing,
 /// the share within 5 mm and within 2 sigma of the truth, and the factor
 /// that would put 95 % of them within 2 sigma (the 95th percentile of
-/// |error| / sigma over 2: below 1, the stated sigma is too wide), as a
-/// Markdown table.
+/// |error| / sigma over 2: below 1, the stated sigma is too wide), and the
+/// mean radius error of the reconstructed profiles over 10-90 % of the
+/// height, as a Markdown table.
 pub fn summary(outcomes: &[Outcome]) -> String {
-    let mut rows: Vec<(String, Vec<f32>, FrameScore, Vec<f32>)> = Vec::new();
-    let mut all = (Vec::new(), FrameScore::default(), Vec::new());
+    let mut rows: Vec<Row> = Vec::new();
+    let mut all = Row::default();
     let mut failed = 0;
     for o in outcomes {
         let Ok(r) = &o.result else {
@@ -75,30 +87,41 @@ pub fn summary(outcomes: &[Outcome]) -> String {
             continue;
         };
         let name = format!("container {}", o.job.trial.condition.container);
-        let frames = r.frame_score();
-        let row = match rows.iter_mut().position(|(n, ..)| *n == name) {
+        let shape = pour_sim::container::Container::builtin(o.job.trial.condition.container)
+            .ok()
+            .zip(r.profile.as_ref())
+            .and_then(|(c, p)| crate::shape::shape_error(p, &c))
+            .map(|e| e.mean_mm);
+        let row = match rows.iter().position(|row| row.name == name) {
             Some(i) => &mut rows[i],
             None => {
-                rows.push((name, Vec::new(), FrameScore::default(), Vec::new()));
+                rows.push(Row {
+                    name,
+                    ..Row::default()
+                });
                 let last = rows.len() - 1;
                 &mut rows[last]
             }
         };
-        row.1.push(r.h_error_mm);
-        row.2.add(frames);
-        row.3.extend(r.z_scores());
-        all.0.push(r.h_error_mm);
-        all.1.add(frames);
-        all.2.extend(r.z_scores());
+        row.add(r, shape);
+        all.add(r, shape);
     }
-    rows.push(("all".into(), all.0, all.1, all.2));
+    all.name = "all".into();
+    rows.push(all);
     let mut out = String::from(
         "| | pours | bias mm | mean abs mm | worst abs mm | within 5 mm \
-         | frames within 5 mm | frames within 2 sigma | sigma x for 95 % |\n\
-         |---|---|---|---|---|---|---|---|---|\n",
+         | frames within 5 mm | frames within 2 sigma | sigma x for 95 % \
+         | profile 10-90 % mm |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let share = |n: usize, of: usize| 100.0 * n as f64 / of.max(1) as f64;
-    for (name, e, f, z) in &mut rows {
+    for Row {
+        name,
+        errors: e,
+        frames: f,
+        z,
+        shapes,
+    } in &mut rows
+    {
         let (bias, _) = study::mean_std(e);
         let abs: Vec<f32> = e.iter().map(|x| x.abs()).collect();
         let (mean_abs, _) = study::mean_std(&abs);
@@ -107,18 +130,42 @@ pub fn summary(outcomes: &[Outcome]) -> String {
         let _ = writeln!(
             out,
             "| {name} | {} | {bias:+.2} | {mean_abs:.2} | {worst:.2} | {within} of {} \
-             | {:.1} % | {:.1} % | {:.2} |",
+             | {:.1} % | {:.1} % | {:.2} | {} |",
             e.len(),
             e.len(),
             share(f.within_5mm, f.frames),
             share(f.within_2sigma, f.frames),
             percentile(z, 0.95) / 2.0,
+            match shapes.len() {
+                0 => "-".to_owned(),
+                n => format!("{:.2} ({n})", study::mean_std(shapes).0),
+            },
         );
     }
     if failed > 0 {
         let _ = writeln!(out, "\n{failed} pours failed to run.");
     }
     out
+}
+
+/// One row of the summary: a container's pours, or all of them.
+#[derive(Default)]
+struct Row {
+    name: String,
+    errors: Vec<f32>,
+    frames: FrameScore,
+    z: Vec<f32>,
+    /// Mean radius errors (10-90 %) of the pours that fitted a profile.
+    shapes: Vec<f32>,
+}
+
+impl Row {
+    fn add(&mut self, r: &crate::trial::TrialResult, shape: Option<f32>) {
+        self.errors.push(r.h_error_mm);
+        self.frames.add(r.frame_score());
+        self.z.extend(r.z_scores());
+        self.shapes.extend(shape);
+    }
 }
 
 /// The `q` quantile of `v` (sorted in place; NaN when empty).

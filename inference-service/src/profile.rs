@@ -1,14 +1,19 @@
 //! Container profile from pouring (MP-Net Sec. V-C): the liquid's mass rises
 //! (F/T: the source bottle lightens) while its height rises (the estimated
 //! air column falls), so the cross-section is `dm/dh / rho` and the radius
-//! `r(h) = sqrt(dm/dh / (rho pi))`. Local slopes give scatter points; a
-//! quadratic `r(h) = c0 + c1 h + c2 h^2` is fitted to them with iterative
-//! outlier rejection (residuals beyond 3 robust sigmas are dropped).
+//! `r(h) = sqrt(dm/dh / (rho pi))`. Local slopes give scatter points (kept
+//! with iterative outlier rejection: residuals beyond 3 robust sigmas of a
+//! quadratic through them are dropped) for a person to look at. The fit
+//! itself comes from the mass curve as a whole: a cubic `m(h)` through every
+//! sample (its own outliers dropped likewise), whose slope is a quadratic
+//! cross-section, so a millimetre's error of the estimate over a few
+//! seconds bends it far less than it bends an 8 mm slope; the quadratic
+//! `r(h) = c0 + c1 h + c2 h^2` is fitted to its radius.
 //!
 //! Heights are liquid heights above the bottom when the container's height
 //! is known, otherwise heights above the liquid level at the start of the pour.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use pour_geometry::ContainerShape;
 
 /// Tunables of the reconstruction.
@@ -187,6 +192,7 @@ impl ProfileBuilder {
             }
         }
         let c = least_squares_quadratic(&points).or(coefficients)?;
+        let c = self.radius_from_mass_curve(&points).unwrap_or(c);
         let rms = (points
             .iter()
             .map(|p| (p.1 - eval(c, p.0)).powi(2))
@@ -205,6 +211,93 @@ impl ProfileBuilder {
             valid_from_mm: from,
             valid_to_mm: to,
         })
+    }
+}
+
+impl ProfileBuilder {
+    /// The quadratic radius through the slope of the robust cubic mass
+    /// curve, over the heights the scatter `points` span.
+    fn radius_from_mass_curve(&self, points: &[(f64, f64)]) -> Option<[f64; 3]> {
+        let (from, to) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.0), b.max(p.0))
+            });
+        let mut kept: Vec<(f64, f64)> = self.samples.clone();
+        let mut curve = Cubic::fit(&kept)?;
+        for _ in 0..4 {
+            let residuals: Vec<f64> = kept.iter().map(|p| p.1 - curve.at(p.0)).collect();
+            let limit =
+                (3.0 * 1.4826 * median(residuals.iter().map(|r| r.abs()).collect())).max(0.5);
+            let before = kept.len();
+            kept = kept
+                .iter()
+                .zip(&residuals)
+                .filter(|(_, r)| r.abs() <= limit)
+                .map(|(p, _)| *p)
+                .collect();
+            curve = Cubic::fit(&kept)?;
+            if kept.len() == before {
+                break;
+            }
+        }
+        let n = 40;
+        let radii: Vec<(f64, f64)> = (0..=n)
+            .map(|i| from + (to - from) * f64::from(i) / f64::from(n))
+            .filter_map(|h| {
+                let area = curve.slope(h) / self.density_g_ml * 1000.0;
+                let r = (area.max(0.0) / std::f64::consts::PI).sqrt();
+                (self.cfg.min_radius_mm..=self.cfg.max_radius_mm)
+                    .contains(&r)
+                    .then_some((h, r))
+            })
+            .collect();
+        (radii.len() > n as usize / 2)
+            .then(|| least_squares_quadratic(&radii))
+            .flatten()
+    }
+}
+
+/// `m = k0 + k1 x + k2 x^2 + k3 x^3` in `x = (h - mean) / scale`.
+#[derive(Debug, Clone, Copy)]
+struct Cubic {
+    mean: f64,
+    scale: f64,
+    k: Vector4<f64>,
+}
+
+impl Cubic {
+    fn fit(samples: &[(f64, f64)]) -> Option<Self> {
+        if samples.len() < 8 {
+            return None;
+        }
+        let mean = samples.iter().map(|p| p.0).sum::<f64>() / samples.len() as f64;
+        let scale = samples
+            .iter()
+            .map(|p| (p.0 - mean).abs())
+            .fold(1e-6, f64::max);
+        let mut ata = Matrix4::<f64>::zeros();
+        let mut atb = Vector4::<f64>::zeros();
+        for &(h, m) in samples {
+            let x = (h - mean) / scale;
+            let row = Vector4::new(1.0, x, x * x, x * x * x);
+            ata += row * row.transpose();
+            atb += row * m;
+        }
+        ata += Matrix4::identity() * 1e-9;
+        let k = ata.cholesky()?.solve(&atb);
+        Some(Self { mean, scale, k })
+    }
+
+    fn at(&self, h: f64) -> f64 {
+        let x = (h - self.mean) / self.scale;
+        self.k[0] + x * (self.k[1] + x * (self.k[2] + x * self.k[3]))
+    }
+
+    /// dm/dh.
+    fn slope(&self, h: f64) -> f64 {
+        let x = (h - self.mean) / self.scale;
+        (self.k[1] + x * (2.0 * self.k[2] + x * 3.0 * self.k[3])) / self.scale
     }
 }
 
@@ -298,6 +391,35 @@ mod tests {
             let r = fit.radius_at(h);
             assert!((r - (30.0 + 0.1 * h)).abs() < 1.5, "r({h}) = {r}");
         }
+    }
+
+    #[test]
+    fn a_height_estimate_that_wanders_by_a_millimetre_bends_the_profile_little() {
+        // The frustum again, the estimate off by 1.5 mm in a slow wave (a
+        // few seconds of a pour): local slopes bend with it, the mass
+        // curve hardly does.
+        let mut b = ProfileBuilder::new(ProfileConfig::default(), 1.0, Some(100.0));
+        for i in 0..2000 {
+            let h = 5.0 + 80.0 * f64::from(i) / 2000.0;
+            let v = std::f64::consts::PI * ((30.0 + 0.1 * h).powi(3) - 27_000.0) / 0.3 / 1000.0;
+            let wander = 1.5 * (h / 2.4).sin();
+            b.push(100.0 - (h + wander), v);
+        }
+        let truth = |h: f64| 30.0 + 0.1 * h;
+        let mean_error = |r: &dyn Fn(f64) -> f64| {
+            (15..=75)
+                .map(|h| (r(f64::from(h)) - truth(f64::from(h))).abs())
+                .sum::<f64>()
+                / 61.0
+        };
+        let fit = b.fit().unwrap();
+        let by_curve = mean_error(&|h| fit.radius_at(h));
+        let slopes = least_squares_quadratic(&b.scatter()).unwrap();
+        let by_slopes = mean_error(&|h| eval(slopes, h));
+        assert!(
+            by_curve < 0.5 && by_curve < by_slopes / 2.0,
+            "{by_curve} against {by_slopes}"
+        );
     }
 
     #[test]

@@ -66,6 +66,10 @@ enum Command {
         containers: Vec<usize>,
         #[arg(long, value_delimiter = ',', default_value = "30,40,60")]
         targets: Vec<f32>,
+        /// Instead of --targets, one target per container at this share of
+        /// its height (0.1: the shape study's pours, to check profiles on).
+        #[arg(long)]
+        target_share: Option<f64>,
         /// Pours per container and target.
         #[arg(long, default_value_t = 10)]
         seeds: usize,
@@ -188,6 +192,7 @@ fn main() -> Result<()> {
         Command::Sweep {
             containers,
             targets,
+            target_share,
             seeds,
             noise,
             snr,
@@ -198,6 +203,7 @@ fn main() -> Result<()> {
             let sweep = Sweep {
                 containers: containers.clone(),
                 targets_mm: targets.clone(),
+                target_share: *target_share,
                 seeds: *seeds,
                 noise: noise.clone(),
                 snr_db: *snr,

@@ -29,18 +29,23 @@ impl CellPipeline {
 
     /// Profile samples from the scale: its mass interpolated linearly in
     /// time between readings (as the paper treats its 1 Hz scale) at every
-    /// estimate in between.
+    /// estimate in between. A reading shows the load of the scale's delay
+    /// before its stamp (display and load-cell filter, as the height filter
+    /// takes it), so it is paired with the estimates of then: paired with
+    /// those of its stamp, the mass lags the level, and the profile comes
+    /// out too narrow where the flow starts and too wide where it stops.
     fn profile_from_scale(&mut self, t_ns: i64, smoothed: f32) {
         self.profile_pending.push((t_ns, smoothed));
         let (Some(reading), Some(g)) = (self.last_scale, self.scale_poured_g()) else {
             return;
         };
+        let delay_ns = (f64::from(self.cfg.height.scale_delay_s) * 1e9) as i64;
+        let t1 = reading.time_ns.saturating_sub(delay_ns);
         let Some((t0, g0)) = self.profiled_reading else {
-            self.profiled_reading = Some((reading.time_ns, g));
-            self.profile_pending.retain(|p| p.0 > reading.time_ns);
+            self.profiled_reading = Some((t1, g));
+            self.profile_pending.retain(|p| p.0 > t1);
             return;
         };
-        let t1 = reading.time_ns;
         if t1 <= t0 {
             return;
         }
