@@ -15,6 +15,7 @@
 //! broadcast to every robot of a site, a `/` would shift every chunk after it.
 
 use std::fmt;
+use std::sync::Arc;
 
 /// First two chunks of every key of this contract.
 pub const ROOT: &str = "pour/v1";
@@ -202,10 +203,12 @@ impl Queryable {
 const ALIVE: &str = "alive";
 
 /// A validated `(site, cell)` pair: every key of one cell is built from it.
+/// Shared strings: a cell's id goes with every output of a worker's hot
+/// path, and a clone only counts a reference (no allocation).
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct CellId {
-    site: String,
-    cell: String,
+    site: Arc<str>,
+    cell: Arc<str>,
 }
 
 impl CellId {
@@ -213,8 +216,8 @@ impl CellId {
         validate_id(IdKind::Site, site)?;
         validate_id(IdKind::Cell, cell)?;
         Ok(Self {
-            site: site.to_owned(),
-            cell: cell.to_owned(),
+            site: site.into(),
+            cell: cell.into(),
         })
     }
 

@@ -5,6 +5,7 @@
 //! - [`keys`]: the only place Zenoh key expressions are built and parsed;
 //!   site, cell and agent ids are validated there.
 //! - [`pcm`]: the s16le sample encoding of [`v1::AudioFrame`].
+//! - [`view`]: an `AudioFrame` read in place, without copying its PCM.
 //! - [`auth`]: the MAC on every [`v1::PourCommand`], and the keys by cell.
 //! - [`FILE_DESCRIPTOR_SET`]: the compiled schemas, for MCAP recordings, the
 //!   Foxglove bridge and clients in other languages; [`schema_name`] names
@@ -16,6 +17,7 @@
 pub mod auth;
 pub mod keys;
 pub mod pcm;
+pub mod view;
 
 /// Messages of protobuf package `pour.v1`.
 #[allow(missing_debug_implementations, clippy::all)]
