@@ -10,12 +10,18 @@ use crate::contract::{
 };
 use crate::stft::{Stft, StftConfig, StreamingStft, to_db};
 
-/// The paper's STFT at 16 kHz.
+/// The paper's STFT at 16 kHz: planned once per process and shared (a
+/// clone shares the window and the FFT plan), so a cell made or restarted
+/// on a worker's hot path plans nothing.
 pub fn mpnet_stft() -> Stft {
-    Stft::new(StftConfig {
-        n_fft: N_FFT,
-        hop: HOP,
+    static PLAN: std::sync::OnceLock<Stft> = std::sync::OnceLock::new();
+    PLAN.get_or_init(|| {
+        Stft::new(StftConfig {
+            n_fft: N_FFT,
+            hop: HOP,
+        })
     })
+    .clone()
 }
 
 /// dB then (x - mean) / std, in place, on a magnitude frame.

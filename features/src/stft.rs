@@ -97,8 +97,15 @@ impl Stft {
     }
 
     /// Magnitudes `|X[k]|`, k = 0..=n_fft/2, of one windowed frame of exactly
-    /// `n_fft` samples. `scratch` is reused between calls.
-    pub fn magnitude_into(&self, frame: &[f32], scratch: &mut Vec<Complex32>, out: &mut Vec<f32>) {
+    /// `n_fft` samples. `scratch` and the FFT's `fft_scratch` are reused
+    /// between calls (`Fft::process` would allocate the latter every frame).
+    pub fn magnitude_into(
+        &self,
+        frame: &[f32],
+        scratch: &mut Vec<Complex32>,
+        fft_scratch: &mut Vec<Complex32>,
+        out: &mut Vec<f32>,
+    ) {
         debug_assert_eq!(frame.len(), self.config.n_fft);
         scratch.clear();
         scratch.extend(
@@ -107,7 +114,8 @@ impl Stft {
                 .zip(self.window.iter())
                 .map(|(&x, &w)| Complex32::new(x * w, 0.0)),
         );
-        self.fft.process(scratch);
+        fft_scratch.resize(self.fft.get_inplace_scratch_len(), Complex32::default());
+        self.fft.process_with_scratch(scratch, fft_scratch);
         out.clear();
         out.extend(scratch[..self.config.bins()].iter().map(|c| c.norm()));
     }
@@ -124,6 +132,7 @@ impl Stft {
     /// Magnitude frames of a whole signal (batch API).
     pub fn frames(&self, signal: &[f32]) -> Vec<Vec<f32>> {
         let mut scratch = Vec::with_capacity(self.config.n_fft);
+        let mut fft_scratch = Vec::new();
         (0..self.frame_count(signal.len()))
             .map(|k| {
                 let start = k * self.config.hop;
@@ -131,6 +140,7 @@ impl Stft {
                 self.magnitude_into(
                     &signal[start..start + self.config.n_fft],
                     &mut scratch,
+                    &mut fft_scratch,
                     &mut out,
                 );
                 out
@@ -150,18 +160,23 @@ pub struct StreamingStft {
     /// Samples received since the last frame was emitted (or since the start).
     since_frame: usize,
     started: bool,
+    /// Buffers reused from frame to frame: no allocation per hop.
     scratch: Vec<Complex32>,
+    fft_scratch: Vec<Complex32>,
+    out: Vec<f32>,
 }
 
 impl StreamingStft {
     pub fn new(stft: Stft) -> Self {
         let n = stft.config.n_fft;
         Self {
-            stft,
             window: Vec::with_capacity(2 * n),
             since_frame: 0,
             started: false,
             scratch: Vec::with_capacity(n),
+            fft_scratch: vec![Complex32::default(); stft.fft.get_inplace_scratch_len()],
+            out: Vec::with_capacity(stft.config.bins()),
+            stft,
         }
     }
 
@@ -172,7 +187,6 @@ impl StreamingStft {
     /// Appends samples and calls `on_frame` with every frame they complete.
     pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(&[f32])) {
         let StftConfig { n_fft, hop } = self.stft.config;
-        let mut out = Vec::with_capacity(self.stft.config.bins());
         for &x in samples {
             self.window.push(x);
             self.since_frame += 1;
@@ -183,9 +197,13 @@ impl StreamingStft {
             };
             if self.window.len() >= n_fft && due {
                 let start = self.window.len() - n_fft;
-                self.stft
-                    .magnitude_into(&self.window[start..], &mut self.scratch, &mut out);
-                on_frame(&out);
+                self.stft.magnitude_into(
+                    &self.window[start..],
+                    &mut self.scratch,
+                    &mut self.fft_scratch,
+                    &mut self.out,
+                );
+                on_frame(&self.out);
                 self.started = true;
                 self.since_frame = 0;
             }

@@ -79,6 +79,13 @@ impl ResonancePlan {
         }
     }
 
+    /// The plan of [`ResonanceConfig::default`], built once per process:
+    /// a tracker made from it (a clone) plans no FFT of its own.
+    pub fn standard() -> &'static ResonancePlan {
+        static PLAN: std::sync::OnceLock<ResonancePlan> = std::sync::OnceLock::new();
+        PLAN.get_or_init(|| ResonancePlan::new(ResonanceConfig::default()))
+    }
+
     pub fn config(&self) -> &ResonanceConfig {
         &self.config
     }
