@@ -12,15 +12,20 @@
 //!
 //! No clock here: `now_ns` is an argument.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::VecDeque;
 
 use pour_features::contract::{
     AUDIO_BINS, FT_CHANNELS, FT_PER_FRAME, FT_RATE_HZ, FT_VALUES, HOP, N_FFT, Normalization,
     SAMPLE_RATE_HZ,
 };
 use pour_features::frames::{AudioFeaturizer, ft_block};
-use pour_features::resonance::{ResonanceConfig, ResonanceFrame, ResonancePlan, ResonanceTracker};
+use pour_features::resonance::{ResonanceFrame, ResonancePlan, ResonanceTracker};
 use pour_proto::v1::{AudioFrame, WrenchBatch};
+use pour_proto::view::AudioFrameView;
+
+mod stream;
+
+use stream::{Gap, Stream};
 
 const NS_PER_S: i64 = 1_000_000_000;
 
@@ -90,156 +95,14 @@ pub struct Frame {
     /// When the input that completed the frame arrived (this service's
     /// clock): what the controller times stalls, stops and settling by.
     pub received_ns: i64,
-    pub audio: Vec<f32>,
+    /// Inline, not a `Vec`: a frame costs no allocation on its way to the model.
+    pub audio: [f32; AUDIO_BINS],
     pub ft: [f32; FT_VALUES],
     /// F/T was missing and the last sample was held.
     pub ft_held: bool,
     /// The air column's first resonance in this frame's audio (the same
     /// window's end as the model's frame).
     pub resonance: Option<ResonanceFrame>,
-}
-
-/// A stream's time base and reorder buffer; `T` is one sample.
-#[derive(Debug, Clone)]
-struct Stream<T> {
-    rate_hz: f64,
-    /// (index, time of that index) of the first message.
-    base: Option<(u64, i64)>,
-    /// Next index to release (meaningful once `started`).
-    next: u64,
-    /// The first release happened: until then the stream waits one window,
-    /// so a first message that overtook an earlier one does not orphan it.
-    started: bool,
-    /// Chunks by first index, with their acquisition time.
-    pending: BTreeMap<u64, (i64, Vec<T>)>,
-    /// The sender began counting again: the next release reports a restart.
-    restarted: bool,
-}
-
-/// Sample indices beyond this are refused: far more than any stream reaches
-/// (2^62 samples at 16 kHz is 9 million years), and index arithmetic on them
-/// cannot overflow.
-const MAX_INDEX: u64 = 1 << 62;
-
-impl<T: Clone> Stream<T> {
-    fn new(rate_hz: f64) -> Self {
-        Self {
-            rate_hz,
-            base: None,
-            next: 0,
-            started: false,
-            pending: BTreeMap::new(),
-            restarted: false,
-        }
-    }
-
-    fn time_of(&self, index: u64) -> Option<i64> {
-        let (i0, t0) = self.base?;
-        let d = index as f64 - i0 as f64;
-        Some(t0 + (d * NS_PER_S as f64 / self.rate_hz).round() as i64)
-    }
-
-    fn samples_in(&self, ns: i64) -> u64 {
-        (ns as f64 * self.rate_hz / NS_PER_S as f64).ceil().max(0.0) as u64
-    }
-
-    /// Queues a chunk; `Err` if it lies entirely before what was released.
-    /// A chunk far behind what was released, yet acquired about when the
-    /// stream stands, comes from a sender that restarted and counts from 0
-    /// again (its new epoch): the stream starts over from it.
-    fn insert(
-        &mut self,
-        index: u64,
-        t_ns: i64,
-        samples: Vec<T>,
-        max_gap_ns: i64,
-    ) -> Result<(), Reject> {
-        if index > MAX_INDEX {
-            return Err(Reject::Index(index));
-        }
-        if self.base.is_none() {
-            self.base = Some((index, t_ns));
-        }
-        let end = index + samples.len() as u64;
-        let late = self.started && end <= self.next;
-        let far_behind = late && self.next - index > self.samples_in(max_gap_ns);
-        let acquired_now = self
-            .time_of(self.next)
-            .is_some_and(|t_next| t_ns >= t_next.saturating_sub(max_gap_ns));
-        if far_behind && acquired_now {
-            self.pending.clear();
-            self.base = Some((index, t_ns));
-            self.next = index;
-            self.started = false;
-            self.restarted = true;
-        } else if late || self.pending.contains_key(&index) {
-            return Err(Reject::Late { index });
-        }
-        self.pending.insert(index, (t_ns, samples));
-        Ok(())
-    }
-
-    /// Releases in-order samples; a hole older than `window_ns` (data
-    /// acquired that long after it has arrived) is filled with `fill`.
-    fn release(&mut self, window_ns: i64, max_gap_ns: i64, fill: &T, out: &mut Vec<T>) -> Gap {
-        let mut gap = if std::mem::take(&mut self.restarted) {
-            out.clear();
-            Gap::Restart
-        } else {
-            Gap::None
-        };
-        if !self.started {
-            let (Some((&first, _)), Some((&last, (_, chunk)))) = (
-                self.pending.first_key_value(),
-                self.pending.last_key_value(),
-            ) else {
-                return gap;
-            };
-            if last + chunk.len() as u64 - first < self.samples_in(window_ns) {
-                return gap;
-            }
-            self.started = true;
-            self.next = first;
-        }
-        while let Some((&index, _)) = self.pending.first_key_value() {
-            let Some((t_ns, chunk)) = self.pending.pop_first().map(|(_, c)| c) else {
-                break;
-            };
-            if index > self.next {
-                // How far past the hole the newest chunk began: the hole's age.
-                let newest = self.pending.last_key_value().map_or(index, |(i, _)| *i);
-                if newest - self.next <= self.samples_in(window_ns) {
-                    self.pending.insert(index, (t_ns, chunk));
-                    break;
-                }
-                let hole = index - self.next;
-                if hole > self.samples_in(max_gap_ns) {
-                    gap = Gap::Restart;
-                    self.base = Some((index, t_ns));
-                    out.clear();
-                    self.next = index;
-                } else {
-                    gap = Gap::Filled(hole);
-                    out.extend(std::iter::repeat_n(fill.clone(), hole as usize));
-                    self.next = index;
-                }
-            }
-            let skip = (self.next - index) as usize;
-            if skip < chunk.len() {
-                out.extend_from_slice(&chunk[skip..]);
-                self.next = index + chunk.len() as u64;
-            }
-        }
-        gap
-    }
-}
-
-/// What releasing found.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Gap {
-    None,
-    Filled(u64),
-    Restart,
 }
 
 /// Counters of one cell's streams.
@@ -267,7 +130,7 @@ pub struct Aligner {
     audio_origin: Option<u64>,
     since_origin: u64,
     /// Audio frames waiting for their F/T: (frame index, end sample, bins).
-    waiting: VecDeque<(u64, u64, Vec<f32>)>,
+    waiting: VecDeque<(u64, u64, [f32; AUDIO_BINS])>,
     /// The tracker's frames not yet joined to their model frame.
     resonance: VecDeque<ResonanceFrame>,
     /// Released F/T samples from index `ft_first` on.
@@ -290,7 +153,7 @@ impl Aligner {
             audio: Stream::new(f64::from(SAMPLE_RATE_HZ)),
             ft: Stream::new(f64::from(FT_RATE_HZ)),
             featurizer: AudioFeaturizer::new(norm),
-            tracker: ResonanceTracker::new(&ResonancePlan::new(ResonanceConfig::default())),
+            tracker: ResonanceTracker::new(ResonancePlan::standard()),
             audio_origin: None,
             since_origin: 0,
             waiting: VecDeque::new(),
@@ -336,6 +199,16 @@ impl Aligner {
         now_ns: i64,
         out: &mut Vec<Frame>,
     ) -> Result<(), Reject> {
+        self.push_audio_view(&AudioFrameView::from(msg), now_ns, out)
+    }
+
+    /// [`Self::push_audio`] of a message read in place (its PCM not copied).
+    pub fn push_audio_view(
+        &mut self,
+        msg: &AudioFrameView<'_>,
+        now_ns: i64,
+        out: &mut Vec<Frame>,
+    ) -> Result<(), Reject> {
         if msg.sample_rate_hz != SAMPLE_RATE_HZ {
             return Err(Reject::AudioRate(msg.sample_rate_hz));
         }
@@ -354,8 +227,11 @@ impl Aligner {
         }
         self.check_time(msg.first_sample_time_ns, now_ns)?;
         self.received_ns = self.received_ns.max(now_ns);
-        let samples = pour_proto::pcm::decode_s16le(&msg.pcm_s16le)
-            .map_err(|_| Reject::OddPcm(msg.pcm_s16le.len()))?;
+        let mut samples = self.audio.buffer();
+        if pour_proto::pcm::decode_s16le_into(msg.pcm_s16le, &mut samples).is_err() {
+            self.audio.recycle(samples);
+            return Err(Reject::OddPcm(msg.pcm_s16le.len()));
+        }
         self.audio.insert(
             msg.first_sample_index,
             msg.first_sample_time_ns,
@@ -387,8 +263,10 @@ impl Aligner {
             });
         }
         self.check_time(msg.first_sample_time_ns, now_ns)?;
-        let samples: Vec<[f32; FT_CHANNELS]> = msg.samples.iter().map(|w| w.to_array()).collect();
+        let mut samples = self.ft.buffer();
+        samples.extend(msg.samples.iter().map(|w| w.to_array()));
         if samples.iter().flatten().any(|v| !v.is_finite()) {
+            self.ft.recycle(samples);
             return Err(Reject::NonFinite);
         }
         // Beyond any F/T sensor's range: a corrupt or hostile sample, which
@@ -398,6 +276,7 @@ impl Aligner {
             .flatten()
             .any(|v| v.abs() > self.cfg.max_ft_abs)
         {
+            self.ft.recycle(samples);
             return Err(Reject::OutOfRange(self.cfg.max_ft_abs));
         }
         self.received_ns = self.received_ns.max(now_ns);
@@ -452,7 +331,11 @@ impl Aligner {
                 *made += 1;
                 let end = origin + *since * HOP as u64 + N_FFT as u64;
                 *since += 1;
-                waiting.push_back((k, end, bins.to_vec()));
+                let mut row = [0.0; AUDIO_BINS];
+                for (r, b) in row.iter_mut().zip(bins) {
+                    *r = *b;
+                }
+                waiting.push_back((k, end, row));
             });
             let resonance = &mut self.resonance;
             self.tracker.push(&released, |f| resonance.push_back(*f));
@@ -516,7 +399,6 @@ impl Aligner {
             let Some((_, _, audio)) = self.waiting.pop_front() else {
                 break;
             };
-            debug_assert_eq!(audio.len(), AUDIO_BINS);
             if held {
                 self.stats.held_ft_frames += 1;
             }

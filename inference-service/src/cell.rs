@@ -3,6 +3,7 @@
 //! happens outside (batched across cells), and time is an argument.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
 use pour_geometry::ContainerShape;
@@ -21,6 +22,7 @@ use crate::profile::{ProfileBuilder, ProfileConfig};
 
 mod calibration;
 mod clock;
+mod estimate;
 mod profile_feed;
 mod quiet;
 mod rate;
@@ -28,6 +30,7 @@ mod uncommanded;
 mod weigh;
 mod witness;
 pub use calibration::{Calibrations, EndCorrection, SharedCalibrations};
+pub use estimate::Estimate;
 use quiet::Quiet;
 use rate::{keep_recent, slope_per_s};
 use witness::Resonance;
@@ -88,7 +91,7 @@ impl Default for CellConfig {
 /// What one estimate produced.
 #[derive(Debug, Clone, Default)]
 pub struct Outputs {
-    pub estimate: Option<HeightEstimate>,
+    pub estimate: Option<Estimate>,
     pub actions: Vec<Action>,
 }
 
@@ -101,6 +104,9 @@ pub struct CellPipeline {
     pub state: LstmState,
     profile: ProfileBuilder,
     frames: VecDeque<Frame>,
+    /// What the aligner completed on one input, on its way to `frames`
+    /// (kept: no allocation per message).
+    completed: Vec<Frame>,
     window: VecDeque<Frame>,
     hops_since_window: u32,
     height: HeightFilter,
@@ -133,7 +139,7 @@ pub struct CellPipeline {
     sequence: u64,
     pub last_seen_ns: i64,
     pub degraded: bool,
-    model_id: String,
+    model_id: Arc<str>,
     /// A recording of one pour from its start to its end: the flow is
     /// judged without a controller's Start (see [`Self::pour_throughout`]).
     pour_throughout: bool,
@@ -145,7 +151,7 @@ impl CellPipeline {
         norm: Normalization,
         shape: Option<ContainerShape>,
         initial: LstmState,
-        model_id: String,
+        model_id: impl Into<Arc<str>>,
     ) -> Self {
         let height = shape.as_ref().map(|s| s.height_mm);
         let resonance = Resonance::new(shape.as_ref(), cfg.temperature_c);
@@ -155,6 +161,7 @@ impl CellPipeline {
             state: initial,
             profile: ProfileBuilder::new(cfg.profile, cfg.density_g_ml, height),
             frames: VecDeque::new(),
+            completed: Vec::new(),
             window: VecDeque::with_capacity(WINDOW_FRAMES + 1),
             hops_since_window: 0,
             height: HeightFilter::new(cfg.height),
@@ -175,7 +182,7 @@ impl CellPipeline {
             sequence: 0,
             last_seen_ns: 0,
             degraded: false,
-            model_id,
+            model_id: model_id.into(),
             pour_throughout: false,
             cfg,
         }
@@ -245,9 +252,18 @@ impl CellPipeline {
         msg: &pour_proto::v1::AudioFrame,
         now_ns: i64,
     ) -> Result<(), Reject> {
-        let mut out = Vec::new();
+        self.push_audio_view(&msg.into(), now_ns)
+    }
+
+    /// [`Self::push_audio`] of a message read in place.
+    pub fn push_audio_view(
+        &mut self,
+        msg: &pour_proto::view::AudioFrameView<'_>,
+        now_ns: i64,
+    ) -> Result<(), Reject> {
+        let mut out = std::mem::take(&mut self.completed);
         let gaps = self.aligner.stats().audio_gaps;
-        let r = self.aligner.push_audio(msg, now_ns, &mut out);
+        let r = self.aligner.push_audio_view(msg, now_ns, &mut out);
         if r.is_ok() {
             self.last_seen_ns = now_ns;
             // By this service's clock: a sender's clock that runs ahead
@@ -255,12 +271,13 @@ impl CellPipeline {
             self.controller.saw_audio(now_ns);
         }
         self.degraded |= self.aligner.stats().audio_gaps > gaps;
-        self.frames.extend(out);
+        self.frames.extend(out.drain(..));
+        self.completed = out;
         r
     }
 
     pub fn push_ft(&mut self, msg: &WrenchBatch, now_ns: i64) -> Result<(), Reject> {
-        let mut out = Vec::new();
+        let mut out = std::mem::take(&mut self.completed);
         let gaps = self.aligner.stats().ft_gaps;
         let r = self.aligner.push_ft(msg, now_ns, &mut out);
         if r.is_ok() {
@@ -286,7 +303,8 @@ impl CellPipeline {
             self.controller.saw_ft(now_ns);
         }
         self.degraded |= self.aligner.stats().ft_gaps > gaps;
-        self.frames.extend(out);
+        self.frames.extend(out.drain(..));
+        self.completed = out;
         r
     }
 
@@ -302,9 +320,10 @@ impl CellPipeline {
 
     /// Timers: overdue F/T, controller heartbeats and stalls.
     pub fn tick(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
-        let mut out = Vec::new();
+        let mut out = std::mem::take(&mut self.completed);
         self.aligner.poll(now_ns, &mut out);
-        self.frames.extend(out);
+        self.frames.extend(out.drain(..));
+        self.completed = out;
         self.controller.tick(now_ns, actions);
         self.watch_uncommanded(now_ns, actions);
     }
@@ -456,13 +475,13 @@ impl CellPipeline {
         let liquid = shape.map_or(0.0, |s| s.liquid_height(f64::from(smoothed)) as f32);
         let volume = shape.map(|s| s.volume_at(f64::from(liquid)) as f32);
         self.sequence += 1;
-        out.estimate = Some(HeightEstimate {
+        let message = HeightEstimate {
             h_air_mm: h_raw,
             h_air_smoothed_mm: smoothed,
             liquid_height_mm: liquid,
             volume_ml: volume,
             dh_air_dt_mm_s: rate,
-            model_id: self.model_id.clone(),
+            model_id: String::new(),
             acquisition_time_ns: frame.t_ns,
             published_time_ns: now_ns,
             sequence: self.sequence,
@@ -479,6 +498,10 @@ impl CellPipeline {
             }),
             model_outvoted: self.height.model_outvoted(),
             resonance_hz: frame.resonance.and_then(|r| r.f1_hz).unwrap_or(0.0),
+        };
+        out.estimate = Some(Estimate {
+            message,
+            model_id: self.model_id.clone(),
         });
         out
     }

@@ -10,18 +10,21 @@ use std::collections::HashMap;
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, ContainerProfile, ContainerSpec, HeightEstimate,
-    PourCommand, PourState, PourStatus, ScaleReading, TargetReply, TargetRequest, WrenchBatch,
+    CellInfo, CommandKind, ContainerProfile, ContainerSpec, PourCommand, PourState, PourStatus,
+    ScaleReading, TargetReply, TargetRequest, WrenchBatch,
 };
+use pour_proto::view::AudioFrameView;
 use prost::Message;
 
 mod course;
 mod slot;
 
 use self::slot::{CellSlot, Described};
+use crate::align::Frame;
+pub use crate::cell::Estimate;
 use crate::cell::{CellConfig, CellPipeline, Mode, SharedCalibrations};
 use crate::controller::Action;
-use crate::model::{LstmState, Model};
+use crate::model::{Model, StepBatch};
 use crate::runner::OnnxModel;
 use crate::stats::{CellStats, EngineStats};
 
@@ -78,7 +81,8 @@ impl Inbound {
 /// An output for one cell.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outbound {
-    Estimate(HeightEstimate),
+    /// The model's id rides shared ([`Estimate::into_message`] writes it in).
+    Estimate(Estimate),
     Status(PourStatus),
     Profile(ContainerProfile),
     Robot(PourCommand),
@@ -141,9 +145,36 @@ pub struct Engine<M: Model = OnnxModel> {
     containers: HashMap<CellId, Described>,
     /// The worker id on every status (empty when unsharded).
     worker: String,
+    /// The model's id, shared by every cell's estimates.
+    model_id: std::sync::Arc<str>,
     /// The containers' end corrections, shared with the service's other
     /// workers and kept by its pour log.
     calibrations: SharedCalibrations,
+    /// Buffers of [`Self::run_due`] and [`Self::tick`], kept from round to
+    /// round: a round in the steady state allocates nothing.
+    round: Round,
+    tick_ids: Vec<CellId>,
+    tick_actions: Vec<Action>,
+}
+
+/// One round of [`Engine::run_due`]: the cells with a frame, their frames,
+/// and the streaming ones' batch.
+#[derive(Debug, Default)]
+struct Round {
+    ids: Vec<CellId>,
+    frames: Vec<Frame>,
+    /// Indices into `ids` of the streaming cells, in batch order.
+    streaming: Vec<usize>,
+    batch: StepBatch,
+}
+
+impl Round {
+    fn clear(&mut self) {
+        self.ids.clear();
+        self.frames.clear();
+        self.streaming.clear();
+        self.batch.clear();
+    }
 }
 
 impl<M: Model> std::fmt::Debug for Engine<M> {
@@ -157,6 +188,7 @@ impl<M: Model> std::fmt::Debug for Engine<M> {
 
 impl<M: Model> Engine<M> {
     pub fn new(cfg: EngineConfig, model: M) -> Self {
+        let model_id = model.id().into();
         Self {
             cfg,
             model,
@@ -166,7 +198,11 @@ impl<M: Model> Engine<M> {
             slots_made: 0,
             containers: HashMap::new(),
             worker: String::new(),
+            model_id,
             calibrations: SharedCalibrations::default(),
+            round: Round::default(),
+            tick_ids: Vec::new(),
+            tick_actions: Vec::new(),
         }
     }
 
@@ -207,18 +243,21 @@ impl<M: Model> Engine<M> {
 
     fn slot(&mut self, cell: &CellId) -> &mut CellSlot {
         let (cfg, model) = (self.cfg.cell, &self.model);
-        let (issuer, made) = (&self.issuer, &mut self.slots_made);
-        let shape = self.containers.get(cell).map(|d| d.shape.clone());
+        let (issuer, made, model_id) = (&self.issuer, &mut self.slots_made, &self.model_id);
+        let containers = &self.containers;
+        // A clone of the id counts a reference; the shape is cloned only
+        // for a new slot.
         self.cells.entry(cell.clone()).or_insert_with(|| {
             tracing::info!(%cell, "new cell");
             *made += 1;
+            let shape = containers.get(cell).map(|d| d.shape.clone());
             CellSlot {
                 pipe: CellPipeline::new(
                     cfg,
                     model.norm(),
                     shape,
                     model.zero_state(),
-                    model.id().to_owned(),
+                    model_id.clone(),
                 ),
                 stats: CellStats::default(),
                 robot_seq: 0,
@@ -228,6 +267,7 @@ impl<M: Model> Engine<M> {
                 course: course::Course::default(),
                 last_profile_ns: 0,
                 last_status_ns: 0,
+                wrench: WrenchBatch::default(),
             }
         })
     }
@@ -291,7 +331,7 @@ impl<M: Model> Engine<M> {
         if let Some(d) = described {
             self.containers.insert(cell.clone(), d);
         }
-        self.apply(cell, actions, now_ns, out);
+        self.apply(cell, &mut actions, now_ns, out);
     }
 
     /// The robot bridge's report of a cell this engine serves: it ends the
@@ -307,7 +347,7 @@ impl<M: Model> Engine<M> {
     /// below `max_cells`.
     fn admits(&mut self, cell: &CellId, msg: &Inbound) -> bool {
         let well_formed = match msg {
-            Inbound::Audio(b) => AudioFrame::decode(b.as_slice()).is_ok(),
+            Inbound::Audio(b) => AudioFrameView::decode(b).is_ok(),
             Inbound::Ft(b) => WrenchBatch::decode(b.as_slice()).is_ok(),
             Inbound::Scale(b) => ScaleReading::decode(b.as_slice()).is_ok(),
             Inbound::Release | Inbound::Robot(_) | Inbound::Held(_) => false,
@@ -351,58 +391,58 @@ impl<M: Model> Engine<M> {
         now_ns: i64,
         out: &mut Vec<(CellId, Outbound)>,
     ) -> Result<(), M::Error> {
+        let mut round = std::mem::take(&mut self.round);
+        let r = self.run_rounds(&mut round, now_ns, out);
+        self.round = round;
+        r
+    }
+
+    fn run_rounds(
+        &mut self,
+        round: &mut Round,
+        now_ns: i64,
+        out: &mut Vec<(CellId, Outbound)>,
+    ) -> Result<(), M::Error> {
         loop {
-            let mut ids = Vec::new();
-            let mut frames = Vec::new();
+            round.clear();
             for (id, slot) in self.cells.iter_mut() {
                 if let Some(f) = slot.pipe.next_frame() {
-                    ids.push(id.clone());
-                    frames.push(f);
+                    round.ids.push(id.clone());
+                    round.frames.push(f);
                 }
             }
-            if ids.is_empty() {
+            if round.ids.is_empty() {
                 return Ok(());
             }
-            let mut streaming = Vec::new();
-            for (i, id) in ids.iter().enumerate() {
+            for (i, (id, frame)) in round.ids.iter().zip(&round.frames).enumerate() {
                 let Some(slot) = self.cells.get_mut(id) else {
                     continue;
                 };
                 match slot.pipe.mode() {
-                    Mode::Streaming => streaming.push(i),
+                    Mode::Streaming => {
+                        round.batch.push(&frame.audio, &frame.ft, &slot.pipe.state);
+                        round.streaming.push(i);
+                    }
                     Mode::Window { .. } => {
-                        if let Some((a, f, n)) = slot.pipe.window_due(&frames[i]) {
+                        if let Some((a, f, n)) = slot.pipe.window_due(frame) {
                             let y = self.model.window(&a, &f, n)?;
                             let h = y.last().copied().unwrap_or(f32::NAN);
-                            self.publish_estimate(id, &frames[i], h, now_ns, out);
+                            self.publish_estimate(id, frame, h, now_ns, out);
                         }
                     }
                 }
             }
-            if streaming.is_empty() {
+            if round.streaming.is_empty() {
                 continue;
             }
-            let mut states: Vec<_> = streaming
-                .iter()
-                .map(|&i| {
-                    self.cells
-                        .get(&ids[i])
-                        .map(|s| s.pipe.state.clone())
-                        .unwrap_or_else(|| self.model.zero_state())
-                })
-                .collect();
-            let inputs: Vec<(&[f32], &[f32])> = streaming
-                .iter()
-                .map(|&i| (frames[i].audio.as_slice(), frames[i].ft.as_slice()))
-                .collect();
-            let mut refs: Vec<&mut LstmState> = states.iter_mut().collect();
-            let y = self.model.step(&inputs, &mut refs)?;
-            self.stats.batch(streaming.len());
-            for ((&i, state), h) in streaming.iter().zip(states).zip(y) {
-                if let Some(slot) = self.cells.get_mut(&ids[i]) {
-                    slot.pipe.state = state;
+            self.model.step_batch(&mut round.batch)?;
+            self.stats.batch(round.streaming.len());
+            for (b, (&i, &h)) in round.streaming.iter().zip(&round.batch.y).enumerate() {
+                let id = &round.ids[i];
+                if let Some(slot) = self.cells.get_mut(id) {
+                    round.batch.state_into(b, &mut slot.pipe.state);
                 }
-                self.publish_estimate(&ids[i], &frames[i], h, now_ns, out);
+                self.publish_estimate(id, &round.frames[i], h, now_ns, out);
             }
         }
     }
@@ -418,7 +458,7 @@ impl<M: Model> Engine<M> {
         let Some(slot) = self.cells.get_mut(id) else {
             return;
         };
-        let o = slot.pipe.on_estimate(frame, h, now_ns);
+        let mut o = slot.pipe.on_estimate(frame, h, now_ns);
         if let Some(e) = o.estimate {
             slot.note_course(&e, now_ns);
             if e.acquisition_time_ns >= slot.live_since_ns {
@@ -426,14 +466,16 @@ impl<M: Model> Engine<M> {
             }
             out.push((id.clone(), Outbound::Estimate(e)));
         }
-        self.apply(id, o.actions, now_ns, out);
+        self.apply(id, &mut o.actions, now_ns, out);
     }
 
     /// Timers: controller heartbeats and stalls, live profiles, idle cells.
     pub fn tick(&mut self, now_ns: i64, out: &mut Vec<(CellId, Outbound)>) {
-        let ids: Vec<CellId> = self.cells.keys().cloned().collect();
-        for id in ids {
-            let mut actions = Vec::new();
+        let mut ids = std::mem::take(&mut self.tick_ids);
+        let mut actions = std::mem::take(&mut self.tick_actions);
+        ids.clear();
+        ids.extend(self.cells.keys().cloned());
+        for id in ids.drain(..) {
             let Some(slot) = self.cells.get_mut(&id) else {
                 continue;
             };
@@ -449,8 +491,10 @@ impl<M: Model> Engine<M> {
                     out.push((id.clone(), Outbound::Profile(p)));
                 }
             }
-            self.apply(&id, actions, now_ns, out);
+            self.apply(&id, &mut actions, now_ns, out);
         }
+        self.tick_ids = ids;
+        self.tick_actions = actions;
         let timeout = self.cfg.idle_timeout_ns;
         self.cells.retain(|id, slot| {
             // An armed target waits for its cell however long it is silent.
@@ -465,14 +509,16 @@ impl<M: Model> Engine<M> {
     fn apply(
         &mut self,
         id: &CellId,
-        actions: Vec<Action>,
+        actions: &mut Vec<Action>,
         now_ns: i64,
         out: &mut Vec<(CellId, Outbound)>,
     ) {
         let Some(slot) = self.cells.get_mut(id) else {
+            // Emptied all the same: the buffer serves the next cell.
+            actions.clear();
             return;
         };
-        for a in actions {
+        for a in actions.drain(..) {
             match a {
                 Action::Robot(kind) => {
                     slot.robot_seq += 1;

@@ -41,7 +41,7 @@ pub(crate) fn spawn(
         let mut running = HashSet::new();
         while let Some((cell, out)) = outputs.recv().await {
             let (stream, bytes) = match out {
-                Outbound::Estimate(m) => (Stream::EstHeight, encode(&m)),
+                Outbound::Estimate(m) => (Stream::EstHeight, encode(&m.into_message())),
                 Outbound::Status(m) => {
                     router.own_status(&cell, &m);
                     let pour = (cell.clone(), m.pour_id, m.pour_started_ns);

@@ -8,12 +8,12 @@ use std::sync::OnceLock;
 
 use ort::environment::Environment;
 use ort::session::Session;
-use ort::value::Tensor;
+use ort::value::TensorRef;
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, ModelInfo, Normalization, tensors};
 use pour_features::onnx::{ModelFileError, check_model};
 
 pub use crate::model::LstmState;
-use crate::model::Model;
+use crate::model::{Model, StepBatch};
 
 /// Why a model cannot be loaded or run.
 #[derive(Debug, thiserror::Error)]
@@ -42,6 +42,12 @@ pub enum ModelError {
         got: usize,
         want: usize,
     },
+    #[error("the session takes {0} inputs; the contract's model takes 4")]
+    Inputs(usize),
+    #[error("the session has no {0} tensor")]
+    Missing(&'static str),
+    #[error("a state of {got} values per row; the model's is {want}")]
+    StateShape { got: usize, want: usize },
 }
 
 /// The process's ONNX Runtime, loaded once from `ORT_DYLIB_PATH`.
@@ -67,8 +73,8 @@ pub fn environment() -> Result<&'static Environment, ModelError> {
     Ok(ENV.get_or_init(|| env))
 }
 
-/// `h_air_mm`, `hn`, `cn` of one call.
-type Outputs = (Vec<f32>, Vec<f32>, Vec<f32>);
+/// The model's inputs in the contract's order (see [`OnnxModel::run_into`]).
+const INPUTS: [&str; 4] = [tensors::AUDIO, tensors::FT, tensors::H0, tensors::C0];
 
 /// A loaded model file and its session.
 #[derive(Debug)]
@@ -77,6 +83,15 @@ pub struct OnnxModel {
     pub info: ModelInfo,
     /// Shown on every estimate: file stem and version.
     pub id: String,
+    /// Which of [`INPUTS`] the session takes at each of its positions:
+    /// inputs go by position, which needs no list of names per call.
+    input_order: [usize; 4],
+    /// States in the session's `[layers, B, hidden]` layout, in and out,
+    /// kept from call to call.
+    h0: Vec<f32>,
+    c0: Vec<f32>,
+    hn: Vec<f32>,
+    cn: Vec<f32>,
 }
 
 impl OnnxModel {
@@ -114,10 +129,27 @@ impl OnnxModel {
             .with_inter_op_spinning(false)
             .map_err(ort::Error::from)?
             .commit_from_memory(bytes)?;
+        let names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
+        if names.len() != INPUTS.len() {
+            return Err(ModelError::Inputs(names.len()));
+        }
+        let mut input_order = [0; 4];
+        for (k, want) in INPUTS.iter().enumerate() {
+            let at = names
+                .iter()
+                .position(|n| n == want)
+                .ok_or(ModelError::Missing(want))?;
+            input_order[at] = k;
+        }
         Ok(Self {
             session,
             id: format!("{name}@{}", info.version),
             info,
+            input_order,
+            h0: Vec::new(),
+            c0: Vec::new(),
+            hn: Vec::new(),
+            cn: Vec::new(),
         })
     }
 
@@ -129,39 +161,96 @@ impl OnnxModel {
         }
     }
 
-    fn run(
+    /// One call on borrowed inputs (`[audio, ft, h0, c0]`, the shapes the
+    /// contract gives them for `batch` x `frames`); the outputs go into
+    /// the caller's buffers. No copy of the inputs, no list of names:
+    /// what is left allocating is ONNX Runtime's wrapper, per call.
+    fn run_into(
         &mut self,
-        audio: Vec<f32>,
-        ft: Vec<f32>,
-        h0: Vec<f32>,
-        c0: Vec<f32>,
+        inputs: [&[f32]; 4],
         batch: usize,
         frames: usize,
-    ) -> Result<Outputs, ModelError> {
+        y: &mut Vec<f32>,
+        hn: &mut Vec<f32>,
+        cn: &mut Vec<f32>,
+    ) -> Result<(), ModelError> {
         let (layers, hidden) = (self.info.layers, self.info.hidden);
-        let dims = |a: usize, b: usize, c: usize| vec![a as i64, b as i64, c as i64];
-        let outputs = self.session.run(ort::inputs![
-            tensors::AUDIO => Tensor::from_array((dims(batch, frames, AUDIO_BINS), audio))?,
-            tensors::FT => Tensor::from_array((dims(batch, frames, FT_VALUES), ft))?,
-            tensors::H0 => Tensor::from_array((dims(layers, batch, hidden), h0))?,
-            tensors::C0 => Tensor::from_array((dims(layers, batch, hidden), c0))?,
-        ])?;
-        let take = |name: &'static str, want: usize| -> Result<Vec<f32>, ModelError> {
-            let (_, v) = outputs[name].try_extract_tensor::<f32>()?;
-            if v.len() != want {
-                return Err(ModelError::OutputShape {
-                    name,
-                    got: v.len(),
-                    want,
-                });
+        let shapes = [
+            [batch, frames, AUDIO_BINS],
+            [batch, frames, FT_VALUES],
+            [layers, batch, hidden],
+            [layers, batch, hidden],
+        ];
+        let tensor = |k: usize| TensorRef::from_array_view((shapes[k], inputs[k]));
+        let [a, b, c, d] = self.input_order;
+        let outputs =
+            self.session
+                .run(ort::inputs![tensor(a)?, tensor(b)?, tensor(c)?, tensor(d)?])?;
+        let take =
+            |name: &'static str, want: usize, into: &mut Vec<f32>| -> Result<(), ModelError> {
+                let value = outputs.get(name).ok_or(ModelError::Missing(name))?;
+                let (_, v) = value.try_extract_tensor::<f32>()?;
+                if v.len() != want {
+                    return Err(ModelError::OutputShape {
+                        name,
+                        got: v.len(),
+                        want,
+                    });
+                }
+                into.clear();
+                into.extend_from_slice(v);
+                Ok(())
+            };
+        take(tensors::H_AIR_MM, batch * frames, y)?;
+        take(tensors::HN, layers * batch * hidden, hn)?;
+        take(tensors::CN, layers * batch * hidden, cn)
+    }
+
+    /// One streaming step for the rows of `batch` (see [`StepBatch`]): its
+    /// states are laid out `[layers, B, hidden]` for the session and back.
+    pub fn step_batch(&mut self, batch: &mut StepBatch) -> Result<(), ModelError> {
+        let rows = batch.rows();
+        if rows == 0 {
+            batch.y.clear();
+            return Ok(());
+        }
+        let (layers, hidden) = (self.info.layers, self.info.hidden);
+        if batch.state_len() != layers * hidden {
+            return Err(ModelError::StateShape {
+                got: batch.state_len(),
+                want: layers * hidden,
+            });
+        }
+        let (mut h0, mut c0) = (std::mem::take(&mut self.h0), std::mem::take(&mut self.c0));
+        let (mut hn, mut cn) = (std::mem::take(&mut self.hn), std::mem::take(&mut self.cn));
+        h0.resize(layers * rows * hidden, 0.0);
+        c0.resize(layers * rows * hidden, 0.0);
+        for b in 0..rows {
+            for l in 0..layers {
+                let (dst, src) = ((l * rows + b) * hidden, (b * layers + l) * hidden);
+                h0[dst..dst + hidden].copy_from_slice(&batch.h[src..src + hidden]);
+                c0[dst..dst + hidden].copy_from_slice(&batch.c[src..src + hidden]);
             }
-            Ok(v.to_vec())
-        };
-        Ok((
-            take(tensors::H_AIR_MM, batch * frames)?,
-            take(tensors::HN, layers * batch * hidden)?,
-            take(tensors::CN, layers * batch * hidden)?,
-        ))
+        }
+        let r = self.run_into(
+            [&batch.audio, &batch.ft, &h0, &c0],
+            rows,
+            1,
+            &mut batch.y,
+            &mut hn,
+            &mut cn,
+        );
+        if r.is_ok() {
+            for b in 0..rows {
+                for l in 0..layers {
+                    let (src, dst) = ((l * rows + b) * hidden, (b * layers + l) * hidden);
+                    batch.h[dst..dst + hidden].copy_from_slice(&hn[src..src + hidden]);
+                    batch.c[dst..dst + hidden].copy_from_slice(&cn[src..src + hidden]);
+                }
+            }
+        }
+        (self.h0, self.c0, self.hn, self.cn) = (h0, c0, hn, cn);
+        r
     }
 
     /// One streaming step for a batch of cells: frame `b` (audio 257, F/T 48)
@@ -171,37 +260,16 @@ impl OnnxModel {
         frames: &[(&[f32], &[f32])],
         states: &mut [&mut LstmState],
     ) -> Result<Vec<f32>, ModelError> {
-        let batch = frames.len();
-        assert_eq!(batch, states.len(), "one state per frame");
-        if batch == 0 {
-            return Ok(Vec::new());
+        assert_eq!(frames.len(), states.len(), "one state per frame");
+        let mut batch = StepBatch::default();
+        for ((a, f), s) in frames.iter().zip(states.iter()) {
+            batch.push(a, f, s);
         }
-        let (layers, hidden) = (self.info.layers, self.info.hidden);
-        let mut audio = Vec::with_capacity(batch * AUDIO_BINS);
-        let mut ft = Vec::with_capacity(batch * FT_VALUES);
-        for (a, f) in frames {
-            audio.extend_from_slice(&a[..AUDIO_BINS]);
-            ft.extend_from_slice(&f[..FT_VALUES]);
-        }
-        // States are [layers, B, hidden]: layer-major across the batch.
-        let mut h0 = vec![0.0; layers * batch * hidden];
-        let mut c0 = vec![0.0; layers * batch * hidden];
-        for (b, s) in states.iter().enumerate() {
-            for l in 0..layers {
-                let dst = (l * batch + b) * hidden;
-                h0[dst..dst + hidden].copy_from_slice(&s.h[l * hidden..(l + 1) * hidden]);
-                c0[dst..dst + hidden].copy_from_slice(&s.c[l * hidden..(l + 1) * hidden]);
-            }
-        }
-        let (y, hn, cn) = self.run(audio, ft, h0, c0, batch, 1)?;
+        self.step_batch(&mut batch)?;
         for (b, s) in states.iter_mut().enumerate() {
-            for l in 0..layers {
-                let src = (l * batch + b) * hidden;
-                s.h[l * hidden..(l + 1) * hidden].copy_from_slice(&hn[src..src + hidden]);
-                s.c[l * hidden..(l + 1) * hidden].copy_from_slice(&cn[src..src + hidden]);
-            }
+            batch.state_into(b, s);
         }
-        Ok(y)
+        Ok(batch.y)
     }
 
     /// Window mode: `frames` frames (row-major audio and F/T) from a zero
@@ -213,15 +281,19 @@ impl OnnxModel {
         frames: usize,
     ) -> Result<Vec<f32>, ModelError> {
         let zero = self.zero_state();
-        let (layers, hidden) = (self.info.layers, self.info.hidden);
-        debug_assert_eq!(zero.h.len(), layers * hidden);
-        let (y, _, _) = self.run(
-            audio[..frames * AUDIO_BINS].to_vec(),
-            ft[..frames * FT_VALUES].to_vec(),
-            zero.h,
-            zero.c,
+        let (mut y, mut hn, mut cn) = (Vec::new(), Vec::new(), Vec::new());
+        self.run_into(
+            [
+                audio.get(..frames * AUDIO_BINS).unwrap_or(audio),
+                ft.get(..frames * FT_VALUES).unwrap_or(ft),
+                &zero.h,
+                &zero.c,
+            ],
             1,
             frames,
+            &mut y,
+            &mut hn,
+            &mut cn,
         )?;
         Ok(y)
     }
@@ -249,6 +321,10 @@ impl Model for OnnxModel {
         states: &mut [&mut LstmState],
     ) -> Result<Vec<f32>, ModelError> {
         OnnxModel::step(self, frames, states)
+    }
+
+    fn step_batch(&mut self, batch: &mut StepBatch) -> Result<(), ModelError> {
+        OnnxModel::step_batch(self, batch)
     }
 
     fn window(&mut self, audio: &[f32], ft: &[f32], frames: usize) -> Result<Vec<f32>, ModelError> {

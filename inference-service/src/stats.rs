@@ -60,6 +60,11 @@ impl CellStats {
     /// One estimate published `latency_ns` after its newest sample was acquired.
     pub fn estimate(&mut self, latency_ns: i64) {
         self.estimates += 1;
+        // The whole window at once: no growth (allocation) as it fills.
+        if self.latencies_ns.capacity() < LATENCY_WINDOW {
+            self.latencies_ns
+                .reserve_exact(LATENCY_WINDOW - self.latencies_ns.len());
+        }
         if self.latencies_ns.len() == LATENCY_WINDOW {
             self.latencies_ns.pop_front();
         }

@@ -7,12 +7,11 @@ use std::convert::Infallible;
 
 use pour_features::contract::{FT_PER_FRAME, FT_VALUES, Normalization};
 use pour_inference::cell::{CellConfig, Mode};
-use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
+use pour_inference::engine::{Engine, EngineConfig, Estimate, Inbound, Outbound};
 use pour_inference::model::{LstmState, Model};
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CommandKind, HeightEstimate, PourState, StopCause, Target, TargetRequest, Wrench,
-    WrenchBatch,
+    AudioFrame, CommandKind, PourState, StopCause, Target, TargetRequest, Wrench, WrenchBatch,
 };
 use prost::Message;
 
@@ -151,7 +150,7 @@ fn hop(
 fn estimates<'a>(
     out: &'a [(CellId, Outbound)],
     cell: &'a CellId,
-) -> impl Iterator<Item = &'a HeightEstimate> {
+) -> impl Iterator<Item = &'a Estimate> {
     out.iter().filter_map(move |(id, o)| match o {
         Outbound::Estimate(e) if id == cell => Some(e),
         _ => None,
@@ -218,7 +217,12 @@ fn cells_share_a_batch_and_keep_their_own_state() {
     for (i, cell) in cells.iter().enumerate() {
         let all: Vec<_> = estimates(&out, cell).collect();
         assert_eq!(all.len() as u64, e.stats.batches, "one estimate per batch");
-        assert!(all.iter().all(|x| x.model_id == "gauge@1"));
+        assert!(all.iter().all(|x| &*x.model_id == "gauge@1"));
+        // The message that goes out carries it.
+        assert!(
+            all.iter()
+                .all(|x| (*x).clone().into_message().model_id == "gauge@1")
+        );
         let last = all.last().unwrap();
         assert!(close(last.h_air_mm, 50.0 * (i + 1) as f32), "{last:?}");
     }

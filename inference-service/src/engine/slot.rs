@@ -3,9 +3,10 @@
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{
-    AudioFrame, CellInfo, CommandKind, ContainerSpec, PourStatus, RobotState, ScaleReading,
-    TargetReply, TargetRequest, WrenchBatch,
+    CellInfo, CommandKind, ContainerSpec, PourStatus, RobotState, ScaleReading, TargetReply,
+    TargetRequest, WrenchBatch,
 };
+use pour_proto::view::AudioFrameView;
 use prost::Message;
 
 use super::Reply;
@@ -28,6 +29,8 @@ pub(super) struct CellSlot {
     pub(super) live_since_ns: i64,
     /// The running pour's course, for its record.
     pub(super) course: super::course::Course,
+    /// The latest F/T batch, decoded into the buffers of the one before.
+    pub(super) wrench: WrenchBatch,
 }
 
 /// One method per kind of [`Inbound`]: each returns what the cell was
@@ -49,10 +52,12 @@ impl CellSlot {
         Some(shape.air_column_at_volume(self.pipe.scale_poured_g()?))
     }
 
+    /// Audio is read in place: its PCM goes from the payload to the
+    /// aligner's samples with no copy in between.
     pub(super) fn audio(&mut self, cell: &CellId, bytes: &[u8], now_ns: i64) -> Option<Described> {
-        match AudioFrame::decode(bytes) {
+        match AudioFrameView::decode(bytes) {
             Ok(m) => {
-                if let Err(e) = self.pipe.push_audio(&m, now_ns) {
+                if let Err(e) = self.pipe.push_audio_view(&m, now_ns) {
                     self.stats
                         .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
                 }
@@ -64,10 +69,13 @@ impl CellSlot {
         None
     }
 
+    /// F/T is decoded into the slot's own batch (`clear` keeps its
+    /// samples' buffer): the same as `decode`, without an allocation.
     pub(super) fn ft(&mut self, cell: &CellId, bytes: &[u8], now_ns: i64) -> Option<Described> {
-        match WrenchBatch::decode(bytes) {
-            Ok(m) => {
-                if let Err(e) = self.pipe.push_ft(&m, now_ns) {
+        self.wrench.clear();
+        match self.wrench.merge(bytes) {
+            Ok(()) => {
+                if let Err(e) = self.pipe.push_ft(&self.wrench, now_ns) {
                     self.stats
                         .drop(Drop::Rejected, cell, &e.to_string(), now_ns);
                 }
