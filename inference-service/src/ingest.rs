@@ -28,12 +28,22 @@ use crate::router::Router;
 /// each).
 const MAX_KNOWN: usize = 4096;
 
+/// Whether a payload decodes, checked without keeping (or copying) it:
+/// audio is read in place, F/T into this thread's one batch. The worker
+/// reads it again the same way: neither allocates.
 fn well_formed(stream: Stream, bytes: &[u8]) -> bool {
     use pour_proto::Message;
-    use pour_proto::v1::{AudioFrame, ScaleReading, WrenchBatch};
+    use pour_proto::v1::{ScaleReading, WrenchBatch};
+    use pour_proto::view::AudioFrameView;
+    thread_local! {
+        static WRENCH: std::cell::RefCell<WrenchBatch> = std::cell::RefCell::default();
+    }
     match stream {
-        Stream::Audio => AudioFrame::decode(bytes).is_ok(),
-        Stream::Ft => WrenchBatch::decode(bytes).is_ok(),
+        Stream::Audio => AudioFrameView::decode(bytes).is_ok(),
+        Stream::Ft => WRENCH.with_borrow_mut(|w| {
+            w.clear();
+            w.merge(bytes).is_ok()
+        }),
         _ => ScaleReading::decode(bytes).is_ok(),
     }
 }
