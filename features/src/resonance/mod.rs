@@ -120,11 +120,18 @@ impl ResonancePlan {
     }
 }
 
-/// Analysis buffers and track state of one stream: the code both APIs share.
+thread_local! {
+    /// The analysis buffers, one set per thread for all its streams: they
+    /// carry nothing from one frame to the next, and ~36 KB per stream
+    /// kept a worker of hundreds of cells out of its caches.
+    static SCRATCH: std::cell::RefCell<Option<SpectrumScratch>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Track state of one stream: the code both APIs share.
 #[derive(Debug, Clone)]
 struct Core {
     plan: ResonancePlan,
-    scratch: SpectrumScratch,
     track: F1Track,
     next_frame: u64,
 }
@@ -133,7 +140,6 @@ impl Core {
     fn new(plan: &ResonancePlan) -> Self {
         Self {
             plan: plan.clone(),
-            scratch: plan.spectrum.scratch(),
             track: F1Track::new(
                 plan.config.track,
                 plan.lag_frames,
@@ -150,8 +156,18 @@ impl Core {
 
     /// One frame from the last `window` samples.
     fn step(&mut self, samples: &[f32]) -> ResonanceFrame {
-        self.plan.spectrum.analyse(samples, &mut self.scratch);
-        let combs = &self.scratch.combs;
+        SCRATCH.with_borrow_mut(|slot| {
+            let scratch = match slot {
+                Some(s) if self.plan.spectrum.fits(s) => s,
+                _ => slot.insert(self.plan.spectrum.scratch()),
+            };
+            self.analyse(samples, scratch)
+        })
+    }
+
+    fn analyse(&mut self, samples: &[f32], scratch: &mut SpectrumScratch) -> ResonanceFrame {
+        self.plan.spectrum.analyse(samples, scratch);
+        let combs = &scratch.combs;
         let t = self.track.step(combs);
         let best = combs.first();
         let frame = ResonanceFrame {
@@ -210,12 +226,23 @@ impl ResonanceTracker {
     /// they complete.
     pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(&ResonanceFrame)) {
         let window = self.core.plan.spectrum.config().window;
-        for &x in samples {
-            self.history.push(x);
-            self.received += 1;
-            if self.received >= N_FFT as u64
-                && (self.received - N_FFT as u64).is_multiple_of(HOP as u64)
-            {
+        let (n_fft, hop) = (N_FFT as u64, HOP as u64);
+        let mut rest = samples;
+        // A run of samples at a time, up to the next frame or the point
+        // where the history is compacted (the same frames as one by one).
+        while !rest.is_empty() {
+            let to_frame = if self.received < n_fft {
+                n_fft - self.received
+            } else {
+                hop - (self.received - n_fft) % hop
+            };
+            let to_full = 2 * window - self.history.len();
+            let n = rest.len().min(to_full).min(to_frame as usize);
+            debug_assert!(n > 0, "a frame or the compaction is always ahead");
+            self.history.extend_from_slice(&rest[..n]);
+            self.received += n as u64;
+            rest = &rest[n..];
+            if n as u64 == to_frame {
                 let start = self.history.len() - window;
                 let frame = self.core.step(&self.history[start..]);
                 on_frame(&frame);

@@ -110,6 +110,10 @@ pub(crate) struct SpectrumPlan {
     bands: Arc<[(usize, usize)]>,
     band_of_bin: Arc<[u16]>,
     bin_hz: f32,
+    /// Highest bin a tooth may fall on, and lowest a peak may (constant:
+    /// kept, not recomputed per frame and per tooth).
+    max_tooth_bin: usize,
+    min_peak_bin: usize,
 }
 
 impl std::fmt::Debug for SpectrumPlan {
@@ -137,6 +141,9 @@ pub(crate) struct SpectrumScratch {
     spectrum: Vec<Complex32>,
     fft_scratch: Vec<Complex32>,
     power: Vec<f32>,
+    /// Bin k is a local maximum of `power` (above the bin below, at least
+    /// the one above): found once per frame for the peaks and every tooth.
+    local_max: Vec<bool>,
     band_mean: Vec<f32>,
     floor: Vec<f32>,
     peaks: Vec<Peak>,
@@ -167,7 +174,10 @@ impl SpectrumPlan {
         for (b, &(start, end)) in bands.iter().enumerate() {
             band_of_bin[start..end].fill(b as u16);
         }
+        let top = (5.0 * config.max_hz).min(MAX_TOOTH_NYQUIST * nyquist);
         Self {
+            max_tooth_bin: (top / bin_hz) as usize,
+            min_peak_bin: ((config.min_hz / bin_hz) as usize).max(1),
             config,
             window,
             fft,
@@ -194,11 +204,27 @@ impl SpectrumPlan {
             spectrum: self.fft.make_output_vec(),
             fft_scratch: self.fft.make_scratch_vec(),
             power: vec![0.0; bins],
+            local_max: vec![false; bins],
             band_mean: vec![0.0; self.bands.len()],
             floor: vec![0.0; self.bands.len()],
             peaks: Vec::with_capacity(self.config.max_peaks + 1),
             combs: Vec::with_capacity(3 * self.config.max_peaks),
         }
+    }
+
+    /// Whether `s` has this plan's sizes (scratch made by another plan
+    /// does not fit).
+    pub(crate) fn fits(&self, s: &SpectrumScratch) -> bool {
+        let bins = self.config.fft_len / 2 + 1;
+        s.input.len() == self.config.fft_len
+            && s.spectrum.len() == bins
+            && s.fft_scratch.len() == self.fft.get_scratch_len()
+            && s.power.len() == bins
+            && s.local_max.len() == bins
+            && s.band_mean.len() == self.bands.len()
+            && s.floor.len() == self.bands.len()
+            && s.peaks.capacity() > self.config.max_peaks
+            && s.combs.capacity() >= 3 * self.config.max_peaks
     }
 
     /// Fills `s.combs` with this frame's hypotheses, best first, from the
@@ -233,6 +259,11 @@ impl SpectrumPlan {
         for (p, c) in s.power.iter_mut().zip(&s.spectrum) {
             *p = c.norm_sqr();
         }
+        // The first and last bins have one neighbour: never a maximum.
+        s.local_max.fill(false);
+        for (m, w) in s.local_max[1..].iter_mut().zip(s.power.windows(3)) {
+            *m = (w[1] > w[0]) & (w[1] >= w[2]);
+        }
     }
 
     /// Band means, then each band's floor: the second lowest mean within
@@ -247,12 +278,13 @@ impl SpectrumPlan {
             let hi = (b + FLOOR_REACH + 1).min(nb);
             let (mut min1, mut min2) = (f32::INFINITY, f32::INFINITY);
             for &m in &s.band_mean[lo..hi] {
-                if m < min1 {
-                    min2 = min1;
-                    min1 = m;
-                } else if m < min2 {
-                    min2 = m;
+                // Without branches, the two lowest so far (a NaN, which no
+                // comparison admits, is passed over).
+                if m.is_nan() {
+                    continue;
                 }
+                min2 = min2.min(min1.max(m));
+                min1 = min1.min(m);
             }
             let floor = if min2.is_finite() { min2 } else { min1 };
             s.floor[b] = floor.max(TINY_POWER);
@@ -266,40 +298,43 @@ impl SpectrumPlan {
     /// The `max_peaks` local maxima standing highest above the floor, among
     /// the bins a tooth of an f1 in range can fall on.
     fn peaks(&self, s: &mut SpectrumScratch) {
-        s.peaks.clear();
-        let lo = ((self.config.min_hz / self.bin_hz) as usize).max(1);
-        let hi = self.max_tooth_bin().min(s.power.len() - 2);
+        let SpectrumScratch {
+            power: p,
+            local_max,
+            floor,
+            peaks,
+            ..
+        } = s;
+        peaks.clear();
+        let lo = self.min_peak_bin;
+        let hi = self.max_tooth_bin.min(p.len() - 2);
         // Excess a peak needs to enter the list (0 until it is full).
         let mut entry = 0.0f32;
-        for (b, &(start, end)) in self.bands.iter().enumerate() {
+        for (&(start, end), &floor) in self.bands.iter().zip(floor.iter()) {
             let (start, end) = (start.max(lo), end.min(hi + 1));
-            let floor = s.floor[b];
-            let p = &s.power;
-            for k in start..end {
+            if start >= end {
+                continue;
+            }
+            // Slices of the band: no bounds check per bin.
+            for (i, (&pk, &is_max)) in p[start..end].iter().zip(&local_max[start..end]).enumerate()
+            {
                 // One well-predicted branch: most bins are not peaks worth keeping.
-                let keep = (p[k] > p[k - 1]) & (p[k] >= p[k + 1]) & (p[k] > entry * floor);
-                if keep {
-                    let excess = p[k] / floor;
-                    let at = s.peaks.partition_point(|q| q.excess >= excess);
+                if is_max & (pk > entry * floor) {
+                    let excess = pk / floor;
+                    let at = peaks.partition_point(|q| q.excess >= excess);
                     let peak = Peak {
-                        bin: k,
-                        power: p[k],
+                        bin: start + i,
+                        power: pk,
                         excess,
                     };
-                    s.peaks.insert(at, peak);
-                    s.peaks.truncate(self.config.max_peaks);
-                    if s.peaks.len() == self.config.max_peaks {
-                        entry = s.peaks[self.config.max_peaks - 1].excess;
+                    peaks.insert(at, peak);
+                    peaks.truncate(self.config.max_peaks);
+                    if peaks.len() == self.config.max_peaks {
+                        entry = peaks[self.config.max_peaks - 1].excess;
                     }
                 }
             }
         }
-    }
-
-    fn max_tooth_bin(&self) -> usize {
-        let nyquist = SAMPLE_RATE_HZ as f32 / 2.0;
-        let top = (5.0 * self.config.max_hz).min(MAX_TOOTH_NYQUIST * nyquist);
-        (top / self.bin_hz) as usize
     }
 
     /// Gaussian (log-parabolic) interpolation of a peak at `bin`, Hz.
@@ -326,13 +361,21 @@ impl SpectrumPlan {
         let reach = (centre * self.config.harmonic_tolerance).max(1.5);
         let lo = ((centre - reach).round() as usize).max(1);
         let hi = (centre + reach).round() as usize;
-        if hi > self.max_tooth_bin() || hi + 1 >= s.power.len() {
+        if hi > self.max_tooth_bin || hi + 1 >= s.power.len() {
             return None;
         }
         let p = &s.power;
-        let best = (lo..=hi)
-            .filter(|&k| p[k] > p[k - 1] && p[k] >= p[k + 1])
-            .max_by(|&a, &b| p[a].total_cmp(&p[b]));
+        // The strongest maximum, the last of equals (as `max_by`).
+        let mut best = None;
+        if lo <= hi {
+            let (band, maxima) = (&p[lo..=hi], &s.local_max[lo..=hi]);
+            for (i, (&v, &is_max)) in band.iter().zip(maxima).enumerate() {
+                if is_max && best.is_none_or(|b: usize| v.total_cmp(&band[b]).is_ge()) {
+                    best = Some(i);
+                }
+            }
+        }
+        let best = best.map(|i| lo + i);
         Some(match best {
             Some(bin) => Peak {
                 bin,
