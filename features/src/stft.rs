@@ -187,15 +187,22 @@ impl StreamingStft {
     /// Appends samples and calls `on_frame` with every frame they complete.
     pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(&[f32])) {
         let StftConfig { n_fft, hop } = self.stft.config;
-        for &x in samples {
-            self.window.push(x);
-            self.since_frame += 1;
-            let due = if self.started {
-                self.since_frame == hop
+        let mut rest = samples;
+        // A run of samples at a time, up to the next frame or the point
+        // where the window is compacted (the same frames as one by one).
+        while !rest.is_empty() {
+            let to_frame = if self.started {
+                hop - self.since_frame
             } else {
-                self.window.len() == n_fft
+                n_fft - self.window.len()
             };
-            if self.window.len() >= n_fft && due {
+            let to_full = 2 * n_fft - self.window.len();
+            let n = rest.len().min(to_full).min(to_frame);
+            debug_assert!(n > 0, "a frame or the compaction is always ahead");
+            self.window.extend_from_slice(&rest[..n]);
+            self.since_frame += n;
+            rest = &rest[n..];
+            if self.window.len() >= n_fft && n == to_frame {
                 let start = self.window.len() - n_fft;
                 self.stft.magnitude_into(
                     &self.window[start..],
