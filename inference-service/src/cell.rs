@@ -162,7 +162,8 @@ impl CellPipeline {
             profile: ProfileBuilder::new(cfg.profile, cfg.density_g_ml, height),
             frames: VecDeque::new(),
             completed: Vec::new(),
-            window: VecDeque::with_capacity(WINDOW_FRAMES + 1),
+            // Only window mode fills it (then reserved whole, below).
+            window: VecDeque::new(),
             hops_since_window: 0,
             height: HeightFilter::new(cfg.height),
             resonance,
@@ -342,6 +343,9 @@ impl CellPipeline {
         let Mode::Window { every_hops } = self.cfg.mode else {
             return None;
         };
+        if self.window.capacity() == 0 {
+            self.window.reserve_exact(WINDOW_FRAMES + 1);
+        }
         self.window.push_back(frame.clone());
         while self.window.len() > WINDOW_FRAMES {
             self.window.pop_front();
