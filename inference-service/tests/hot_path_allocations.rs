@@ -126,8 +126,9 @@ const T0: i64 = 1_700_000_000_000_000_000;
 const CELLS: usize = 6;
 const SECONDS: f64 = 4.0;
 /// Most allocations of one model call, whatever its batch: ONNX Runtime's
-/// wrapper around each input and output value, and its list of outputs.
-const MODEL_CALL_ALLOCS: u64 = 24;
+/// Rust wrapper makes 10 (ort 2.0.0-rc.15: one per input value, two per
+/// output value), none of them per row.
+const MODEL_CALL_ALLOCS: u64 = 12;
 
 /// Encoded (is_audio, bytes, arrival) messages of one simulated pour.
 fn messages(container: usize, seed: u64) -> Vec<(bool, Vec<u8>, i64)> {
