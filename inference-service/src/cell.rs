@@ -367,7 +367,20 @@ impl CellPipeline {
 
     /// The model's estimate for `frame` is `h_raw_mm`: smooth, publish, control.
     pub fn on_estimate(&mut self, frame: &Frame, h_raw_mm: f32, now_ns: i64) -> Outputs {
-        let mut out = Outputs::default();
+        let mut actions = Vec::new();
+        let estimate = self.on_estimate_into(frame, h_raw_mm, now_ns, &mut actions);
+        Outputs { estimate, actions }
+    }
+
+    /// [`Self::on_estimate`], its actions appended to the caller's list
+    /// (the engine's, kept from hop to hop).
+    pub fn on_estimate_into(
+        &mut self,
+        frame: &Frame,
+        h_raw_mm: f32,
+        now_ns: i64,
+        actions: &mut Vec<Action>,
+    ) -> Option<Estimate> {
         self.clock.frame(frame.t_ns, frame.received_ns);
         let h_raw = if h_raw_mm.is_finite() {
             h_raw_mm
@@ -472,9 +485,9 @@ impl CellPipeline {
                     .std_ahead_mm(self.controller.stop_latency_ns() as f32 / 1e9)
                     .unwrap_or(0.0),
             },
-            &mut out.actions,
+            actions,
         );
-        self.track_pour(frame.t_ns, smoothed, &out.actions);
+        self.track_pour(frame.t_ns, smoothed, actions);
         let shape = self.controller.shape();
         let liquid = shape.map_or(0.0, |s| s.liquid_height(f64::from(smoothed)) as f32);
         let volume = shape.map(|s| s.volume_at(f64::from(liquid)) as f32);
@@ -503,11 +516,10 @@ impl CellPipeline {
             model_outvoted: self.height.model_outvoted(),
             resonance_hz: frame.resonance.and_then(|r| r.f1_hz).unwrap_or(0.0),
         };
-        out.estimate = Some(Estimate {
+        Some(Estimate {
             message,
             model_id: self.model_id.clone(),
-        });
-        out
+        })
     }
 
     /// Liquid that has arrived, as far as the cell can weigh it: the scale

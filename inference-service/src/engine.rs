@@ -154,7 +154,8 @@ pub struct Engine<M: Model = OnnxModel> {
     /// round: a round in the steady state allocates nothing.
     round: Round,
     tick_ids: Vec<CellId>,
-    tick_actions: Vec<Action>,
+    /// What a cell's controller asks for, on its way to [`Self::apply`].
+    actions: Vec<Action>,
 }
 
 /// One round of [`Engine::run_due`]: the cells with a frame, their frames,
@@ -202,7 +203,7 @@ impl<M: Model> Engine<M> {
             calibrations: SharedCalibrations::default(),
             round: Round::default(),
             tick_ids: Vec::new(),
-            tick_actions: Vec::new(),
+            actions: Vec::new(),
         }
     }
 
@@ -458,21 +459,22 @@ impl<M: Model> Engine<M> {
         let Some(slot) = self.cells.get_mut(id) else {
             return;
         };
-        let mut o = slot.pipe.on_estimate(frame, h, now_ns);
-        if let Some(e) = o.estimate {
+        let mut actions = std::mem::take(&mut self.actions);
+        if let Some(e) = slot.pipe.on_estimate_into(frame, h, now_ns, &mut actions) {
             slot.note_course(&e, now_ns);
             if e.acquisition_time_ns >= slot.live_since_ns {
                 slot.stats.estimate(now_ns - e.acquisition_time_ns);
             }
             out.push((id.clone(), Outbound::Estimate(e)));
         }
-        self.apply(id, &mut o.actions, now_ns, out);
+        self.apply(id, &mut actions, now_ns, out);
+        self.actions = actions;
     }
 
     /// Timers: controller heartbeats and stalls, live profiles, idle cells.
     pub fn tick(&mut self, now_ns: i64, out: &mut Vec<(CellId, Outbound)>) {
         let mut ids = std::mem::take(&mut self.tick_ids);
-        let mut actions = std::mem::take(&mut self.tick_actions);
+        let mut actions = std::mem::take(&mut self.actions);
         ids.clear();
         ids.extend(self.cells.keys().cloned());
         for id in ids.drain(..) {
@@ -494,7 +496,7 @@ impl<M: Model> Engine<M> {
             self.apply(&id, &mut actions, now_ns, out);
         }
         self.tick_ids = ids;
-        self.tick_actions = actions;
+        self.actions = actions;
         let timeout = self.cfg.idle_timeout_ns;
         self.cells.retain(|id, slot| {
             // An armed target waits for its cell however long it is silent.
