@@ -8,8 +8,8 @@ use std::sync::Arc;
 use pour_features::contract::{AUDIO_BINS, FT_VALUES, Normalization};
 use pour_geometry::ContainerShape;
 use pour_proto::v1::{
-    CommandKind, ContainerProfile, HeightEstimate, PourState, PourStatus, ProfilePoint,
-    ScaleReading, SourceWeights, Target, WrenchBatch,
+    CommandKind, HeightEstimate, PourState, PourStatus, ScaleReading, SourceWeights, Target,
+    WrenchBatch,
 };
 
 use crate::align::{AlignConfig, AlignStats, Aligner, Frame, Reject};
@@ -594,30 +594,5 @@ impl CellPipeline {
         actions: &mut Vec<Action>,
     ) -> Result<f32, TargetError> {
         self.controller.set_target(target, now_ns, actions)
-    }
-
-    /// The current profile fit as a message (`final` at the end of a pour).
-    pub fn profile_message(&self, now_ns: i64, is_final: bool) -> Option<ContainerProfile> {
-        let fit = self.profile.fit()?;
-        let shape = self.controller.shape();
-        Some(ContainerProfile {
-            container_id: shape.map(|s| s.id.clone()).unwrap_or_default(),
-            pour_id: self.controller.status().pour_id,
-            fit_coefficients: fit.coefficients.to_vec(),
-            points: fit
-                .points
-                .iter()
-                .map(|(h, r)| ProfilePoint {
-                    height_mm: *h as f32,
-                    radius_mm: *r as f32,
-                })
-                .collect(),
-            residual_rms_mm: fit.residual_rms_mm as f32,
-            valid_from_mm: fit.valid_from_mm as f32,
-            valid_to_mm: fit.valid_to_mm as f32,
-            r#final: is_final,
-            time_ns: now_ns,
-            mean_radius_error_mm: shape.map(|s| fit.mean_error_against(s) as f32),
-        })
     }
 }

@@ -1,12 +1,37 @@
 //! The reconstructed profile's samples: the estimate against the mass that
 //! has arrived, from the scale when the cell has one, else from the F/T.
 
-use pour_proto::v1::{CommandKind, PourState};
+use pour_proto::v1::{CommandKind, ContainerProfile, PourState, ProfilePoint};
 
 use super::CellPipeline;
 use crate::controller::Action;
 
 impl CellPipeline {
+    /// The current profile fit as a message (`final` at the end of a pour).
+    pub fn profile_message(&self, now_ns: i64, is_final: bool) -> Option<ContainerProfile> {
+        let fit = self.profile.fit()?;
+        let shape = self.controller.shape();
+        Some(ContainerProfile {
+            container_id: shape.map(|s| s.id.clone()).unwrap_or_default(),
+            pour_id: self.controller.status().pour_id,
+            fit_coefficients: fit.coefficients.to_vec(),
+            points: fit
+                .points
+                .iter()
+                .map(|(h, r)| ProfilePoint {
+                    height_mm: *h as f32,
+                    radius_mm: *r as f32,
+                })
+                .collect(),
+            residual_rms_mm: fit.residual_rms_mm as f32,
+            valid_from_mm: fit.valid_from_mm as f32,
+            valid_to_mm: fit.valid_to_mm as f32,
+            r#final: is_final,
+            time_ns: now_ns,
+            mean_radius_error_mm: shape.map(|s| fit.mean_error_against(s) as f32),
+        })
+    }
+
     /// Feeds the profile while pouring and resets it when a pour starts.
     pub(super) fn track_pour(&mut self, t_ns: i64, smoothed: f32, actions: &[Action]) {
         if actions.contains(&Action::Robot(CommandKind::Start)) {
