@@ -271,11 +271,7 @@ impl Cubic {
         if samples.len() < 8 {
             return None;
         }
-        let mean = samples.iter().map(|p| p.0).sum::<f64>() / samples.len() as f64;
-        let scale = samples
-            .iter()
-            .map(|p| (p.0 - mean).abs())
-            .fold(1e-6, f64::max);
+        let (mean, scale) = centre_and_scale(samples);
         let mut ata = Matrix4::<f64>::zeros();
         let mut atb = Vector4::<f64>::zeros();
         for &(h, m) in samples {
@@ -313,17 +309,25 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The mean of the points' heights and their largest distance from it: a
+/// polynomial in `(h - mean) / scale` keeps its normal equations well
+/// conditioned.
+fn centre_and_scale(points: &[(f64, f64)]) -> (f64, f64) {
+    let mean = points.iter().map(|p| p.0).sum::<f64>() / points.len().max(1) as f64;
+    let scale = points
+        .iter()
+        .map(|p| (p.0 - mean).abs())
+        .fold(1e-6, f64::max);
+    (mean, scale)
+}
+
 /// Normal equations of `r = c0 + c1 h + c2 h^2`, with `h` centred and scaled
 /// for conditioning.
 fn least_squares_quadratic(points: &[(f64, f64)]) -> Option<[f64; 3]> {
     if points.len() < 3 {
         return None;
     }
-    let mean = points.iter().map(|p| p.0).sum::<f64>() / points.len() as f64;
-    let scale = points
-        .iter()
-        .map(|p| (p.0 - mean).abs())
-        .fold(1e-6, f64::max);
+    let (mean, scale) = centre_and_scale(points);
     let mut ata = Matrix3::<f64>::zeros();
     let mut atb = Vector3::<f64>::zeros();
     for &(h, r) in points {

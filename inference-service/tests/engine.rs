@@ -2,15 +2,15 @@
 //! counted per cell, idle cells are dropped, several cells' frames go
 //! through the model in one batch, and an operator's container choice holds.
 
+mod common;
+
 use std::path::PathBuf;
 
 use pour_inference::engine::{Engine, EngineConfig, Inbound, Outbound};
 use pour_inference::runner::OnnxModel;
 use pour_proto::keys::CellId;
-use pour_sim::cell::{Cell, Scenario, StepOutput};
+use pour_sim::cell::Scenario;
 use pour_sim::container::Container;
-use pour_sim::wire::{WireEncoder, WireMessage};
-use prost::Message;
 
 const T0: i64 = 1_700_000_000_000_000_000;
 
@@ -21,28 +21,7 @@ fn engine() -> Engine {
 
 /// One second of a simulated cell, as encoded (is_audio, bytes, arrival) messages.
 fn second_of_cell() -> Vec<(bool, Vec<u8>, i64)> {
-    let scenario = Scenario::new(Container::builtin(2).unwrap(), 9);
-    let mic = scenario.mic_rate_hz;
-    let mut cell = Cell::new(scenario).unwrap();
-    let mut enc = WireEncoder::new(mic, T0).unwrap();
-    let mut out = StepOutput::default();
-    let mut msgs = Vec::new();
-    while cell.time_s() < 1.0 {
-        cell.step(0.001, &mut out);
-        enc.encode(&out, |m| match m {
-            WireMessage::Audio(a) => {
-                msgs.push((true, a.encode_to_vec(), a.first_sample_time_ns + 20_000_000))
-            }
-            WireMessage::Ft(f) => msgs.push((
-                false,
-                f.encode_to_vec(),
-                f.first_sample_time_ns + 20_000_000,
-            )),
-            _ => {}
-        })
-        .unwrap();
-    }
-    msgs
+    common::encoded_pour(Scenario::new(Container::builtin(2).unwrap(), 9), T0, 1.0)
 }
 
 #[test]

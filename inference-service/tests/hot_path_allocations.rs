@@ -14,6 +14,8 @@
 // forwards to the system allocator.
 #![allow(unsafe_code)]
 
+mod common;
+
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell as ThreadFlag;
 use std::path::PathBuf;
@@ -25,10 +27,8 @@ use pour_inference::model::{LstmState, Model, StepBatch};
 use pour_inference::runner::{ModelError, OnnxModel};
 use pour_proto::keys::CellId;
 use pour_proto::v1::CellInfo;
-use pour_sim::cell::{Cell, Scenario, StepOutput};
+use pour_sim::cell::Scenario;
 use pour_sim::container::Container;
-use pour_sim::wire::{WireEncoder, WireMessage};
-use prost::Message;
 
 struct Counting;
 
@@ -133,26 +133,7 @@ const MODEL_CALL_ALLOCS: u64 = 12;
 /// Encoded (is_audio, bytes, arrival) messages of one simulated pour.
 fn messages(container: usize, seed: u64) -> Vec<(bool, Vec<u8>, i64)> {
     let scenario = Scenario::new(Container::builtin(container).unwrap(), seed);
-    let mut cell = Cell::new(scenario.clone()).unwrap();
-    let mut enc = WireEncoder::new(scenario.mic_rate_hz, T0).unwrap();
-    let mut out = StepOutput::default();
-    let mut msgs = Vec::new();
-    while cell.time_s() < SECONDS {
-        cell.step(0.001, &mut out);
-        enc.encode(&out, |m| match m {
-            WireMessage::Audio(a) => {
-                msgs.push((true, a.encode_to_vec(), a.first_sample_time_ns + 20_000_000))
-            }
-            WireMessage::Ft(f) => msgs.push((
-                false,
-                f.encode_to_vec(),
-                f.first_sample_time_ns + 20_000_000,
-            )),
-            _ => {}
-        })
-        .unwrap();
-    }
-    msgs
+    common::encoded_pour(scenario, T0, SECONDS)
 }
 
 #[test]
