@@ -258,12 +258,15 @@ impl ProfileBuilder {
     }
 }
 
-/// `m = k0 + k1 x + k2 x^2 + k3 x^3` in `x = (h - mean) / scale`.
+/// `m = k0 + k1 x + k2 x^2 + k3 x^3` in `x = (h - mean) / scale`. Plain
+/// arrays over the samples, not nalgebra's generic types, which an
+/// unoptimised build (the tests' services) runs a hundred times slower: a
+/// pour's thousands of samples, refitted at 2 Hz, held the worker up.
 #[derive(Debug, Clone, Copy)]
 struct Cubic {
     mean: f64,
     scale: f64,
-    k: Vector4<f64>,
+    k: [f64; 4],
 }
 
 impl Cubic {
@@ -272,17 +275,25 @@ impl Cubic {
             return None;
         }
         let (mean, scale) = centre_and_scale(samples);
-        let mut ata = Matrix4::<f64>::zeros();
-        let mut atb = Vector4::<f64>::zeros();
+        let mut ata = [[0.0f64; 4]; 4];
+        let mut atb = [0.0f64; 4];
         for &(h, m) in samples {
             let x = (h - mean) / scale;
-            let row = Vector4::new(1.0, x, x * x, x * x * x);
-            ata += row * row.transpose();
-            atb += row * m;
+            let row = [1.0, x, x * x, x * x * x];
+            for i in 0..4 {
+                for j in 0..4 {
+                    ata[i][j] += row[i] * row[j];
+                }
+                atb[i] += row[i] * m;
+            }
         }
-        ata += Matrix4::identity() * 1e-9;
-        let k = ata.cholesky()?.solve(&atb);
-        Some(Self { mean, scale, k })
+        let ata = Matrix4::from_fn(|i, j| ata[i][j]) + Matrix4::identity() * 1e-9;
+        let k = ata.cholesky()?.solve(&Vector4::from(atb));
+        Some(Self {
+            mean,
+            scale,
+            k: [k[0], k[1], k[2], k[3]],
+        })
     }
 
     fn at(&self, h: f64) -> f64 {
