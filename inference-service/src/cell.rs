@@ -26,6 +26,7 @@ mod estimate;
 mod profile_feed;
 mod quiet;
 mod rate;
+mod start_weight;
 mod uncommanded;
 mod weigh;
 mod witness;
@@ -33,6 +34,7 @@ pub use calibration::{Calibrations, EndCorrection, SharedCalibrations};
 pub use estimate::Estimate;
 use quiet::Quiet;
 use rate::{keep_recent, slope_per_s};
+use start_weight::StartWeight;
 use witness::Resonance;
 
 const GRAVITY: f64 = 9.80665;
@@ -130,8 +132,8 @@ pub struct CellPipeline {
     force_now: Option<f64>,
     force_at_start: Option<f64>,
     last_scale: Option<ScaleReading>,
-    /// The scale's reading when the current pour started (gross, container included).
-    scale_at_start: Option<f64>,
+    /// The scale's reading when the current pour started.
+    start_weight: StartWeight,
     /// The scale reading the profile has reached (time, poured g), and the
     /// estimates since, waiting for the next reading to interpolate to.
     profiled_reading: Option<(i64, f64)>,
@@ -177,7 +179,7 @@ impl CellPipeline {
             force_now: None,
             force_at_start: None,
             last_scale: None,
-            scale_at_start: None,
+            start_weight: StartWeight::default(),
             profiled_reading: None,
             profile_pending: Vec::new(),
             sequence: 0,
@@ -313,12 +315,6 @@ impl CellPipeline {
         self.last_scale.as_ref()
     }
 
-    /// Grams the scale gained since the pour started: the poured liquid
-    /// (the scale reads gross, the container included).
-    pub fn scale_poured_g(&self) -> Option<f64> {
-        Some(self.last_scale?.mass_g - self.scale_at_start?)
-    }
-
     /// Timers: overdue F/T, controller heartbeats and stalls.
     pub fn tick(&mut self, now_ns: i64, actions: &mut Vec<Action>) {
         let mut out = std::mem::take(&mut self.completed);
@@ -402,7 +398,7 @@ impl CellPipeline {
         // begin mid-pour, with no room before it).
         self.quiet.listen(frame.t_ns, loudness(&frame.audio));
         let heard = frame.ft_held
-            && self.scale_at_start.is_none()
+            && self.start_weight.mass_g().is_none()
             && (self.pour_throughout || self.quiet.loud())
             && frame.resonance.is_some_and(|r| r.f1_hz.is_some());
         let onset = active
@@ -418,6 +414,9 @@ impl CellPipeline {
         let established = self
             .onset_since_ns
             .is_some_and(|t| frame.t_ns - t >= self.cfg.onset_hold_ns);
+        if established {
+            self.start_weight.hold();
+        }
         self.height.model_without_ft(frame.ft_held);
         // Heard only, a quiet pour is not filling (and its model hears
         // silence): the level holds until the jet is heard again.
@@ -522,21 +521,8 @@ impl CellPipeline {
         })
     }
 
-    /// Liquid that has arrived, as far as the cell can weigh it: the scale
-    /// under the target when the cell has one, else the F/T. The F/T's |F|
-    /// also changes as the tilting bottle turns its bias against gravity
-    /// (100 g and more with no liquid leaving), so a scale, late as it is,
-    /// is the better witness of a flow and of the mass a profile divides.
-    fn flow_evidence_g(&self) -> Option<f64> {
-        if self.scale_at_start.is_some() {
-            self.scale_poured_g()
-        } else {
-            self.poured_g()
-        }
-    }
-
     /// Liquid that has left the source since the start (F/T), g.
-    fn poured_g(&self) -> Option<f64> {
+    pub(super) fn poured_g(&self) -> Option<f64> {
         let (f0, f) = (self.force_at_start?, self.force_now?);
         Some((f0 - f) / GRAVITY * 1000.0)
     }
@@ -570,7 +556,7 @@ impl CellPipeline {
             self.profiled_reading = None;
             self.profile_pending.clear();
             self.force_at_start = self.force_now;
-            self.scale_at_start = self.last_scale.map(|s| s.mass_g);
+            self.weigh_the_start(self.clock.cell_time(now_ns));
         }
         Ok(())
     }

@@ -10,7 +10,7 @@ use pour_inference::cell::{CellConfig, CellPipeline, Mode};
 use pour_inference::controller::Action;
 use pour_inference::model::{LstmState, Model};
 use pour_inference::runner::OnnxModel;
-use pour_proto::v1::{CommandKind, PourState, Target};
+use pour_proto::v1::{CommandKind, PourState, ScaleReading, Target};
 use pour_sim::cell::{Cell, Scenario, StepOutput};
 use pour_sim::container::Container;
 use pour_sim::robot::RobotCommand;
@@ -45,6 +45,7 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
         target_mm,
         mode,
         Scenario::fill_the_bottle,
+        |s| s,
     );
     assert_eq!(o.state, PourState::Done, "the pour did not finish");
     o
@@ -58,6 +59,7 @@ fn run<M: Model>(
     target_mm: f32,
     mode: Mode,
     setup: impl FnOnce(Scenario) -> Scenario,
+    scale_seen: impl Fn(ScaleReading) -> ScaleReading,
 ) -> Outcome {
     let c = Container::builtin(container).unwrap();
     let spec = c.to_spec();
@@ -95,7 +97,7 @@ fn run<M: Model>(
             match m {
                 WireMessage::Audio(a) => pipe.push_audio(a, now).unwrap(),
                 WireMessage::Ft(f) => pipe.push_ft(f, now).unwrap(),
-                WireMessage::Scale(s) => pipe.push_scale(s, now),
+                WireMessage::Scale(s) => pipe.push_scale(&scale_seen(*s), now),
                 WireMessage::Truth(_) => {}
             }
         }
@@ -215,10 +217,18 @@ fn window_mode_also_closes_the_loop() {
 fn a_bottle_that_runs_dry_faults_the_pour_and_says_why() {
     // 80 ml in the bottle, for a target that needs far more.
     let model = OnnxModel::load(&model_path()).expect("the committed model loads");
-    let o = run(model, 1, 14, 20.0, Mode::Streaming, |s| Scenario {
-        source_fill_ml: Some(80.0),
-        ..s
-    });
+    let o = run(
+        model,
+        1,
+        14,
+        20.0,
+        Mode::Streaming,
+        |s| Scenario {
+            source_fill_ml: Some(80.0),
+            ..s
+        },
+        |s| s,
+    );
     let empty = o.bottle_empty_s.expect("the bottle ran empty");
     eprintln!(
         "dry bottle: empty at {empty:.2} s, {:?} at {:.2} s ({:.2} s later): {}; air column {:.1} mm",
@@ -283,6 +293,7 @@ fn a_model_stuck_below_the_target_is_outvoted_by_the_scale_from_the_flow_onset()
         60.0,
         Mode::Streaming,
         Scenario::fill_the_bottle,
+        |s| s,
     );
     let err = o.final_truth_mm - 60.0;
     eprintln!(
@@ -292,4 +303,40 @@ fn a_model_stuck_below_the_target_is_outvoted_by_the_scale_from_the_flow_onset()
     assert_eq!(o.state, PourState::Done, "{}", o.fault_reason);
     // The scale alone (1 Hz, late) carries the pour to its target.
     assert!(err.abs() < 8.0, "off by {err:.1} mm");
+}
+
+/// An operator places the cup and starts at once: the scale (1 Hz, late by
+/// its delay and its settling) still shows the empty pan in readings
+/// stamped up to 1.3 s after the cup went on, and the cup appears in a
+/// reading after the start. Taken for liquid, its mass made the flow look
+/// established before any flowed, and then stopped (the dry-bottle fault).
+#[test]
+fn a_cup_placed_just_before_the_start_is_not_taken_for_the_flow() {
+    let cup_g = f64::from(Container::builtin(2).unwrap().to_spec().mass_g);
+    let placed_ns = T0 + 900_000_000; // the start is at 1.0 s
+    let swapped = |mut s: ScaleReading| {
+        if s.time_ns < placed_ns + 1_300_000_000 {
+            s.mass_g -= cup_g;
+        }
+        s
+    };
+    for seed in [21, 22, 23] {
+        let model = OnnxModel::load(&model_path()).expect("the committed model loads");
+        let o = run(
+            model,
+            2,
+            seed,
+            50.0,
+            Mode::Streaming,
+            Scenario::fill_the_bottle,
+            swapped,
+        );
+        let err = o.final_truth_mm - 50.0;
+        eprintln!(
+            "cup placed before the start, seed {seed}: {:?} {}, true final {:.1} mm",
+            o.state, o.fault_reason, o.final_truth_mm
+        );
+        assert_eq!(o.state, PourState::Done, "seed {seed}: {}", o.fault_reason);
+        assert!(err.abs() < 5.0, "seed {seed}: off by {err:.1} mm");
+    }
 }

@@ -73,11 +73,9 @@ async fn the_dashboard_shows_a_live_pour_and_sets_a_target() {
     }
     assert!(title.contains(&c2.name), "{title}");
     assert!(text_of(&c, "#result").await.contains("container c2"));
-    // As an operator swaps the cup and then starts: the scale (1 Hz, up to
-    // 1.3 s late) shows the new container before the pour's start is
-    // weighed. A start within that second takes the swap for a flow onset
-    // (issue 25's closing note of session 27).
-    tokio::time::sleep(Duration::from_millis(2500)).await;
+    // The operator starts at once, while the scale (1 Hz, late) still
+    // shows the cup that was there: the service must not take the swap for
+    // the flow (cell/start_weight.rs).
 
     c.find(Locator::Id("target-value"))
         .await

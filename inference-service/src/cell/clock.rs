@@ -20,6 +20,11 @@ impl SenderClock {
         self.offset_ns = Some(t_ns - received_ns);
     }
 
+    /// `received_ns` of this service's clock on the cell's.
+    pub(crate) fn cell_time(&self, received_ns: i64) -> i64 {
+        received_ns.saturating_add(self.offset_ns.unwrap_or(0))
+    }
+
     /// When a scale reading stamped `stamped_ns`, arrived at `received_ns`,
     /// was made, on the audio's clock.
     pub(crate) fn scale_time(&self, stamped_ns: i64, received_ns: i64) -> i64 {

@@ -39,13 +39,13 @@ impl CellPipeline {
             self.profiled_reading = None;
             self.profile_pending.clear();
             self.force_at_start = self.force_now;
-            self.scale_at_start = self.last_scale.map(|s| s.mass_g);
+            self.weigh_the_start(t_ns);
         }
         let state = self.controller.state();
         if !matches!(state, PourState::Pouring | PourState::Stopping) {
             return;
         }
-        if self.scale_at_start.is_some() {
+        if self.start_weight.mass_g().is_some() {
             self.profile_from_scale(t_ns, smoothed);
         } else if let Some(poured_g) = self.poured_g() {
             self.profile.push(f64::from(smoothed), poured_g);

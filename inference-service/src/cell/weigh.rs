@@ -18,8 +18,36 @@ impl CellPipeline {
         if msg.mass_g.is_finite() {
             self.last_seen_ns = now_ns;
             self.last_scale = Some(*msg);
+            let t = self.clock.scale_time(msg.time_ns, now_ns);
+            self.start_weight.reading(t, msg.mass_g);
             self.weigh(msg, now_ns);
         }
+    }
+
+    /// Grams the scale gained since the pour started: the poured liquid
+    /// (the scale reads gross, the container included).
+    pub fn scale_poured_g(&self) -> Option<f64> {
+        Some(self.last_scale?.mass_g - self.start_weight.mass_g()?)
+    }
+
+    /// Liquid that has arrived, as far as the cell can weigh it: the scale
+    /// under the target when the cell has one, else the F/T. The F/T's |F|
+    /// also changes as the tilting bottle turns its bias against gravity
+    /// (100 g and more with no liquid leaving), so a scale, late as it is,
+    /// is the better witness of a flow and of the mass a profile divides.
+    pub(super) fn flow_evidence_g(&self) -> Option<f64> {
+        if self.start_weight.mass_g().is_some() {
+            self.scale_poured_g()
+        } else {
+            self.poured_g()
+        }
+    }
+
+    /// A pour starts at `start_ns` (the cell's clock): its weight is the
+    /// newest reading, until one shows the load before the start better.
+    pub(super) fn weigh_the_start(&mut self, start_ns: i64) {
+        let delay_ns = (f64::from(self.cfg.height.scale_delay_s) * 1e9) as i64;
+        self.start_weight.start(start_ns, delay_ns);
     }
 
     /// The flow has just been established: the level as last weighed.
@@ -41,7 +69,7 @@ impl CellPipeline {
                     accuracy_g: self.cfg.height.scale_accuracy_g.into(),
                 },
                 msg.mass_g,
-                self.scale_at_start,
+                self.start_weight.mass_g(),
                 self.scale_ref,
             )
         {
