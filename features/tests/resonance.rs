@@ -190,7 +190,7 @@ fn validation_sweeps() {
 }
 
 /// The acceptance test: within 1 % on at least 95 % of the frames.
-/// Not met yet on every seed (measured 97.8 %, 92.5 %, 82.8 %: see
+/// Not met yet on every seed (measured 97.5 %, 97.4 %, 92.6 %: see
 /// `cargo test -p pour-features --test resonance -- --ignored --nocapture`);
 /// the next test holds the level reached so far.
 #[test]
@@ -207,7 +207,7 @@ fn a_swept_resonance_in_10_db_noise_stays_near_the_truth() {
     for seed in SWEEP_SEEDS {
         let (within_1, within_3) = sweep_scores(seed);
         assert!(
-            within_1 >= 0.80,
+            within_1 >= 0.90,
             "seed {seed}: {:.1} % within 1 %",
             100.0 * within_1
         );

@@ -32,6 +32,9 @@ pub struct TrackConfig {
     /// One sigma of a frame's f1, relative, at 20 dB salience; it scales as
     /// 10^(-(salience - 20) / 20), within a third to five times this.
     pub measurement_rel_sigma: f32,
+    /// A floor under a frame's sigma, Hz: a fraction of a bin, which at a
+    /// low f1 is a larger share of it.
+    pub measurement_abs_hz: f32,
     /// Random change of the rate of u per frame, relative to u, per frame.
     pub accel_rel: f32,
     /// A comb further than this many sigmas from the prediction is outside.
@@ -54,21 +57,23 @@ pub struct TrackConfig {
 }
 
 impl Default for TrackConfig {
-    /// Update above 12 dB; 5 % per frame at 20 dB (the frames overlap four
-    /// times, so their errors are not independent); lock after 3 frames,
-    /// move after 15 (0.24 s); gate at 2.5 sigma, opened to at most 10 %.
+    /// Update above 12 dB; 5 % per frame at 20 dB and no less than 16 Hz
+    /// (the frames overlap four times, so their errors are not
+    /// independent); lock after 3 frames, move after 15 (0.24 s); gate at
+    /// 2.5 sigma, opened to at most 10 %.
     fn default() -> Self {
         Self {
             min_salience_db: 12.0,
             measurement_rel_sigma: 0.05,
-            accel_rel: 3e-5,
+            measurement_abs_hz: 16.0,
+            accel_rel: 1e-5,
             gate_sigmas: 2.5,
             max_rel_sigma: 0.1,
             coast_rate_decay: 0.85,
             acquire_frames: 3,
             reacquire_frames: 15,
             consistency: 0.03,
-            ratio_frames: 150.0,
+            ratio_frames: 1000.0,
         }
     }
 }
@@ -250,8 +255,9 @@ impl F1Track {
         let base = f64::from(self.config.measurement_rel_sigma);
         let rel = (base * 10f64.powf(-(f64::from(c.salience_db) - 20.0) / 20.0))
             .clamp(base / 3.0, base * 5.0);
-        let u = 1000.0 / self.measured_f1(c);
-        (rel * u).powi(2)
+        let f1 = self.measured_f1(c);
+        let rel = rel.hypot(f64::from(self.config.measurement_abs_hz) / f1);
+        (rel * 1000.0 / f1).powi(2)
     }
 
     fn start(&self, c: &Comb) -> Kalman {
