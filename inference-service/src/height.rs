@@ -36,8 +36,12 @@
 
 mod config;
 mod kalman;
+mod sources;
 
 pub use config::HeightConfig;
+pub use sources::{Source, SourceWeights};
+
+use sources::SOURCES;
 
 use kalman::{B, D, E, H, Kalman, Matrix, N, Process, V, Vector};
 
@@ -66,6 +70,9 @@ pub struct HeightFilter {
     scale_expected: bool,
     /// ...knowing the container's empty mass: its offset is a constant.
     weighed_absolutely: bool,
+    /// The first absolute reading is still to come: the level itself, to
+    /// judge the model's start by.
+    first_absolute: bool,
     /// The resonance has been heard this pour (a reading passed the gate).
     heard: bool,
     /// The robot has stopped pouring: the level holds still.
@@ -90,23 +97,6 @@ pub struct HeightFilter {
     last_t_ns: Option<i64>,
 }
 
-/// The witnesses of the air column.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Source {
-    Model = 0,
-    Scale = 1,
-    Physics = 2,
-}
-const SOURCES: usize = 3;
-
-/// How much of what the filter knows comes from each source, in [0, 1].
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct SourceWeights {
-    pub model: f32,
-    pub scale: f32,
-    pub physics: f32,
-}
-
 impl HeightFilter {
     pub fn new(cfg: HeightConfig) -> Self {
         Self {
@@ -121,6 +111,7 @@ impl HeightFilter {
             weighed: false,
             scale_expected: false,
             weighed_absolutely: false,
+            first_absolute: false,
             heard: false,
             still: false,
             paused: false,
@@ -288,6 +279,7 @@ impl HeightFilter {
             // the level, and the model's estimates count as sharper.
             self.weighed = true;
             self.weighed_absolutely = absolute_std_mm.is_some();
+            self.first_absolute = self.weighed_absolutely;
             if let Some(std) = absolute_std_mm {
                 k.forget(B, std.into());
             }
@@ -386,6 +378,7 @@ impl HeightFilter {
                 // wanders over seconds: as uncertain as both together.
                 self.weighed = false;
                 self.weighed_absolutely = false;
+                self.first_absolute = false;
                 self.heard = false;
                 let e = self.model_drift_mm();
                 let mut p = Matrix::from_diagonal(&Vector::from([
@@ -506,7 +499,15 @@ impl HeightFilter {
         let h = [1.0, -lag, 1.0, 0.0, 0.0];
         let r = f64::from(cfg.scale_noise_mm).powi(2);
         let (nu, s) = k.innovation(h, z, r);
-        if nu * nu > f64::from(cfg.outvote_gate).powi(2) * s {
+        // The first absolute reading is the level itself. A model that
+        // starts beyond its own noise from it (an unseen container, whose
+        // network is still converging) would lead the rate down as it
+        // catches up: it is outvoted until it agrees.
+        let astray = std::mem::take(&mut self.first_absolute)
+            && nu * nu
+                > f64::from(cfg.outvote_gate).powi(2)
+                    * (f64::from(cfg.model_noise_mm).powi(2) + r + k.p[(B, B)]);
+        if astray || nu * nu > f64::from(cfg.outvote_gate).powi(2) * s {
             // The filter thought this reading impossible: the model has led
             // the level astray. Outvote it and let the scale set the level
             // (and the rate, which the model led too) again.

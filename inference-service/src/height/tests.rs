@@ -405,3 +405,40 @@ fn a_quiet_pour_heard_only_holds_its_level_while_the_model_drifts() {
         "without the pause {drifted} mm: the test shows nothing"
     );
 }
+
+/// A pour at 3 mm/s from 75 mm whose model starts 30 mm long and catches
+/// up within a second (an unseen container, its network converging), with
+/// an absolute scale that weighed the level at the onset and then every
+/// second (0.8 s late): how far short of the truth the filter read, worst,
+/// over the next 3 s (a short reading stops the pour early).
+fn converging_model() -> (HeightFilter, f32) {
+    let mut f = HeightFilter::new(HeightConfig::default());
+    let mut noise = Noise(29, 1.0);
+    let truth = |k: i64| 75.0 - 3.0 * k as f32 * 0.016;
+    let mut shortest = 0.0f32;
+    for k in 0..250 {
+        let t = k * HOP;
+        if k == 1 {
+            f.scale_air_mm(0, truth(0), Some(1.5));
+        } else if k >= 50 && k % 62 == 0 {
+            f.scale_air_mm(t, truth(k - 50) + noise.next(), Some(1.5));
+        }
+        let catching_up = 30.0 * (1.0 - k as f32 / 62.0).max(0.0);
+        let h = f
+            .update(t, truth(k) + catching_up + noise.next(), true)
+            .unwrap();
+        if k > 0 {
+            shortest = shortest.min(h - truth(k));
+        }
+    }
+    (f, shortest)
+}
+
+#[test]
+fn a_model_far_from_the_first_absolute_reading_does_not_lead_the_rate() {
+    // Taken in, the model's catching up read as a fast fall: container 8
+    // of the experiments stopped 5 mm early so.
+    let (f, shortest) = converging_model();
+    assert!(shortest > -2.0, "read {shortest:.1} mm short");
+    assert!(f.disagreements() >= 1);
+}
