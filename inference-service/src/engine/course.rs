@@ -1,7 +1,9 @@
 //! A pour's course as its report shows it, kept by the cell's slot while
 //! the pour runs and handed to the pour record when it ends. Bounded: 5
 //! points a second, and a pour long enough to fill [`MAX_POINTS`] keeps
-//! every other point and halves the rate, so any pour fits.
+//! every other point and halves the rate, so any pour fits. Once its
+//! points are taken (the pour ended), the pour collects none again: the
+//! estimates after a pour still carry its id.
 
 use pour_proto::v1::{CoursePoint, HeightEstimate};
 
@@ -15,6 +17,8 @@ pub(crate) struct Course {
     every_ns: i64,
     next_ns: i64,
     points: Vec<CoursePoint>,
+    /// The pour's points went to its record: it keeps none from now on.
+    taken: bool,
 }
 
 impl Course {
@@ -30,9 +34,10 @@ impl Course {
                 every_ns: EVERY_NS,
                 next_ns: i64::MIN,
                 points: Vec::with_capacity(64),
+                taken: false,
             };
         }
-        now_ns >= self.next_ns
+        !self.taken && now_ns >= self.next_ns
     }
 
     /// Adds the point of `e`, at `now_ns` of a pour that started at
@@ -56,11 +61,13 @@ impl Course {
         });
     }
 
-    /// The course of pour `pour_id` (empty if this is not its course).
+    /// The course of pour `pour_id` (empty if this is not its course);
+    /// the pour collects no more points.
     pub fn take(&mut self, pour_id: u64) -> Vec<CoursePoint> {
         if pour_id != self.pour_id {
             return Vec::new();
         }
+        self.taken = true;
         std::mem::take(&mut self.points)
     }
 }
@@ -94,6 +101,19 @@ mod tests {
         assert!((10..=11).contains(&p.len()), "{}", p.len());
         assert!((p[0].t_s - 10.0).abs() < 0.02);
         assert!(!c.due(0, 0));
+    }
+
+    #[test]
+    fn an_ended_pour_keeps_no_points_and_the_next_one_does() {
+        let mut c = Course::default();
+        feed(&mut c, 3, 0.0, 10.0);
+        assert!((49..=51).contains(&c.take(3).len()));
+        // The estimates after the pour's end still carry its id.
+        feed(&mut c, 3, 10.0, 60.0);
+        assert!(c.take(3).is_empty());
+        assert_eq!(c.points.capacity(), 0, "nothing held for an ended pour");
+        feed(&mut c, 4, 60.0, 62.0);
+        assert!((10..=11).contains(&c.take(4).len()));
     }
 
     #[test]
