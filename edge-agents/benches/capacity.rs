@@ -1,46 +1,73 @@
-//! Capacity and latency of the inference service, fed by a separate generator
-//! process (`pour-edge load`) over Zenoh on loopback: the service runs in this
-//! process with the committed MP-Net, a subscriber here receives its height
-//! estimates and measures acquisition-to-estimate latency at arrival.
+//! Capacity, latency and cost of the inference service, fed by a separate
+//! generator process (`pour-edge load`) over Zenoh on loopback: the service
+//! runs in the bench's process with the committed MP-Net, a subscriber there
+//! receives its height estimates and measures acquisition-to-estimate
+//! latency at arrival. One table row per cell count: the cost curve of
+//! issue 29 (docs/benchmarks.md).
 //!
 //! `make bench`, or
-//! `ORT_DYLIB_PATH=$(scripts/setup.sh) cargo bench -p pour-edge --bench capacity -- 100 500`
+//! `ORT_DYLIB_PATH=$(scripts/setup.sh) cargo bench -p pour-edge --bench capacity -- 100 500 1000 2000`
+//! (those four are the default); `scripts/cost-curve.sh` runs it and writes
+//! docs/results/cost-curve.md and .png.
+//!
+//! With several counts, each is measured in a fresh process (this bench
+//! again, `POUR_CAPACITY_CELLS=N`), so that one count's resident memory
+//! does not carry over into the next; with one count it runs in this
+//! process. The rows also go to a CSV file: `POUR_COST_CURVE_CSV`, or
+//! `cost-curve.csv` in the target directory. `POUR_COST_CURVE_PNG=<path>`
+//! plots them there.
 //!
 //! `POUR_BENCH_PERF_CTL=<fifo>`: the control FIFO of a
-//! `perf record --control fifo:<fifo> --delay=-1` running this bench; sampling
-//! is enabled for the measured phase only (`scripts/profile.sh`).
+//! `perf record --control fifo:<fifo> --delay=-1` running this bench (one
+//! count); sampling is enabled for the measured phase only
+//! (`scripts/profile.sh`).
 
-use std::collections::HashMap;
+#[path = "capacity/curve.rs"]
+mod curve;
+
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use curve::{Histogram, Row};
+use pour_inference::engine::EngineConfig;
 use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{self, Key, Stream};
 use pour_proto::v1::HeightEstimate;
 use pour_zenoh::{ZenohArgs, decode, free_loopback_endpoint};
 
 const HOPS_PER_S: f64 = 62.5;
+/// Before the warm-up, the generator's cells must all have been heard
+/// (declaring thousands of cells' keys takes a few seconds); at most this.
+const FIRST_ESTIMATES: Duration = Duration::from_secs(60);
 const WARM_UP: Duration = Duration::from_secs(10);
 const MEASURE: Duration = Duration::from_secs(20);
+const DEFAULT_COUNTS: [usize; 4] = [100, 500, 1000, 2000];
+const ONE_COUNT_ENV: &str = "POUR_CAPACITY_CELLS";
+const CELL_PREFIX: &str = "load";
 
-#[derive(Default)]
+/// What the estimate subscriber counts. Sized before the base memory is
+/// read: nothing in it grows with the run.
 struct Tally {
-    per_cell: HashMap<String, u64>,
-    latencies_ns: Vec<i64>,
+    /// Estimates per cell, by the cell's number (`load-0042`).
+    per_cell: Vec<u64>,
+    latency: Histogram,
 }
 
-struct Row {
-    cells: usize,
-    rate: f64,
-    cells_in_real_time: usize,
-    p50_ms: f64,
-    p99_ms: f64,
-    service_cpu: f64,
-    generator_cpu: f64,
-    dropped: u64,
+impl Tally {
+    fn new(cells: usize) -> Self {
+        Tally {
+            per_cell: vec![0; cells],
+            latency: Histogram::default(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.per_cell.iter_mut().for_each(|n| *n = 0);
+        self.latency.clear();
+    }
 }
 
 /// CPU seconds (user + system) of a process so far.
@@ -55,6 +82,18 @@ fn cpu_seconds(pid: &str) -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
+/// This process's resident memory (VmRSS), KiB.
+fn rss_kib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        })
+        .unwrap_or(f64::NAN)
+}
+
 /// Sends `enable` or `disable` to perf's control FIFO, if there is one.
 fn perf_ctl(command: &str) {
     use std::io::Write;
@@ -67,14 +106,6 @@ fn perf_ctl(command: &str) {
             eprintln!("perf control {fifo}: {e}");
         }
     }
-}
-
-fn percentile_ms(sorted: &[i64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
-    sorted[i] as f64 / 1e6
 }
 
 struct Generator(Child);
@@ -95,19 +126,27 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     })
     .await?;
     let model = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/mpnet.onnx");
+    // The engines' cell limit (1024 each by default) raised, so that an
+    // uneven split of the cells over the workers does not refuse any: the
+    // bench measures what the cells cost.
+    let engine = EngineConfig {
+        max_cells: cells.max(EngineConfig::default().max_cells),
+        ..EngineConfig::default()
+    };
     let svc = service::start(
         session.clone(),
         ServiceConfig {
             site: Some(site.clone()),
             model,
             workers,
+            engine,
             ..ServiceConfig::default()
         },
     )
     .await
     .context("starting the service (is ORT_DYLIB_PATH set? `make bench` sets it)")?;
 
-    let tally = Arc::new(Mutex::new(Tally::default()));
+    let tally = Arc::new(Mutex::new(Tally::new(cells)));
     let t2 = tally.clone();
     let est_key = keys::stream_of_all_cells(Some(&site), Stream::EstHeight)?;
     let _sub = session
@@ -121,26 +160,27 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
             let Ok(Key::Stream { cell, .. }) = keys::parse(key) else {
                 return;
             };
-            if let Ok(mut t) = t2.lock() {
-                *t.per_cell.entry(cell.to_string()).or_default() += 1;
-                t.latencies_ns.push(now - e.acquisition_time_ns);
+            let number = cell
+                .cell()
+                .strip_prefix(CELL_PREFIX)
+                .and_then(|n| n.strip_prefix('-')?.parse::<usize>().ok());
+            if let (Ok(mut t), Some(i)) = (t2.lock(), number) {
+                if let Some(n) = t.per_cell.get_mut(i) {
+                    *n += 1;
+                }
+                t.latency.record(now - e.acquisition_time_ns);
             }
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The base: the service started, nothing heard yet.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let rss_base = rss_kib();
 
-    let seconds = (WARM_UP + MEASURE + Duration::from_secs(5))
-        .as_secs()
-        .to_string();
     let child = Command::new(env!("CARGO_BIN_EXE_pour-edge"))
         .args(["load", "--site", &site, "--cells", &cells.to_string()])
-        .args([
-            "--seconds",
-            &seconds,
-            "--mode",
-            "peer",
-            "--no-multicast-scouting",
-        ])
+        .args(["--prefix", CELL_PREFIX, "--seconds", "600"])
+        .args(["--mode", "peer", "--no-multicast-scouting"])
         .args(["--connect", &endpoint])
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
@@ -149,10 +189,20 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     let generator = Generator(child);
     let gen_pid = generator.0.id().to_string();
 
+    let heard_by = Instant::now() + FIRST_ESTIMATES;
+    let all_heard = || {
+        tally
+            .lock()
+            .map(|t| t.per_cell.iter().all(|&n| n > 0))
+            .unwrap_or(false)
+    };
+    while !all_heard() && Instant::now() < heard_by {
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
     tokio::time::sleep(WARM_UP).await;
     let dropped_before = dropped(&svc);
     if let Ok(mut t) = tally.lock() {
-        *t = Tally::default();
+        t.reset();
     }
     let (svc_cpu0, gen_cpu0) = (cpu_seconds("self"), cpu_seconds(&gen_pid));
     perf_ctl("enable");
@@ -161,37 +211,47 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     let elapsed = began.elapsed().as_secs_f64();
     perf_ctl("disable");
     let (svc_cpu1, gen_cpu1) = (cpu_seconds("self"), cpu_seconds(&gen_pid));
-    let mut t = std::mem::take(&mut *tally.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
+    let rss_end = rss_kib();
+    let (per_cell, latency) = {
+        let t = tally.lock().map_err(|_| anyhow::anyhow!("poisoned"))?;
+        (t.per_cell.clone(), t.latency.clone())
+    };
     let dropped = dropped(&svc) - dropped_before;
     drop(generator);
     drop(svc);
     let _ = session.close().await;
 
-    t.latencies_ns.sort_unstable();
-    let total: u64 = t.per_cell.values().sum();
-    let in_real_time = t
-        .per_cell
-        .values()
+    let total: u64 = per_cell.iter().sum();
+    let in_real_time = per_cell
+        .iter()
         .filter(|&&n| n as f64 >= 0.95 * HOPS_PER_S * elapsed)
         .count();
     Ok(Row {
         cells,
         rate: total as f64 / elapsed,
+        needed: cells as f64 * HOPS_PER_S,
         cells_in_real_time: in_real_time,
-        p50_ms: percentile_ms(&t.latencies_ns, 50.0),
-        p99_ms: percentile_ms(&t.latencies_ns, 99.0),
+        p50_ms: latency.percentile_ms(50.0),
+        p99_ms: latency.percentile_ms(99.0),
+        max_ms: latency.max_ms(),
         service_cpu: (svc_cpu1 - svc_cpu0) / elapsed,
         generator_cpu: (gen_cpu1 - gen_cpu0) / elapsed,
+        rss_base_mib: rss_base / 1024.0,
+        rss_mib: rss_end / 1024.0,
+        kib_per_cell: (rss_end - rss_base) / cells as f64,
         dropped,
     })
 }
 
-/// Messages the service dropped or could not use (all cells).
+/// Messages the service dropped or could not use (all cells): lost before
+/// a worker (unroutable, full queues), malformed, rejected, and those of
+/// cells refused beyond the engines' limit.
 fn dropped(svc: &service::Service) -> u64 {
     svc.snapshot
         .lock()
         .map(|s| {
             s.unroutable
+                + s.cells_refused
                 + s.cells
                     .iter()
                     .map(|c| c.malformed + c.rejected)
@@ -200,40 +260,80 @@ fn dropped(svc: &service::Service) -> u64 {
         .unwrap_or(0)
 }
 
+fn workers() -> usize {
+    std::env::var("POUR_WORKERS")
+        .ok()
+        .and_then(|w| w.parse().ok())
+        .unwrap_or(2)
+}
+
+fn measure_here(cells: usize) -> Result<Row> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(measure(cells, workers()))
+}
+
+/// One count in a fresh process: this bench again, which prints its row
+/// as a CSV line.
+fn measure_apart(cells: usize) -> Result<Row> {
+    let out = Command::new(std::env::current_exe()?)
+        .env(ONE_COUNT_ENV, cells.to_string())
+        .stderr(Stdio::inherit())
+        .output()
+        .context("running the bench for one count")?;
+    anyhow::ensure!(out.status.success(), "the run of {cells} cells failed");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().context("the run printed no row")?;
+    Row::from_csv(line)
+}
+
+/// Where the CSV goes: `POUR_COST_CURVE_CSV`, else the target directory
+/// (this executable is `target/release/deps/capacity-*`).
+fn csv_path() -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os("POUR_COST_CURVE_CSV") {
+        return Ok(p.into());
+    }
+    let exe = std::env::current_exe()?;
+    let target = exe
+        .ancestors()
+        .nth(3)
+        .context("the bench's executable is not in a target directory")?;
+    Ok(target.join("cost-curve.csv"))
+}
+
 fn main() -> Result<()> {
+    if let Some(cells) = std::env::var(ONE_COUNT_ENV)
+        .ok()
+        .and_then(|n| n.parse().ok())
+    {
+        println!("{}", measure_here(cells)?.to_csv());
+        return Ok(());
+    }
     let mut counts: Vec<usize> = std::env::args()
         .skip(1)
         .filter_map(|a| a.parse().ok())
         .collect();
     if counts.is_empty() {
-        counts = vec![100, 500];
+        counts = DEFAULT_COUNTS.to_vec();
     }
-    let workers = std::env::var("POUR_WORKERS")
-        .ok()
-        .and_then(|w| w.parse().ok())
-        .unwrap_or(2);
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    println!(
-        "| cells | estimates/s (needed) | cells at >= 95 % of 62.5 Hz | latency p50 / p99 (ms) | service CPU (cores) | generator CPU (cores) | dropped |"
-    );
-    println!("|---|---|---|---|---|---|---|");
-    for cells in counts {
-        let r = rt.block_on(measure(cells, workers))?;
-        println!(
-            "| {} | {:.0} ({:.0}) | {} of {} | {:.2} / {:.2} | {:.2} | {:.2} | {} |",
-            r.cells,
-            r.rate,
-            r.cells as f64 * HOPS_PER_S,
-            r.cells_in_real_time,
-            r.cells,
-            r.p50_ms,
-            r.p99_ms,
-            r.service_cpu,
-            r.generator_cpu,
-            r.dropped
-        );
+    println!("{}", curve::TABLE_HEADER);
+    let mut rows = Vec::new();
+    for &cells in &counts {
+        let row = match counts.len() {
+            1 => measure_here(cells)?,
+            _ => measure_apart(cells)?,
+        };
+        println!("{}", row.to_markdown());
+        rows.push(row);
+    }
+    let csv = csv_path()?;
+    curve::write_csv(&csv, &rows)?;
+    eprintln!("capacity: wrote {}", csv.display());
+    if let Some(png) = std::env::var_os("POUR_COST_CURVE_PNG") {
+        let png = PathBuf::from(png);
+        curve::plot(&png, &rows)?;
+        eprintln!("capacity: wrote {}", png.display());
     }
     Ok(())
 }

@@ -52,49 +52,67 @@ const COLOURS: [RGBColor; 7] = [
 
 /// Writes a line chart with markers and a legend to `path` (PNG, 900 x 600).
 pub fn line_chart(path: &Path, chart: &Chart<'_>, series: &[Series]) -> Result<()> {
+    panels(path, (900, 600), &[(chart.clone(), series.to_vec())])
+}
+
+/// Writes line charts stacked top to bottom into one PNG of `size` pixels,
+/// each with its markers and legend.
+pub fn panels(path: &Path, size: (u32, u32), charts: &[(Chart<'_>, Vec<Series>)]) -> Result<()> {
     ensure_font();
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+        let root = BitMapBackend::new(path, size).into_drawing_area();
         root.fill(&WHITE)?;
-        let mut ctx = ChartBuilder::on(&root)
-            .caption(chart.title, (FAMILY, 24))
-            .margin(16)
-            .x_label_area_size(48)
-            .y_label_area_size(64)
-            .build_cartesian_2d(chart.x.0..chart.x.1, chart.y.0..chart.y.1)?;
-        ctx.configure_mesh()
-            .x_desc(chart.x_label)
-            .y_desc(chart.y_label)
-            .label_style((FAMILY, 16))
-            .axis_desc_style((FAMILY, 18))
-            .draw()?;
-        for (i, s) in series.iter().enumerate() {
-            let colour = COLOURS[i % COLOURS.len()];
-            let width = if s.emphasised { 3 } else { 1 };
-            let style = ShapeStyle::from(&colour).stroke_width(width);
-            ctx.draw_series(LineSeries::new(s.points.iter().copied(), style))?
-                .label(s.label.as_str())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3))
-                });
-            ctx.draw_series(
-                s.points
-                    .iter()
-                    .map(|p| Circle::new(*p, 3 + width, colour.filled())),
-            )?;
+        let areas = root.split_evenly((charts.len().max(1), 1));
+        for ((chart, series), area) in charts.iter().zip(&areas) {
+            draw_chart(area, chart, series)?;
         }
-        ctx.configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FAMILY, 16))
-            .draw()?;
         root.present()?;
         Ok(())
     };
     draw()
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("drawing {}", path.display()))
+}
+
+fn draw_chart(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    chart: &Chart<'_>,
+    series: &[Series],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let mut ctx = ChartBuilder::on(area)
+        .caption(chart.title, (FAMILY, 24))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(chart.x.0..chart.x.1, chart.y.0..chart.y.1)?;
+    ctx.configure_mesh()
+        .x_desc(chart.x_label)
+        .y_desc(chart.y_label)
+        .label_style((FAMILY, 16))
+        .axis_desc_style((FAMILY, 18))
+        .draw()?;
+    for (i, s) in series.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let width = if s.emphasised { 3 } else { 1 };
+        let style = ShapeStyle::from(&colour).stroke_width(width);
+        ctx.draw_series(LineSeries::new(s.points.iter().copied(), style))?
+            .label(s.label.as_str())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3))
+            });
+        ctx.draw_series(
+            s.points
+                .iter()
+                .map(|p| Circle::new(*p, 3 + width, colour.filled())),
+        )?;
+    }
+    ctx.configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FAMILY, 16))
+        .draw()?;
+    Ok(())
 }
 
 #[cfg(test)]
