@@ -65,7 +65,8 @@ lint: setup-debian
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
 
-# The benchmark tables of docs/benchmarks.md.
+# The benchmark tables of docs/benchmarks.md (the capacity bench at 100, 500,
+# 1000 and 2000 cells, its defaults; scripts/cost-curve.sh writes its curve).
 bench: setup-debian
 	ORT_DYLIB_PATH="$$(scripts/setup.sh)" $(CARGO) bench --workspace --locked
 

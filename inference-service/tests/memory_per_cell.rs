@@ -335,7 +335,7 @@ fn nothing_grows_per_message_in_the_steady_state() {
 }
 
 #[test]
-#[ignore = "issue 29: over the bound today (68 KiB streaming, 114 KiB at the peak of a pour)"]
+#[ignore = "issue 29: over the bound today; --include-ignored --nocapture prints the figures"]
 fn a_cell_holds_at_most_64_kib_streaming_pouring_and_after() {
     let f = figures();
     assert!(
