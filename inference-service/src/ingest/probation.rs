@@ -5,6 +5,10 @@
 //! nothing (its first estimate comes half a second later). A stranger who
 //! publishes a payload or two for ever new invented ids (the insecure-lab
 //! profile, a broken agent) costs an entry each, bounded in count and bytes.
+//! When the bytes are full, payloads are no longer held but the cells'
+//! probation goes on: a site of more cells than the bytes hold half a
+//! second of (about 800), starting together, is served, and loses some of
+//! its first half-second, instead of being forgotten again and again.
 
 use std::collections::HashMap;
 
@@ -67,12 +71,15 @@ impl Probation {
             };
         }
         held.last_ns = now_ns;
-        if held.bytes + size <= MAX_CELL_BYTES {
+        let keep = held.bytes + size <= MAX_CELL_BYTES && self.bytes + size <= MAX_BYTES;
+        let leaves = now_ns - held.first_ns >= PERIOD_NS;
+        if keep || leaves {
+            // The payload that ends the probation goes on whatever the bytes.
             held.bytes += size;
             self.bytes += size;
             held.payloads.push(msg);
         }
-        if now_ns - held.first_ns < PERIOD_NS {
+        if !leaves {
             return None;
         }
         let held = self.cells.remove(cell)?;
@@ -81,10 +88,11 @@ impl Probation {
     }
 
     /// Forgets cells gone quiet (once a second, and whenever full), then
-    /// all, until `size` more bytes and one more cell fit.
+    /// all, until one more cell fits; the bytes held are swept with them.
     fn make_room(&mut self, size: usize, now_ns: i64) {
-        let full = |p: &Self| p.cells.len() >= MAX_CELLS || p.bytes + size > MAX_BYTES;
-        if full(self) || now_ns - self.swept_ns > 1_000_000_000 {
+        let bytes_full = self.bytes + size > MAX_BYTES;
+        let full = |p: &Self| p.cells.len() >= MAX_CELLS;
+        if full(self) || bytes_full || now_ns - self.swept_ns > 1_000_000_000 {
             self.swept_ns = now_ns;
             self.cells.retain(|_, h| now_ns - h.last_ns <= PAUSE_NS);
             self.bytes = self.cells.values().map(|h| h.bytes).sum();
@@ -149,6 +157,31 @@ mod tests {
             .hear(&c, audio(3), 10, 900 * MS)
             .expect("500 ms since the pause");
         assert_eq!(out.len(), 6, "what came before the pause is dropped");
+    }
+
+    #[test]
+    fn more_cells_than_the_bytes_hold_starting_together_are_all_served() {
+        let mut p = Probation::default();
+        // 2000 cells, each 40 KiB a second (more than a real cell's), in
+        // step: half a second of them is 40 MiB, over the bytes held.
+        let cells: Vec<CellId> = (0..2000).map(cell).collect();
+        let mut served = vec![false; cells.len()];
+        for hop in 0..40i64 {
+            for (i, c) in cells.iter().enumerate() {
+                if served[i] {
+                    continue; // served: no longer heard by probation
+                }
+                let t = hop * 16 * MS + i as i64 * 5_000;
+                let out = p.hear(c, Inbound::Audio(vec![0; 640]), 640, t);
+                if let Some(held) = out {
+                    assert!(!served[i] && !held.is_empty());
+                    served[i] = true;
+                }
+                assert!(p.bytes <= MAX_BYTES + 640);
+            }
+        }
+        assert!(served.iter().all(|&s| s), "every cell left probation");
+        assert_eq!((p.len(), p.bytes), (0, 0));
     }
 
     #[test]
