@@ -34,8 +34,10 @@ echo "running the bench at ${counts[*]} cells (about $((45 * ${#counts[@]})) s).
 (while :; do cut -d' ' -f1 /proc/loadavg >>"$work/load"; sleep 5; done) &
 sampler=$!
 POUR_COST_CURVE_CSV="$out/cost-curve.csv" POUR_COST_CURVE_PNG="$png" \
-  cargo bench --locked -p pour-edge --bench capacity -- "${counts[@]}" >"$work/table.md"
+  cargo bench --locked -p pour-edge --bench capacity -- "${counts[@]}" >"$work/table.md" \
+  2>"$work/bench.err" || { kill "$sampler"; cat "$work/bench.err" >&2; exit 1; }
 kill "$sampler"
+grep '^capacity: ' "$work/bench.err" >&2 || true
 load_after="$(cut -d' ' -f1-3 /proc/loadavg)"
 load_max="$(sort -g "$work/load" | tail -1)"
 cat "$work/table.md" >&2
@@ -56,6 +58,11 @@ cat "$work/table.md" >&2
   [ -z "${POUR_COST_CURVE_NOTE:-}" ] || { echo; echo "$POUR_COST_CURVE_NOTE"; }
   echo
   cat "$work/table.md"
+  echo
+  echo "What the bench said of each count (cells heard before the warm-up, and the"
+  echo "service's own counts then):"
+  echo
+  grep '^capacity: .* cells heard' "$work/bench.err" | sed 's/^capacity: /- /' || true
   echo
   echo "Commit: $(git rev-parse --short HEAD)$(git diff --quiet HEAD -- . ':!docs/results' || echo ' with local changes')."
 } >"$md"

@@ -39,9 +39,13 @@ use pour_proto::v1::HeightEstimate;
 use pour_zenoh::{ZenohArgs, decode, free_loopback_endpoint};
 
 const HOPS_PER_S: f64 = 62.5;
-/// Before the warm-up, the generator's cells must all have been heard
-/// (declaring thousands of cells' keys takes a few seconds); at most this.
-const FIRST_ESTIMATES: Duration = Duration::from_secs(60);
+/// Before the warm-up, the generator's cells must all have been heard: at
+/// most this long after the ramp.
+const FIRST_ESTIMATES: Duration = Duration::from_secs(30);
+/// The generator brings its cells in at this rate (`--ramp-s`): a service
+/// that hears a thousand new cells at once never catches up (its Zenoh
+/// receive thread is held up matching keys, `Resource::get_matches`).
+const RAMP_CELLS_PER_S: f64 = 50.0;
 const WARM_UP: Duration = Duration::from_secs(10);
 const MEASURE: Duration = Duration::from_secs(20);
 const DEFAULT_COUNTS: [usize; 4] = [100, 500, 1000, 2000];
@@ -177,9 +181,11 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     tokio::time::sleep(Duration::from_millis(500)).await;
     let rss_base = rss_kib();
 
+    let ramp = Duration::from_secs_f64(cells as f64 / RAMP_CELLS_PER_S);
     let child = Command::new(env!("CARGO_BIN_EXE_pour-edge"))
         .args(["load", "--site", &site, "--cells", &cells.to_string()])
         .args(["--prefix", CELL_PREFIX, "--seconds", "600"])
+        .args(["--ramp-s", &ramp.as_secs_f64().to_string()])
         .args(["--mode", "peer", "--no-multicast-scouting"])
         .args(["--connect", &endpoint])
         .env("RUST_LOG", "warn")
@@ -189,16 +195,23 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     let generator = Generator(child);
     let gen_pid = generator.0.id().to_string();
 
-    let heard_by = Instant::now() + FIRST_ESTIMATES;
-    let all_heard = || {
+    let spawned = Instant::now();
+    let heard = || {
         tally
             .lock()
-            .map(|t| t.per_cell.iter().all(|&n| n > 0))
-            .unwrap_or(false)
+            .map(|t| t.per_cell.iter().filter(|&&n| n > 0).count())
+            .unwrap_or(0)
     };
-    while !all_heard() && Instant::now() < heard_by {
+    while heard() < cells && spawned.elapsed() < ramp + FIRST_ESTIMATES {
         tokio::time::sleep(Duration::from_millis(250)).await;
     }
+    eprintln!(
+        "capacity: {} of {cells} cells heard {:.1} s after the generator started ({}); {} s warm-up",
+        heard(),
+        spawned.elapsed().as_secs_f64(),
+        served(&svc),
+        WARM_UP.as_secs()
+    );
     tokio::time::sleep(WARM_UP).await;
     let dropped_before = dropped(&svc);
     if let Ok(mut t) = tally.lock() {
@@ -241,6 +254,26 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         kib_per_cell: (rss_end - rss_base) / cells as f64,
         dropped,
     })
+}
+
+/// What the service's snapshot says of its cells.
+fn served(svc: &service::Service) -> String {
+    svc.snapshot
+        .lock()
+        .map(|s| {
+            let sum = |f: fn(&pour_inference::stats::CellSnapshot) -> u64| {
+                s.cells.iter().map(f).sum::<u64>()
+            };
+            format!(
+                "the service has {} cells, {} messages, {} estimates, {} lost, {} refused",
+                s.cells.len(),
+                sum(|c| c.messages),
+                sum(|c| c.estimates),
+                s.unroutable,
+                s.cells_refused
+            )
+        })
+        .unwrap_or_default()
 }
 
 /// Messages the service dropped or could not use (all cells): lost before
@@ -303,6 +336,8 @@ fn csv_path() -> Result<PathBuf> {
 }
 
 fn main() -> Result<()> {
+    // The service's warnings (RUST_LOG to see more).
+    pour_zenoh::init_logging("warn");
     if let Some(cells) = std::env::var(ONE_COUNT_ENV)
         .ok()
         .and_then(|n| n.parse().ok())

@@ -4,6 +4,9 @@
 //! at its own phase so their hops spread over each 16 ms. Each message is
 //! published the moment its newest sample would have been acquired, so the
 //! service's acquisition-to-estimate latency is what a real cell would see.
+//! `--ramp-s` brings the cells in one after another over that time instead
+//! of all at once; each cell declares its publishers and liveliness token
+//! when it starts, so the Zenoh declarations are spread over the ramp too.
 
 use std::collections::{BinaryHeap, HashMap};
 use std::io::Cursor;
@@ -51,6 +54,13 @@ pub struct LoadArgs {
     /// Seed of the simulated pours.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
+    /// Start the cells one after another over this many seconds (default:
+    /// all at once). A service hears a new cell for half a second before it
+    /// serves it and declares its keys; a thousand new cells at once keep its
+    /// Zenoh receive thread matching keys (`Resource::get_matches`) and it
+    /// never catches up.
+    #[arg(long, default_value_t = 0.0)]
+    pub ramp_s: f64,
 }
 
 impl LoadArgs {
@@ -72,8 +82,9 @@ impl LoadArgs {
         tracing::info!(cells = self.cells, pours = timelines.len(), "replaying");
         let session = pour_zenoh::open(&self.site.zenoh).await?;
         let (truth, duration) = (self.truth, self.seconds.map(Duration::from_secs_f64));
+        let ramp = Duration::from_secs_f64(self.ramp_s.max(0.0));
         let report = shutdown::on_thread("load", move |stop| {
-            run(&session, &ids, &timelines, truth, duration, stop)
+            run(&session, &ids, &timelines, truth, duration, ramp, stop)
         })
         .await?;
         println!(
@@ -148,7 +159,29 @@ pub struct LoadReport {
 
 struct CellOut {
     player: Player,
-    publishers: StreamPublishers,
+    /// Declared with the cell's liveliness token before its first message.
+    publishers: Option<StreamPublishers>,
+}
+
+/// The cell's publishers, declared (with its liveliness token, kept in
+/// `tokens`) on first use.
+fn publishers<'a>(
+    out: &'a mut CellOut,
+    session: &Session,
+    cell: &CellId,
+    tokens: &mut Vec<pour_zenoh::zenoh::liveliness::LivelinessToken>,
+) -> Result<&'a StreamPublishers> {
+    if out.publishers.is_none() {
+        out.publishers = Some(StreamPublishers::declare(session, cell)?);
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(cell.liveliness("load")?)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?,
+        );
+    }
+    out.publishers.as_ref().context("declared just now")
 }
 
 fn percentile(sorted: &[i64], p: f64) -> f64 {
@@ -164,17 +197,20 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
 /// ([`crate::shutdown::on_thread`]).
 /// Each cell answers its `info` queryable and holds a liveliness token.
 /// The cells enter their pours at spread-out points, so they do not pour in
-/// lockstep.
+/// lockstep; cell `i` starts `ramp * i / cells` after the first.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     session: &Session,
     cells: &[CellId],
     timelines: &[Arc<Timeline>],
     with_truth: bool,
     duration: Option<Duration>,
+    ramp: Duration,
     stop: &AtomicBool,
 ) -> Result<LoadReport> {
+    let ramp_ns = i64::try_from(ramp.as_nanos()).unwrap_or(i64::MAX);
     play(
-        session, cells, timelines, with_truth, duration, stop, None, 1.0,
+        session, cells, timelines, with_truth, duration, stop, None, 1.0, ramp_ns,
     )
 }
 
@@ -196,7 +232,7 @@ pub fn replay(
 ) -> Result<LoadReport> {
     let laps = (!repeat).then_some(1);
     play(
-        session, cells, timelines, with_truth, None, stop, laps, speed,
+        session, cells, timelines, with_truth, None, stop, laps, speed, 0,
     )
 }
 
@@ -212,6 +248,8 @@ fn play(
     laps: Option<u64>,
     // Stream time per host time.
     speed: f64,
+    // Cell `i` starts `ramp_ns * i / cells` after the first.
+    ramp_ns: i64,
 ) -> Result<LoadReport> {
     anyhow::ensure!(!timelines.is_empty(), "no pours to replay");
     let start = now_ns() + 200_000_000;
@@ -230,18 +268,12 @@ fn play(
         } else {
             0
         };
-        let player = Player::new(tl, start, phase);
+        let delay = (ramp_ns as i128 * i as i128 / cells.len().max(1) as i128) as i64;
+        let player = Player::new(tl, start + delay, phase);
         outs.push(CellOut {
             player,
-            publishers: StreamPublishers::declare(session, cell)?,
+            publishers: None,
         });
-        tokens.push(
-            session
-                .liveliness()
-                .declare_token(cell.liveliness("load")?)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring a liveliness token: {e}"))?,
-        );
     }
     let _info = match cells.first() {
         Some(c) => Some(
@@ -287,7 +319,7 @@ fn play(
         let out = &mut outs[i];
         let msg = out.player.pop();
         if msg.stream() != Stream::Truth || with_truth {
-            match out.publishers.put(&msg) {
+            match publishers(out, session, &cells[i], &mut tokens)?.put(&msg) {
                 Ok(()) => report.messages += 1,
                 Err(_) => report.failed += 1,
             }
