@@ -229,7 +229,9 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         let t = tally.lock().map_err(|_| anyhow::anyhow!("poisoned"))?;
         (t.per_cell.clone(), t.latency.clone())
     };
-    let dropped = dropped(&svc) - dropped_before;
+    // Saturating: the per-cell counts are of the cells the service holds,
+    // and a cell it forgets (idle, or its worker restarted) takes its own.
+    let dropped = dropped(&svc).saturating_sub(dropped_before);
     drop(generator);
     drop(svc);
     let _ = session.close().await;
