@@ -40,12 +40,11 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
     let model = OnnxModel::load(&model_path()).expect("the committed model loads");
     let o = run(
         model,
-        container,
-        seed,
-        target_mm,
+        (container, seed, target_mm),
         mode,
         Scenario::fill_the_bottle,
         |s| s,
+        0.0,
     );
     assert_eq!(o.state, PourState::Done, "the pour did not finish");
     o
@@ -54,12 +53,11 @@ fn pour(container: usize, seed: u64, target_mm: f32, mode: Mode) -> Outcome {
 /// A pour in the scenario `setup` makes of the container's.
 fn run<M: Model>(
     mut model: M,
-    container: usize,
-    seed: u64,
-    target_mm: f32,
+    (container, seed, target_mm): (usize, u64, f32),
     mode: Mode,
     setup: impl FnOnce(Scenario) -> Scenario,
     scale_seen: impl Fn(ScaleReading) -> ScaleReading,
+    linger_s: f64,
 ) -> Outcome {
     let c = Container::builtin(container).unwrap();
     let spec = c.to_spec();
@@ -85,6 +83,7 @@ fn run<M: Model>(
     let mut profile_error = None;
     let mut started = false;
     let mut bottle_empty_s = None;
+    let mut done_s: Option<f64> = None;
     while cell.time_s() < 90.0 {
         cell.step(0.001, &mut out);
         if started && bottle_empty_s.is_none() && cell.truth().source_volume_ml < 0.5 {
@@ -150,11 +149,14 @@ fn run<M: Model>(
                 _ => {}
             }
         }
-        if pipe.controller.state() == PourState::Done {
+        if pipe.controller.state() == PourState::Done && done_s.is_none() {
             last_estimate = pipe.controller.status().final_h_air_mm;
             profile_error = pipe
                 .profile_message(now, true)
                 .and_then(|p| p.mean_radius_error_mm);
+            done_s = Some(cell.time_s());
+        }
+        if done_s.is_some_and(|t| cell.time_s() >= t + linger_s) {
             break;
         }
         if matches!(
@@ -219,15 +221,14 @@ fn a_bottle_that_runs_dry_faults_the_pour_and_says_why() {
     let model = OnnxModel::load(&model_path()).expect("the committed model loads");
     let o = run(
         model,
-        1,
-        14,
-        20.0,
+        (1, 14, 20.0),
         Mode::Streaming,
         |s| Scenario {
             source_fill_ml: Some(80.0),
             ..s
         },
         |s| s,
+        0.0,
     );
     let empty = o.bottle_empty_s.expect("the bottle ran empty");
     eprintln!(
@@ -288,12 +289,11 @@ fn a_model_stuck_below_the_target_is_outvoted_by_the_scale_from_the_flow_onset()
     let norm = OnnxModel::load(&model_path()).unwrap().info.norm;
     let o = run(
         Stuck(norm),
-        1,
-        15,
-        60.0,
+        (1, 15, 60.0),
         Mode::Streaming,
         Scenario::fill_the_bottle,
         |s| s,
+        0.0,
     );
     let err = o.final_truth_mm - 60.0;
     eprintln!(
@@ -324,12 +324,11 @@ fn a_cup_placed_just_before_the_start_is_not_taken_for_the_flow() {
         let model = OnnxModel::load(&model_path()).expect("the committed model loads");
         let o = run(
             model,
-            2,
-            seed,
-            50.0,
+            (2, seed, 50.0),
             Mode::Streaming,
             Scenario::fill_the_bottle,
             swapped,
+            0.0,
         );
         let err = o.final_truth_mm - 50.0;
         eprintln!(
@@ -338,5 +337,29 @@ fn a_cup_placed_just_before_the_start_is_not_taken_for_the_flow() {
         );
         assert_eq!(o.state, PourState::Done, "seed {seed}: {}", o.fault_reason);
         assert!(err.abs() < 5.0, "seed {seed}: off by {err:.1} mm");
+    }
+}
+
+/// After a pour ends Done the robot returns upright and the last drops
+/// settle on the scale: none of it is liquid moving without a command.
+#[test]
+fn a_cell_stays_done_after_its_pour() {
+    for (container, seed) in [(1, 31), (2, 32), (3, 33)] {
+        let model = OnnxModel::load(&model_path()).expect("the committed model loads");
+        let o = run(
+            model,
+            (container, seed, 60.0),
+            Mode::Streaming,
+            Scenario::fill_the_bottle,
+            |s| s,
+            15.0,
+        );
+        assert_eq!(
+            o.state,
+            PourState::Done,
+            "container {container}: {} at {:.1} s",
+            o.fault_reason,
+            o.ended_s
+        );
     }
 }
