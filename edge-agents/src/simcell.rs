@@ -6,7 +6,8 @@
 //! With `repeat_after_s`, a finished pour is followed, once the robot has been
 //! upright that long, by a fresh one (the target emptied, the bottle refilled,
 //! a new seed), so a demo cell pours again and again; its streams go on
-//! without a jump in time, sample index or sequence.
+//! without a jump in time, sample index or sequence, and its sensors, room
+//! and air stay those of its first pour (`Scenario::station_seed`).
 
 use pour_proto::keys::CellId;
 use pour_proto::v1::{CellInfo, PourCommand};
@@ -101,6 +102,8 @@ fn scenario(cfg: &SimCellConfig, template: &Scenario, pour: u64) -> Scenario {
     let mut s = template.clone();
     s.container = cfg.container.clone();
     s.seed = cfg.seed.wrapping_add(pour * 7919);
+    // Its first pour's sensors, room and air, at every pour.
+    s.station_seed = Some(cfg.seed);
     s.noise = cfg.noise.clone();
     s.liquid = cfg.liquid;
     s

@@ -131,6 +131,9 @@ pub struct CellPipeline {
     /// Mean |F| (N) of the newest F/T batch, and at the start of the pour.
     force_now: Option<f64>,
     force_at_start: Option<f64>,
+    /// The newest batch's mean force (N, the sensor's frame): its turning
+    /// is the arm's.
+    force_vector_now: Option<[f64; 3]>,
     last_scale: Option<ScaleReading>,
     /// The scale's reading when the current pour started.
     start_weight: StartWeight,
@@ -177,6 +180,7 @@ impl CellPipeline {
             onset_since_ns: None,
             recent: VecDeque::new(),
             force_now: None,
+            force_vector_now: None,
             force_at_start: None,
             last_scale: None,
             start_weight: StartWeight::default(),
@@ -286,19 +290,13 @@ impl CellPipeline {
         if r.is_ok() {
             self.last_seen_ns = now_ns;
             let n = msg.samples.len() as f64;
-            let mean = msg
-                .samples
-                .iter()
-                .map(|w| {
-                    let (x, y, z) = (
-                        f64::from(w.force_x_n),
-                        f64::from(w.force_y_n),
-                        f64::from(w.force_z_n),
-                    );
-                    (x * x + y * y + z * z).sqrt()
-                })
-                .sum::<f64>()
-                / n;
+            let (mut mean, mut vector) = (0.0, [0.0; 3]);
+            for w in &msg.samples {
+                let f = [w.force_x_n, w.force_y_n, w.force_z_n].map(f64::from);
+                mean += f.iter().map(|v| v * v).sum::<f64>().sqrt() / n;
+                vector.iter_mut().zip(f).for_each(|(v, f)| *v += f / n);
+            }
+            self.force_vector_now = Some(vector);
             self.force_now = Some(mean);
             if self.pour_throughout && self.force_at_start.is_none() {
                 self.force_at_start = Some(mean);

@@ -342,13 +342,7 @@ fn a_cup_placed_just_before_the_start_is_not_taken_for_the_flow() {
 
 /// After a pour ends Done the robot returns upright and the last drops
 /// settle on the scale: none of it is liquid moving without a command.
-/// Fails today: the uncommanded watch takes the heaviest of noisy F/T
-/// batches as its reference, so a still bottle on a noisy sensor reads
-/// 27 g lighter (container 1, seed 31). A fix on the force's direction
-/// tripped on the demo's refills (the simulator draws a new F/T bias for
-/// every pour): see issue 25's closing note of session 28.
 #[test]
-#[ignore = "known false uncommanded fault after Done on a noisy F/T; see the doc comment"]
 fn a_cell_stays_done_after_its_pour() {
     for (container, seed) in [(1, 31), (2, 32), (3, 33)] {
         let model = OnnxModel::load(&model_path()).expect("the committed model loads");

@@ -60,6 +60,11 @@ pub struct Scenario {
     /// Interfering noise; `None` for a clean recording.
     pub noise: Option<NoiseConfig>,
     pub seed: u64,
+    /// The cell's hardware, when it pours again and again: its F/T sensor
+    /// (bias, mounting, noise), scale, microphone, room and air temperature
+    /// are drawn from this seed instead of the pour's, as a real cell keeps
+    /// its sensors from one pour to the next. `None`: every pour a new cell.
+    pub station_seed: Option<u64>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -91,6 +96,7 @@ impl Scenario {
             mic_rate_hz: 44_100,
             noise: None,
             seed,
+            station_seed: None,
         }
     }
 
@@ -188,7 +194,10 @@ impl Cell {
             return Err(ScenarioError::MicRate(s.mic_rate_hz));
         }
         let root = Rng::new(s.seed);
-        let params = PourParams::draw(&mut root.fork("params"));
+        let mut params = PourParams::draw(&mut root.fork("params"));
+        if let Some(seed) = s.station_seed {
+            params.keep_station(&PourParams::draw(&mut Rng::new(seed).fork("params")));
+        }
         let bottle = SourceBottle::new(s.source, s.spout);
         let lip = LipTable::new(&bottle);
         let target_ml = s.container.volume_at(s.initial_fill_mm);

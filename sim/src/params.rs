@@ -194,6 +194,32 @@ impl PourParams {
     }
 }
 
+impl PourParams {
+    /// Takes from `station` what belongs to the cell rather than the pour:
+    /// the F/T sensor (tool, mounting, bias, noise, the bottle's slosh),
+    /// the scale (all but its reading clock's phase), the microphone, the
+    /// room and its air temperature.
+    pub fn keep_station(&mut self, station: &PourParams) {
+        self.ft = station.ft.clone();
+        self.scale = ScaleParams {
+            phase_s: self.scale.phase_s,
+            ..station.scale.clone()
+        };
+        let (a, s) = (&mut self.acoustic, &station.acoustic);
+        a.air_temp_c = s.air_temp_c;
+        a.mic_highpass_hz = s.mic_highpass_hz;
+        a.mic_lowpass_hz = s.mic_lowpass_hz;
+        a.mic_peak_hz = s.mic_peak_hz;
+        a.mic_peak_db = s.mic_peak_db;
+        a.mic_gain = s.mic_gain;
+        a.mic_distance_m = s.mic_distance_m;
+        a.mic_self_noise = s.mic_self_noise;
+        a.room_rt60_s = s.room_rt60_s;
+        a.room_wet = s.room_wet;
+        a.room_size = s.room_size;
+    }
+}
+
 /// Speed of sound in air at `temp_c`, m/s: the estimator's own formula, so
 /// the simulated resonance and the physics estimate cannot drift apart.
 pub use pour_features::resonance::physics::speed_of_sound;
@@ -208,5 +234,23 @@ mod tests {
         assert_eq!(a, PourParams::draw(&mut Rng::new(1)));
         assert_ne!(a, PourParams::draw(&mut Rng::new(2)));
         assert!((speed_of_sound(20.0) - 343.2).abs() < 0.3);
+    }
+
+    #[test]
+    fn a_station_keeps_its_sensors_and_room_across_pours() {
+        let station = PourParams::draw(&mut Rng::new(7));
+        let mut pour = PourParams::draw(&mut Rng::new(8));
+        let own = pour.clone();
+        pour.keep_station(&station);
+        assert_eq!(pour.ft, station.ft);
+        assert_eq!(pour.scale.offset_g, station.scale.offset_g);
+        assert_eq!(pour.scale.phase_s, own.scale.phase_s);
+        assert_eq!(pour.acoustic.mic_gain, station.acoustic.mic_gain);
+        assert_eq!(pour.acoustic.air_temp_c, station.acoustic.air_temp_c);
+        // The pour's own: its flow, bubbles, the container's resonance.
+        assert_eq!(pour.flow, own.flow);
+        assert_eq!(pour.acoustic.bubble_rate, own.acoustic.bubble_rate);
+        assert_eq!(pour.acoustic.end_correction, own.acoustic.end_correction);
+        assert_eq!(pour.robot, own.robot);
     }
 }

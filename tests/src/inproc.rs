@@ -43,6 +43,12 @@ impl std::fmt::Debug for Bench {
 impl Bench {
     /// Container `container` (built-in number), clean, seed `seed`.
     pub fn new(container: usize, seed: u64) -> Self {
+        Self::repeating(container, seed, None)
+    }
+
+    /// The same, pouring again (the target emptied, the bottle refilled)
+    /// once the robot has been upright `repeat_after_s` after a pour.
+    pub fn repeating(container: usize, seed: u64, repeat_after_s: Option<f64>) -> Self {
         let model = OnnxModel::load(&crate::repo().join("models/mpnet.onnx"))
             .expect("the model loads (ORT_DYLIB_PATH set by make test)");
         let engine = Engine::new(EngineConfig::default(), model);
@@ -51,7 +57,7 @@ impl Bench {
             liquid: pour_sim::material::Liquid::WATER,
             noise: None,
             seed,
-            repeat_after_s: None,
+            repeat_after_s,
             bridge: BridgeConfig::default(),
         };
         let t = 1_700_000_000_000_000_000;
