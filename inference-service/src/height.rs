@@ -495,7 +495,7 @@ impl HeightFilter {
     fn scale_reading(&mut self, k: &mut Kalman, t_ns: i64, taken_ns: i64, z: f64) {
         let cfg = self.cfg;
         let age = (t_ns - taken_ns).max(0) as f64 / 1e9;
-        let lag = age + f64::from(cfg.scale_delay_s);
+        let lag = age + f64::from(cfg.scale_lag_in_flow_s());
         let h = [1.0, -lag, 1.0, 0.0, 0.0];
         let r = f64::from(cfg.scale_noise_mm).powi(2);
         let (nu, s) = k.innovation(h, z, r);

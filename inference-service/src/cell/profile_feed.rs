@@ -55,8 +55,8 @@ impl CellPipeline {
     /// Profile samples from the scale: its mass interpolated linearly in
     /// time between readings (as the paper treats its 1 Hz scale) at every
     /// estimate in between. A reading shows the load of the scale's delay
-    /// before its stamp (display and load-cell filter, as the height filter
-    /// takes it), so it is paired with the estimates of then: paired with
+    /// before its stamp (display and load-cell filter, less the jet's impact,
+    /// as the height filter takes it), so it is paired with the estimates of then: paired with
     /// those of its stamp, the mass lags the level, and the profile comes
     /// out too narrow where the flow starts and too wide where it stops.
     fn profile_from_scale(&mut self, t_ns: i64, smoothed: f32) {
@@ -64,7 +64,7 @@ impl CellPipeline {
         let (Some(reading), Some(g)) = (self.last_scale, self.scale_poured_g()) else {
             return;
         };
-        let delay_ns = (f64::from(self.cfg.height.scale_delay_s) * 1e9) as i64;
+        let delay_ns = (f64::from(self.cfg.height.scale_lag_in_flow_s()) * 1e9) as i64;
         let t1 = reading.time_ns.saturating_sub(delay_ns);
         let Some((t0, g0)) = self.profiled_reading else {
             self.profiled_reading = Some((t1, g));

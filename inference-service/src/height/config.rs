@@ -17,6 +17,14 @@ pub struct HeightConfig {
     pub initial_rate_std_mm_s: f32,
     /// The scale's air column: its delay (display and load-cell filter), s...
     pub scale_delay_s: f32,
+    /// ...less this while liquid falls: the jet's impact weighs about
+    /// sqrt(2 h / g) of flow early (0.2 s from 250 mm). Chosen as the lag
+    /// in flow, `scale_delay_s - jet_impact_s`, on the validation sweeps
+    /// (c1-3 `--seeds 10`; c4-9 `--seeds 6`), mean |error| and bias: 0.8 s
+    /// 1.35 mm +0.83 / 1.25 mm +0.44 (every container stopped early on
+    /// average); 0.65 s 1.20 mm +0.37 / 1.19 mm -0.08; 0.5 s 1.16 mm -0.09
+    /// / 1.27 mm -0.60...
+    pub jet_impact_s: f32,
     /// ...its noise (accuracy, the delay's spread times the rate), mm...
     pub scale_noise_mm: f32,
     /// ...and its offset: the standard deviation at the flow's onset (what
@@ -76,6 +84,13 @@ pub struct HeightConfig {
     pub rejoin_s: f32,
 }
 
+impl HeightConfig {
+    /// How late a scale reading shows the load while liquid falls, s.
+    pub fn scale_lag_in_flow_s(&self) -> f32 {
+        self.scale_delay_s - self.jet_impact_s
+    }
+}
+
 impl Default for HeightConfig {
     fn default() -> Self {
         Self {
@@ -83,7 +98,8 @@ impl Default for HeightConfig {
             model_noise_mm: 4.0,
             rate_walk_mm2_s3: 4.0,
             initial_rate_std_mm_s: 5.0,
-            scale_delay_s: 0.8,
+            scale_delay_s: 0.85,
+            jet_impact_s: 0.2,
             scale_noise_mm: 2.0,
             scale_offset_std_mm: 8.0,
             scale_offset_walk_mm2_s: 0.5,

@@ -3,6 +3,15 @@
 use super::*;
 
 const HOP: i64 = 16_000_000;
+/// How many hops late the synthetic scale shows the level (the default
+/// lag in flow, 0.65 s).
+const LAG_HOPS: i64 = 41;
+
+#[test]
+fn the_synthetic_scale_is_as_late_as_the_filter_takes_it() {
+    let lag = HeightConfig::default().scale_lag_in_flow_s();
+    assert!((LAG_HOPS as f32 * 0.016 - lag).abs() < 0.008, "{lag}");
+}
 
 /// Uniform noise of standard deviation `std` from a seeded LCG.
 struct Noise(u64, f32);
@@ -72,9 +81,9 @@ fn error_at_end_with_a_drifting_model(weighed: bool) -> f32 {
     for k in 0..1000 {
         let t = k * HOP;
         if weighed && k > 0 && k % 62 == 0 {
-            // The scale shows the level of 0.8 s ago; the container
+            // The scale shows the level of its lag ago; the container
             // held 6 mm more than the model's first estimate said.
-            let shown = truth(k - 50) + 6.0;
+            let shown = truth(k - LAG_HOPS) + 6.0;
             f.scale_air_mm(t, shown, None);
         }
         let drift = if k > 500 { -7.0 } else { 0.0 };
@@ -98,7 +107,7 @@ fn a_scale_keeps_a_drifting_model_from_stopping_early() {
 }
 
 /// A pour at 3 mm/s from 110 mm, weighed once a second by an absolute
-/// scale (0.8 s late), with the model's estimate `model(k, truth)`;
+/// scale (late by its lag in flow), with the model's estimate `model(k, truth)`;
 /// returns the filter and the truth at the end.
 fn weighed_pour(model: impl Fn(i64, f32) -> f32) -> (HeightFilter, f32) {
     let mut f = HeightFilter::new(HeightConfig::default());
@@ -107,7 +116,7 @@ fn weighed_pour(model: impl Fn(i64, f32) -> f32) -> (HeightFilter, f32) {
     for k in 0..700 {
         let t = k * HOP;
         if k >= 50 && k % 62 == 0 {
-            f.scale_air_mm(t, truth(k - 50) + noise.next(), Some(2.0));
+            f.scale_air_mm(t, truth(k - LAG_HOPS) + noise.next(), Some(2.0));
         }
         f.update(t, model(k, truth(k)) + noise.next(), true);
     }
@@ -315,7 +324,7 @@ fn long_at_the_onset() -> f32 {
             f.physics_air_mm(truth(k) + noise.next(), 1.0);
         }
         if k >= 50 && k % 62 == 0 {
-            f.scale_air_mm(t, truth(k - 50) + noise.next(), Some(2.0));
+            f.scale_air_mm(t, truth(k - LAG_HOPS) + noise.next(), Some(2.0));
         }
         let bias = if k < 312 { 15.0 } else { 0.0 };
         let h = f.update(t, truth(k) + bias + noise.next(), true).unwrap();
@@ -409,7 +418,7 @@ fn a_quiet_pour_heard_only_holds_its_level_while_the_model_drifts() {
 /// A pour at 3 mm/s from 75 mm whose model starts 30 mm long and catches
 /// up within a second (an unseen container, its network converging), with
 /// an absolute scale that weighed the level at the onset and then every
-/// second (0.8 s late): how far short of the truth the filter read, worst,
+/// second (late by its lag in flow): how far short of the truth the filter read, worst,
 /// over the next 3 s (a short reading stops the pour early).
 fn converging_model() -> (HeightFilter, f32) {
     let mut f = HeightFilter::new(HeightConfig::default());
@@ -421,7 +430,7 @@ fn converging_model() -> (HeightFilter, f32) {
         if k == 1 {
             f.scale_air_mm(0, truth(0), Some(1.5));
         } else if k >= 50 && k % 62 == 0 {
-            f.scale_air_mm(t, truth(k - 50) + noise.next(), Some(1.5));
+            f.scale_air_mm(t, truth(k - LAG_HOPS) + noise.next(), Some(1.5));
         }
         let catching_up = 30.0 * (1.0 - k as f32 / 62.0).max(0.0);
         let h = f
