@@ -15,8 +15,10 @@
 //! - is heavier than the previous reading by more than the fastest flow
 //!   brings between the two: a cup was placed.
 //!
-//! A light cup (under about 100 g) placed within a second of the start is
-//! the case left: its mass is one a flow could bring.
+//! A pour started before any reading (as the cell came up) takes the first
+//! one, if the flow is not yet established. A light cup (under about 100 g)
+//! placed within a second of the start is the case left: its mass is one a
+//! flow could bring.
 
 /// The fastest flow into a target, g/s, the jet's impact included: twice
 /// the fastest pour the controller is made for.
@@ -27,8 +29,8 @@ const SAME_LOAD_G: f64 = 3.0;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct StartWeight {
-    /// Gross mass, g (the container included); `None` when the pour
-    /// started before any reading.
+    /// Gross mass, g (the container included); `None` while the pour that
+    /// started before any reading waits for the first.
     mass_g: Option<f64>,
     /// Readings stamped up to here show the load before the start (the
     /// cell's clock, ns).
@@ -56,6 +58,9 @@ impl StartWeight {
             return;
         }
         let Some(start_g) = self.mass_g else {
+            // The pour started before any reading (as the cell came up):
+            // the first one, before the flow is established, is its start.
+            self.mass_g = Some(mass_g);
             return;
         };
         let before_start = t_ns <= self.before_start_until_ns;
@@ -140,10 +145,24 @@ mod tests {
     }
 
     #[test]
-    fn without_a_reading_there_is_no_start_weight() {
+    fn a_pour_started_before_any_reading_is_weighed_by_the_first() {
+        // Unweighed, a start as the cell came up poured on the model and
+        // the resonance alone (e2e Bench, c1-3, 18 pours: 2.4 mm mean
+        // |error|, 6.9 mm over the target at worst, against 1.1 mm a second
+        // later).
         let mut w = StartWeight::default();
         w.start(10 * S, 800_000_000);
+        assert_eq!(w.mass_g(), None);
         w.reading(10_500_000_000, 340.0);
+        assert_eq!(w.mass_g(), Some(340.0));
+        // Then liquid, measured from it.
+        w.reading(11_500_000_000, 360.0);
+        assert_eq!(w.mass_g(), Some(340.0));
+        // Once the flow is established without a reading, none starts it.
+        let mut w = StartWeight::default();
+        w.start(10 * S, 800_000_000);
+        w.hold();
+        w.reading(12_500_000_000, 380.0);
         assert_eq!(w.mass_g(), None);
     }
 }
