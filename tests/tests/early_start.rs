@@ -2,8 +2,7 @@
 //! operator who presses start at once, a line that starts a cell as it
 //! registers). The scale's first reading is the pour's start weight; before,
 //! such a pour was never weighed and ran on the model and the resonance
-//! alone: in these pours it ended up to 6.9 mm past its target (the steel
-//! cup overfilled), against 1 mm when started a second later.
+//! alone: the steel cup of seed 40 here ended 3.7 mm past its target.
 
 use pour_e2e::inproc::Bench;
 use pour_proto::v1::PourState;

@@ -147,9 +147,7 @@ mod tests {
     #[test]
     fn a_pour_started_before_any_reading_is_weighed_by_the_first() {
         // Unweighed, a start as the cell came up poured on the model and
-        // the resonance alone (e2e Bench, c1-3, 18 pours: 2.4 mm mean
-        // |error|, 6.9 mm over the target at worst, against 1.1 mm a second
-        // later).
+        // the resonance alone (`tests/tests/early_start.rs`).
         let mut w = StartWeight::default();
         w.start(10 * S, 800_000_000);
         assert_eq!(w.mass_g(), None);
