@@ -130,29 +130,7 @@ impl Uncommanded {
         }
         let drift_g = DRIFT_G_PER_S * dt_s;
         if let Some((slow, now)) = averaged {
-            let top = self.heaviest_n.get_or_insert(norm(slow));
-            *top = top
-                .max(norm(slow))
-                .min(norm(slow).max(*top - drift_g / 1000.0 * GRAVITY));
-            // The direction at rest follows the slow average while the arm
-            // is still (a sensor's drift), not while it turns.
-            let gained_g = (norm(now) - *top) / GRAVITY * 1000.0;
-            self.refilling |= gained_g > REFILL_G;
-            let rest = self.at_rest.get_or_insert(slow);
-            if self.refilling && at_rest && gained_g < LOSS_G {
-                self.refilling = false;
-            }
-            if at_rest || self.refilling {
-                *rest = slow;
-            }
-            return Moved::By {
-                grams: (*top - norm(now)) / GRAVITY * 1000.0,
-                turned_deg: if self.refilling {
-                    0.0
-                } else {
-                    turn_deg(*rest, now)
-                },
-            };
+            return self.moved_on_ft(slow, now, at_rest, drift_g);
         }
         let Some(g) = scale_g else {
             return Moved::Settling;
@@ -162,6 +140,34 @@ impl Uncommanded {
         Moved::By {
             grams: g - *low,
             turned_deg: 0.0,
+        }
+    }
+
+    /// How far the F/T's force (`slow` and fast averages, N) has moved from
+    /// the references, which follow a drift of `drift_g` since the last call.
+    fn moved_on_ft(&mut self, slow: Force, now: Force, at_rest: bool, drift_g: f64) -> Moved {
+        let top = self.heaviest_n.get_or_insert(norm(slow));
+        *top = top
+            .max(norm(slow))
+            .min(norm(slow).max(*top - drift_g / 1000.0 * GRAVITY));
+        let gained_g = (norm(now) - *top) / GRAVITY * 1000.0;
+        self.refilling |= gained_g > REFILL_G;
+        if self.refilling && at_rest && gained_g < LOSS_G {
+            self.refilling = false;
+        }
+        // The direction at rest follows the slow average while the arm is
+        // still (a sensor's drift) or being refilled, not while it turns.
+        let rest = self.at_rest.get_or_insert(slow);
+        if at_rest || self.refilling {
+            *rest = slow;
+        }
+        Moved::By {
+            grams: (*top - norm(now)) / GRAVITY * 1000.0,
+            turned_deg: if self.refilling {
+                0.0
+            } else {
+                turn_deg(*rest, now)
+            },
         }
     }
 
