@@ -190,11 +190,7 @@ fn validation_sweeps() {
 }
 
 /// The issue's acceptance test: within 1 % on at least 95 % of the frames.
-/// Not met yet on every seed (measured 97.5 %, 97.4 %, 92.6 %: see
-/// `cargo test -p pour-features --test resonance -- --ignored --nocapture`);
-/// the next test holds the level reached so far.
 #[test]
-#[ignore = "issue 25 criterion not met on every seed yet; see docs/resonance.md"]
 fn a_swept_resonance_in_10_db_noise_is_tracked_within_one_percent() {
     let scores: Vec<(f64, f64)> = SWEEP_SEEDS.iter().map(|&s| sweep_scores(s)).collect();
     for (seed, (within_1, _)) in SWEEP_SEEDS.iter().zip(&scores) {
@@ -251,7 +247,11 @@ fn streaming_equals_batch_bit_for_bit() {
 fn noise_and_silence_stand_low_and_never_lock() {
     let plan = plan();
     let threshold = plan.config().track.min_salience_db;
-    let noise = plan.track_clip(&white(5 * SAMPLE_RATE_HZ as usize, 0.05, 3));
+    // A minute of noise in six clips: in one 5 s clip the 1 % bound is 3
+    // frames, and one frame more or less decided the test.
+    let noise: Vec<ResonanceFrame> = (0..6)
+        .flat_map(|seed| plan.track_clip(&white(10 * SAMPLE_RATE_HZ as usize, 0.05, 3 + seed)))
+        .collect();
     let loud = noise.iter().filter(|f| f.salience_db >= threshold).count();
     let mean = noise.iter().map(|f| f.salience_db).sum::<f32>() / noise.len() as f32;
     println!(
