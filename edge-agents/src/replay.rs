@@ -149,6 +149,8 @@ impl Timeline {
             simulated: meta.simulated,
             description: format!("replay of {} pour {}", meta.recipe, meta.pour_index),
             agents: vec![agent.to_owned()],
+            // A recording holds no thermometer's reading.
+            air_temperature_c: None,
         }
     }
 }

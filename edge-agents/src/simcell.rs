@@ -182,6 +182,7 @@ impl SimCell {
                 ))
             ),
             agents: agents.to_vec(),
+            air_temperature_c: Some(thermometer_c(self.cell.params().acoustic.air_temp_c)),
         }
     }
 
@@ -280,4 +281,10 @@ impl SimCell {
         tracing::info!(pour = self.pours, "target emptied, bottle refilled");
         Ok(())
     }
+}
+
+/// What the cell's thermometer reads of its air: to the nearest 0.5 C, as a
+/// room thermometer does.
+fn thermometer_c(air_c: f64) -> f32 {
+    ((air_c * 2.0).round() / 2.0) as f32
 }

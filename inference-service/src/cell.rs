@@ -68,8 +68,8 @@ pub struct CellConfig {
     pub rate_span_ns: i64,
     /// Liquid density for profiles, g/ml.
     pub density_g_ml: f64,
-    /// Air temperature at the cell, C (the speed of sound of the
-    /// resonance's air column).
+    /// Air temperature at a cell that does not report its own, C (the
+    /// speed of sound of the resonance's air column).
     pub temperature_c: f64,
 }
 
@@ -114,6 +114,8 @@ pub struct CellPipeline {
     height: HeightFilter,
     /// The first resonance's witness of the air column.
     resonance: Resonance,
+    /// The air's temperature (C), as reported or configured.
+    air_temperature_c: f64,
     /// Whether a pour heard only has fallen quiet.
     quiet: Quiet,
     clock: clock::SenderClock,
@@ -172,6 +174,7 @@ impl CellPipeline {
             hops_since_window: 0,
             height: HeightFilter::new(cfg.height),
             resonance,
+            air_temperature_c: cfg.temperature_c,
             quiet: Quiet::default(),
             clock: clock::SenderClock::default(),
             uncommanded: uncommanded::Uncommanded::default(),
@@ -242,6 +245,17 @@ impl CellPipeline {
 
     pub fn align_stats(&self) -> AlignStats {
         self.aligner.stats()
+    }
+
+    /// The air temperature the cell reports (None: it measures none, the
+    /// configured default holds). It takes effect at once between pours and
+    /// at the next start during one, so an estimate does not jump mid-pour.
+    pub fn set_air_temperature(&mut self, reported_c: Option<f32>) -> Result<(), String> {
+        self.air_temperature_c = witness::air_temperature_c(reported_c, self.cfg.temperature_c)?;
+        if !self.busy() {
+            self.resonance.set_temperature(self.air_temperature_c);
+        }
+        Ok(())
     }
 
     pub fn set_shape(&mut self, shape: Option<ContainerShape>) {
@@ -534,6 +548,7 @@ impl CellPipeline {
     ) -> Result<(), CommandError> {
         self.controller.command(kind, now_ns, actions)?;
         if kind == CommandKind::Start {
+            self.resonance.set_temperature(self.air_temperature_c);
             // A new pour starts from a zero model state, as every training
             // pour did: what the model remembers is an earlier container.
             self.state.h.fill(0.0);

@@ -315,8 +315,10 @@ impl<M: Model> Engine<M> {
             Inbound::Audio(bytes) => slot.audio(cell, &bytes, now_ns),
             Inbound::Ft(bytes) => slot.ft(cell, &bytes, now_ns),
             Inbound::Scale(bytes) => slot.scale(cell, &bytes, now_ns),
-            Inbound::Info(_) if chosen => None,
-            Inbound::Info(info) => slot.info(cell, &info, now_ns),
+            Inbound::Info(info) => {
+                slot.air_temperature(cell, &info, now_ns);
+                (!chosen).then(|| slot.info(cell, &info, now_ns)).flatten()
+            }
             Inbound::Target(req, reply) => slot.target(req, reply, now_ns, &mut actions),
             Inbound::Container(spec, reply) => slot.container(cell, &spec, reply, &mut actions),
             Inbound::Command(kind, reply) => slot.command(kind, reply, now_ns, &mut actions),

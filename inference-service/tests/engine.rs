@@ -92,6 +92,30 @@ fn status_container(out: &[(CellId, Outbound)]) -> Option<String> {
 }
 
 #[test]
+fn an_impossible_air_temperature_is_refused_and_the_rest_of_the_info_kept() {
+    use pour_proto::v1::CellInfo;
+    let mut e = engine();
+    let cell = CellId::new("lab", "c1").unwrap();
+    let mut out = Vec::new();
+    for (t, rejected) in [
+        (Some(f32::NAN), 1),
+        (Some(400.0), 2),
+        (Some(24.5), 2),
+        (None, 2),
+    ] {
+        let info = CellInfo {
+            container: Some(Container::builtin(2).unwrap().to_spec()),
+            air_temperature_c: t,
+            ..CellInfo::default()
+        };
+        e.handle(&cell, Inbound::Info(info), T0, &mut out);
+        let (_, stats) = e.cells().find(|(id, _)| **id == cell).unwrap();
+        assert_eq!(stats.rejected, rejected, "{t:?}");
+        assert_eq!(e.status(&cell).unwrap().container_id, "c2");
+    }
+}
+
+#[test]
 fn an_operators_container_outranks_the_info_and_outlives_silence() {
     use pour_proto::v1::{CellInfo, Target, TargetRequest};
     let mut e = engine();

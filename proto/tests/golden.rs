@@ -242,6 +242,7 @@ fn cell_messages() {
         simulated: true,
         description: "simulated MP-Net cell".into(),
         agents: vec!["sim".into()],
+        air_temperature_c: Some(23.5),
     });
     pin(GroundTruth {
         time_ns: 1_765_000_002_000_000_000,

@@ -23,6 +23,23 @@ const BAND_SLACK_MM: f64 = 15.0;
 /// ...with an end correction anywhere in this range (rim radii).
 const BAND_BETA: (f64, f64) = (0.4, 0.8);
 
+/// Air temperatures a cell may report, C: beyond them it is a broken or
+/// hostile thermometer, not a pouring cell's air.
+const AIR_TEMPERATURE_C: (f32, f32) = (-30.0, 60.0);
+
+/// The air temperature to hear the resonance at, C: the cell's report, or
+/// `default_c` when it reports none; an impossible report is an error.
+pub fn air_temperature_c(reported_c: Option<f32>, default_c: f64) -> Result<f64, String> {
+    match reported_c {
+        None => Ok(default_c),
+        Some(t) if (AIR_TEMPERATURE_C.0..=AIR_TEMPERATURE_C.1).contains(&t) => Ok(f64::from(t)),
+        Some(t) => Err(format!(
+            "air temperature {t} C is outside {} to {} C",
+            AIR_TEMPERATURE_C.0, AIR_TEMPERATURE_C.1
+        )),
+    }
+}
+
 /// The resonance's witness of one cell's container.
 #[derive(Debug, Clone)]
 pub struct Resonance {
@@ -46,6 +63,12 @@ impl Resonance {
         };
         r.set_shape(shape);
         r
+    }
+
+    /// The air's temperature, C, from the next reading on.
+    pub fn set_temperature(&mut self, temperature_c: f64) {
+        self.temperature_c = temperature_c;
+        self.tube = self.tube.map(|t| t.at_temperature(temperature_c));
     }
 
     pub fn set_shape(&mut self, shape: Option<&ContainerShape>) {
@@ -197,6 +220,59 @@ mod tests {
         tolerance: 0.02,
         accuracy_g: 1.0,
     };
+
+    /// Every resonance reading of a steady `f1_hz` over 40 frames.
+    fn readings(witness: &mut Resonance, f1_hz: f32) -> Vec<f32> {
+        let resonance = pour_features::resonance::ResonanceFrame {
+            frame: 0,
+            f1_hz: Some(f1_hz),
+            sigma_hz: 5.0,
+            updated: true,
+            raw_f1_hz: Some(f1_hz),
+            salience_db: 25.0,
+            h3_db: None,
+            h5_db: None,
+        };
+        let frame = Frame {
+            index: 0,
+            t_ns: 0,
+            received_ns: 0,
+            audio: [0.0; pour_features::contract::AUDIO_BINS],
+            ft: [0.0; pour_features::contract::FT_VALUES],
+            ft_held: false,
+            resonance: Some(resonance),
+        };
+        (0..40)
+            .filter_map(|_| witness.reading(&frame))
+            .map(|(air, _)| air)
+            .collect()
+    }
+
+    #[test]
+    fn the_reported_air_temperature_sets_the_speed_of_sound() {
+        let c = cylinder(200.0);
+        // The f1 of a 60 mm column in air at 30 C (speed of sound 349 m/s).
+        let hot = QuarterWave::new(30.0).at_temperature(30.0);
+        let f1 = hot.f1_hz(60.0) as f32;
+        let mut witness = Resonance::new(Some(&c), 20.0);
+        let at_20 = readings(&mut witness, f1);
+        witness.set_temperature(30.0);
+        let at_30 = readings(&mut witness, f1);
+        assert!((at_30[0] - 60.0).abs() < 0.05, "{at_30:?}");
+        // Heard at 20 C, the same pitch is a column 1.7 % shorter with
+        // its end correction (78 mm): 1.3 mm too short.
+        assert!((at_20[0] - 58.7).abs() < 0.1, "{at_20:?}");
+    }
+
+    #[test]
+    fn an_impossible_air_temperature_is_refused() {
+        assert_eq!(air_temperature_c(None, 20.0), Ok(20.0));
+        assert_eq!(air_temperature_c(Some(-5.0), 20.0), Ok(-5.0));
+        for t in [f32::NAN, f32::INFINITY, -40.0, 300.0] {
+            let e = air_temperature_c(Some(t), 20.0).unwrap_err();
+            assert!(e.contains("outside"), "{t}: {e}");
+        }
+    }
 
     #[test]
     fn a_container_of_known_mass_is_weighed_absolutely() {

@@ -107,6 +107,14 @@ impl CellSlot {
         }
     }
 
+    /// The air temperature of the cell's own description: its thermometer
+    /// counts whoever chose the container.
+    pub(super) fn air_temperature(&mut self, cell: &CellId, info: &CellInfo, now_ns: i64) {
+        if let Err(e) = self.pipe.set_air_temperature(info.air_temperature_c) {
+            self.stats.drop(Drop::Rejected, cell, &e, now_ns);
+        }
+    }
+
     /// The cell's own description (an operator's choice outranks it: the
     /// engine does not call this then).
     pub(super) fn info(
