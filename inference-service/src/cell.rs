@@ -247,6 +247,12 @@ impl CellPipeline {
         self.aligner.stats()
     }
 
+    /// The flow's onset has held long enough to count (F/T, scale or sound).
+    fn flow_established(&self, t_ns: i64) -> bool {
+        self.onset_since_ns
+            .is_some_and(|t| t_ns - t >= self.cfg.onset_hold_ns)
+    }
+
     /// The air temperature the cell reports (None: it measures none, the
     /// configured default holds). It takes effect at once between pours and
     /// at the next start during one, so an estimate does not jump mid-pour.
@@ -423,9 +429,7 @@ impl CellPipeline {
             (true, None) => Some(frame.t_ns),
             (false, _) => None,
         };
-        let established = self
-            .onset_since_ns
-            .is_some_and(|t| frame.t_ns - t >= self.cfg.onset_hold_ns);
+        let established = self.flow_established(frame.t_ns);
         if established {
             self.start_weight.hold();
         }

@@ -13,7 +13,6 @@
 //! Heights are liquid heights above the bottom when the container's height
 //! is known, otherwise heights above the liquid level at the start of the pour.
 
-use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use pour_geometry::ContainerShape;
 
 /// Tunables of the reconstruction.
@@ -28,6 +27,13 @@ pub struct ProfileConfig {
     pub max_radius_mm: f64,
     /// Fewest surviving points for a fit.
     pub min_points: usize,
+    /// Degree of the mass curve m(h) (its slope is the cross-section) and
+    /// of the radius polynomial fitted to that cross-section's radius.
+    /// Chosen on the validation sweep of the shape containers
+    /// (`pour-experiments sweep --containers 1,2,4,5,6,7 --target-share 0.1
+    /// --seeds 4`): 3 and 2 gave 0.55 mm, 4 and 3 0.80 mm, 5 and 4 1.21 mm.
+    pub mass_degree: usize,
+    pub radius_degree: usize,
 }
 
 impl Default for ProfileConfig {
@@ -38,6 +44,8 @@ impl Default for ProfileConfig {
             min_radius_mm: 5.0,
             max_radius_mm: 150.0,
             min_points: 6,
+            mass_degree: 3,
+            radius_degree: 2,
         }
     }
 }
@@ -45,8 +53,8 @@ impl Default for ProfileConfig {
 /// A fitted profile.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProfileFit {
-    /// `r(h) = c[0] + c[1] h + c[2] h^2`, mm.
-    pub coefficients: [f64; 3],
+    /// `r(h) = c[0] + c[1] h + c[2] h^2 + ...`, mm.
+    pub coefficients: Vec<f64>,
     /// Scatter points (h, r) kept by the outlier rejection.
     pub points: Vec<(f64, f64)>,
     pub residual_rms_mm: f64,
@@ -56,8 +64,7 @@ pub struct ProfileFit {
 
 impl ProfileFit {
     pub fn radius_at(&self, h: f64) -> f64 {
-        let c = self.coefficients;
-        c[0] + c[1] * h + c[2] * h * h
+        eval(&self.coefficients, h)
     }
 
     /// Mean |r_fit - r_true| over the valid range, against a known shape.
@@ -176,7 +183,7 @@ impl ProfileBuilder {
                 return None;
             }
             let c = least_squares_quadratic(&points)?;
-            let residuals: Vec<f64> = points.iter().map(|p| p.1 - eval(c, p.0)).collect();
+            let residuals: Vec<f64> = points.iter().map(|p| p.1 - eval(&c, p.0)).collect();
             let sigma = 1.4826 * median(residuals.iter().map(|r| r.abs()).collect());
             coefficients = Some(c);
             let before = points.len();
@@ -195,7 +202,7 @@ impl ProfileBuilder {
         let c = self.radius_from_mass_curve(&points).unwrap_or(c);
         let rms = (points
             .iter()
-            .map(|p| (p.1 - eval(c, p.0)).powi(2))
+            .map(|p| (p.1 - eval(&c, p.0)).powi(2))
             .sum::<f64>()
             / points.len().max(1) as f64)
             .sqrt();
@@ -217,14 +224,15 @@ impl ProfileBuilder {
 impl ProfileBuilder {
     /// The quadratic radius through the slope of the robust cubic mass
     /// curve, over the heights the scatter `points` span.
-    fn radius_from_mass_curve(&self, points: &[(f64, f64)]) -> Option<[f64; 3]> {
+    fn radius_from_mass_curve(&self, points: &[(f64, f64)]) -> Option<Vec<f64>> {
         let (from, to) = points
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
                 (a.min(p.0), b.max(p.0))
             });
         let mut kept: Vec<(f64, f64)> = self.samples.clone();
-        let mut curve = Cubic::fit(&kept)?;
+        let degree = self.cfg.mass_degree;
+        let mut curve = Poly::fit(&kept, degree)?;
         for _ in 0..4 {
             let residuals: Vec<f64> = kept.iter().map(|p| p.1 - curve.at(p.0)).collect();
             let limit =
@@ -236,7 +244,7 @@ impl ProfileBuilder {
                 .filter(|(_, r)| r.abs() <= limit)
                 .map(|(p, _)| *p)
                 .collect();
-            curve = Cubic::fit(&kept)?;
+            curve = Poly::fit(&kept, degree)?;
             if kept.len() == before {
                 break;
             }
@@ -253,63 +261,131 @@ impl ProfileBuilder {
             })
             .collect();
         (radii.len() > n as usize / 2)
-            .then(|| least_squares_quadratic(&radii))
+            .then(|| Poly::fit(&radii, self.cfg.radius_degree).map(|p| p.coefficients()))
             .flatten()
     }
 }
 
-/// `m = k0 + k1 x + k2 x^2 + k3 x^3` in `x = (h - mean) / scale`. Plain
-/// arrays over the samples, not nalgebra's generic types, which an
-/// unoptimised build (the tests' services) runs a hundred times slower: a
-/// pour's thousands of samples, refitted at 2 Hz, held the worker up.
+/// Highest polynomial degree fitted.
+const MAX_DEGREE: usize = 6;
+
+/// `y = k0 + k1 x + ... + kd x^d` in `x = (h - mean) / scale`. Plain arrays
+/// over the samples, not nalgebra's generic types, which an unoptimised
+/// build (the tests' services) runs a hundred times slower: a pour's
+/// thousands of samples, refitted at 2 Hz, held the worker up.
 #[derive(Debug, Clone, Copy)]
-struct Cubic {
+struct Poly {
     mean: f64,
     scale: f64,
-    k: [f64; 4],
+    degree: usize,
+    k: [f64; MAX_DEGREE + 1],
 }
 
-impl Cubic {
-    fn fit(samples: &[(f64, f64)]) -> Option<Self> {
-        if samples.len() < 8 {
+impl Poly {
+    /// Least squares of degree `degree` (at most [`MAX_DEGREE`]), or None
+    /// with too few samples or a singular system.
+    fn fit(samples: &[(f64, f64)], degree: usize) -> Option<Self> {
+        let degree = degree.min(MAX_DEGREE);
+        let n = degree + 1;
+        if samples.len() < (2 * n).max(3) {
             return None;
         }
         let (mean, scale) = centre_and_scale(samples);
-        let mut ata = [[0.0f64; 4]; 4];
-        let mut atb = [0.0f64; 4];
-        for &(h, m) in samples {
+        let mut ata = [[0.0f64; MAX_DEGREE + 1]; MAX_DEGREE + 1];
+        let mut atb = [0.0f64; MAX_DEGREE + 1];
+        let mut row = [0.0f64; MAX_DEGREE + 1];
+        for &(h, y) in samples {
             let x = (h - mean) / scale;
-            let row = [1.0, x, x * x, x * x * x];
-            for i in 0..4 {
-                for j in 0..4 {
+            row[0] = 1.0;
+            for i in 1..n {
+                row[i] = row[i - 1] * x;
+            }
+            for i in 0..n {
+                for j in 0..n {
                     ata[i][j] += row[i] * row[j];
                 }
-                atb[i] += row[i] * m;
+                atb[i] += row[i] * y;
             }
         }
-        let ata = Matrix4::from_fn(|i, j| ata[i][j]) + Matrix4::identity() * 1e-9;
-        let k = ata.cholesky()?.solve(&Vector4::from(atb));
+        for (i, r) in ata.iter_mut().enumerate().take(n) {
+            r[i] += 1e-9;
+        }
+        let k = solve(&mut ata, &mut atb, n)?;
         Some(Self {
             mean,
             scale,
-            k: [k[0], k[1], k[2], k[3]],
+            degree,
+            k,
         })
     }
 
     fn at(&self, h: f64) -> f64 {
         let x = (h - self.mean) / self.scale;
-        self.k[0] + x * (self.k[1] + x * (self.k[2] + x * self.k[3]))
+        self.k[..=self.degree]
+            .iter()
+            .rev()
+            .fold(0.0, |acc, k| acc * x + k)
     }
 
-    /// dm/dh.
+    /// dy/dh.
     fn slope(&self, h: f64) -> f64 {
         let x = (h - self.mean) / self.scale;
-        (self.k[1] + x * (2.0 * self.k[2] + x * 3.0 * self.k[3])) / self.scale
+        let d = (1..=self.degree)
+            .rev()
+            .fold(0.0, |acc, i| acc * x + i as f64 * self.k[i]);
+        d / self.scale
+    }
+
+    /// Coefficients in ascending powers of the unscaled h.
+    fn coefficients(&self) -> Vec<f64> {
+        // x = (h - m) / s: expand each k_i x^i binomially.
+        let (m, s) = (self.mean, self.scale);
+        let mut c = vec![0.0; self.degree + 1];
+        for i in 0..=self.degree {
+            let ki = self.k[i] / s.powi(i as i32);
+            let mut binom = 1.0;
+            for j in 0..=i {
+                // C(i, j) h^j (-m)^(i - j)
+                c[j] += ki * binom * (-m).powi((i - j) as i32);
+                binom = binom * (i - j) as f64 / (j + 1) as f64;
+            }
+        }
+        c
     }
 }
 
-fn eval(c: [f64; 3], h: f64) -> f64 {
-    c[0] + c[1] * h + c[2] * h * h
+/// Gaussian elimination with partial pivoting of the first `n` rows.
+fn solve(
+    a: &mut [[f64; MAX_DEGREE + 1]; MAX_DEGREE + 1],
+    b: &mut [f64; MAX_DEGREE + 1],
+    n: usize,
+) -> Option<[f64; MAX_DEGREE + 1]> {
+    for col in 0..n {
+        let pivot = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-300 || !a[pivot][col].is_finite() {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in col + 1..n {
+            let f = a[row][col] / a[col][col];
+            for k in col..n {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; MAX_DEGREE + 1];
+    for row in (0..n).rev() {
+        let tail: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - tail) / a[row][row];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// A polynomial in ascending powers of h at h.
+fn eval(c: &[f64], h: f64) -> f64 {
+    c.iter().rev().fold(0.0, |acc, c| acc * h + c)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -332,30 +408,9 @@ fn centre_and_scale(points: &[(f64, f64)]) -> (f64, f64) {
     (mean, scale)
 }
 
-/// Normal equations of `r = c0 + c1 h + c2 h^2`, with `h` centred and scaled
-/// for conditioning.
-fn least_squares_quadratic(points: &[(f64, f64)]) -> Option<[f64; 3]> {
-    if points.len() < 3 {
-        return None;
-    }
-    let (mean, scale) = centre_and_scale(points);
-    let mut ata = Matrix3::<f64>::zeros();
-    let mut atb = Vector3::<f64>::zeros();
-    for &(h, r) in points {
-        let x = (h - mean) / scale;
-        let row = Vector3::new(1.0, x, x * x);
-        ata += row * row.transpose();
-        atb += row * r;
-    }
-    // A tiny ridge keeps a near-straight profile from blowing up c2.
-    ata += Matrix3::identity() * 1e-9;
-    let k = ata.cholesky()?.solve(&atb);
-    // Back to the unscaled variable: x = (h - m) / s.
-    let (m, s) = (mean, scale);
-    let c2 = k[2] / (s * s);
-    let c1 = k[1] / s - 2.0 * k[2] * m / (s * s);
-    let c0 = k[0] - k[1] * m / s + k[2] * m * m / (s * s);
-    Some([c0, c1, c2])
+/// The least-squares quadratic `r = c0 + c1 h + c2 h^2` through the points.
+fn least_squares_quadratic(points: &[(f64, f64)]) -> Option<Vec<f64>> {
+    Poly::fit(points, 2).map(|p| p.coefficients())
 }
 
 #[cfg(test)]
@@ -430,11 +485,30 @@ mod tests {
         let fit = b.fit().unwrap();
         let by_curve = mean_error(&|h| fit.radius_at(h));
         let slopes = least_squares_quadratic(&b.scatter()).unwrap();
-        let by_slopes = mean_error(&|h| eval(slopes, h));
+        let by_slopes = mean_error(&|h| eval(&slopes, h));
         assert!(
             by_curve < 0.5 && by_curve < by_slopes / 2.0,
             "{by_curve} against {by_slopes}"
         );
+    }
+
+    #[test]
+    fn a_polynomial_comes_back_in_powers_of_the_unscaled_height() {
+        let truth = [3.0, -0.5, 0.02, 1e-4, -2e-6];
+        let points: Vec<(f64, f64)> = (0..60)
+            .map(|i| {
+                let h = 40.0 + 2.0 * f64::from(i);
+                (h, eval(&truth, h))
+            })
+            .collect();
+        let fit = Poly::fit(&points, 4).unwrap();
+        for (h, y) in &points {
+            assert!((fit.at(*h) - y).abs() < 1e-6, "{h}");
+            assert!((eval(&fit.coefficients(), *h) - y).abs() < 1e-6, "{h}");
+            let slope = -0.5 + 0.04 * h + 3e-4 * h * h - 8e-6 * h * h * h;
+            assert!((fit.slope(*h) - slope).abs() < 1e-6, "{h}");
+        }
+        assert!(Poly::fit(&points[..9], 4).is_none(), "too few samples");
     }
 
     #[test]

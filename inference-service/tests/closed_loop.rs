@@ -205,6 +205,24 @@ fn streaming_pours_end_near_their_target() {
 }
 
 #[test]
+fn a_pour_to_the_brim_reconstructs_its_container() {
+    // A round-bottomed cylinder and a flared cup, poured to 10 % air (the
+    // shape study's pours): before the flow is established the estimate is
+    // the model's guess, and samples taken then made the bottom of every
+    // profile millimetres too narrow.
+    for (container, seed) in [(2, 21), (5, 22)] {
+        let height = Container::builtin(container).unwrap().height_mm() as f32;
+        let o = pour(container, seed, 0.1 * height, Mode::Streaming);
+        let profile = o.profile_error_mm.expect("a final profile");
+        eprintln!("container {container}: profile off by {profile:.2} mm");
+        assert!(
+            profile < 1.5,
+            "container {container}: profile off by {profile:.2} mm"
+        );
+    }
+}
+
+#[test]
 fn window_mode_also_closes_the_loop() {
     let o = pour(2, 13, 45.0, Mode::Window { every_hops: 5 });
     let err = o.final_truth_mm - f64::from(o.target_mm);

@@ -14,7 +14,7 @@ impl CellPipeline {
         Some(ContainerProfile {
             container_id: shape.map(|s| s.id.clone()).unwrap_or_default(),
             pour_id: self.controller.status().pour_id,
-            fit_coefficients: fit.coefficients.to_vec(),
+            fit_coefficients: fit.coefficients.clone(),
             points: fit
                 .points
                 .iter()
@@ -42,7 +42,13 @@ impl CellPipeline {
             self.weigh_the_start(t_ns);
         }
         let state = self.controller.state();
-        if !matches!(state, PourState::Pouring | PourState::Stopping) {
+        // Before the flow is established the estimate is the model's guess
+        // (in a sweep, 40 mm off for seconds) and jumps when the scale's
+        // first gain takes over: paired with the mass, that jump made the
+        // bottom of every profile too narrow.
+        if !matches!(state, PourState::Pouring | PourState::Stopping)
+            || !self.flow_established(t_ns)
+        {
             return;
         }
         if self.start_weight.mass_g().is_some() {
