@@ -36,14 +36,14 @@ pub struct SpectrumConfig {
 
 impl Default for SpectrumConfig {
     /// 64 ms Hann window zero-padded to 2048 (7.8 Hz bins), f1 in
-    /// 150 Hz - 4 kHz, teeth within 6 %, 8 peaks.
+    /// 150 Hz - 4 kHz, teeth within 3 %, 8 peaks.
     fn default() -> Self {
         Self {
             window: 1024,
             fft_len: 2048,
             min_hz: 150.0,
             max_hz: 4000.0,
-            harmonic_tolerance: 0.06,
+            harmonic_tolerance: 0.03,
             max_peaks: 8,
         }
     }
