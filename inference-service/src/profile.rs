@@ -344,9 +344,9 @@ impl Poly {
         for i in 0..=self.degree {
             let ki = self.k[i] / s.powi(i as i32);
             let mut binom = 1.0;
-            for j in 0..=i {
+            for (j, cj) in c.iter_mut().enumerate().take(i + 1) {
                 // C(i, j) h^j (-m)^(i - j)
-                c[j] += ki * binom * (-m).powi((i - j) as i32);
+                *cj += ki * binom * (-m).powi((i - j) as i32);
                 binom = binom * (i - j) as f64 / (j + 1) as f64;
             }
         }
@@ -367,12 +367,14 @@ fn solve(
         }
         a.swap(col, pivot);
         b.swap(col, pivot);
-        for row in col + 1..n {
-            let f = a[row][col] / a[col][col];
-            for k in col..n {
-                a[row][k] -= f * a[col][k];
+        let (top, below) = a.split_at_mut(col + 1);
+        let pivot_row = &top[col];
+        for (offset, row) in below.iter_mut().take(n - col - 1).enumerate() {
+            let f = row[col] / pivot_row[col];
+            for (x, p) in row[col..n].iter_mut().zip(&pivot_row[col..n]) {
+                *x -= f * p;
             }
-            b[row] -= f * b[col];
+            b[col + 1 + offset] -= f * b[col];
         }
     }
     let mut x = [0.0; MAX_DEGREE + 1];
