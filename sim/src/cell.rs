@@ -63,7 +63,9 @@ pub struct Scenario {
     /// The cell's hardware, when it pours again and again: its F/T sensor
     /// (bias, mounting, noise), scale, microphone, room and air temperature
     /// are drawn from this seed instead of the pour's, as a real cell keeps
-    /// its sensors from one pour to the next. `None`: every pour a new cell.
+    /// its sensors from one pour to the next, and so is the resonance of
+    /// each container it pours into (from this seed and the container's
+    /// id: a rim keeps its end correction). `None`: every pour a new cell.
     pub station_seed: Option<u64>,
 }
 
@@ -197,6 +199,8 @@ impl Cell {
         let mut params = PourParams::draw(&mut root.fork("params"));
         if let Some(seed) = s.station_seed {
             params.keep_station(&PourParams::draw(&mut Rng::new(seed).fork("params")));
+            let rim = Rng::new(seed).fork(&format!("container {}", s.container.id));
+            params.keep_container(&PourParams::draw(&mut rim.fork("params")));
         }
         let bottle = SourceBottle::new(s.source, s.spout);
         let lip = LipTable::new(&bottle);

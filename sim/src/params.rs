@@ -220,6 +220,18 @@ impl PourParams {
     }
 }
 
+impl PourParams {
+    /// Takes from `same` the resonance of the container itself, its rim's
+    /// end correction, its modes' Q and how fast its higher modes lose
+    /// energy: a container keeps its rim from one pour to the next.
+    pub fn keep_container(&mut self, same: &PourParams) {
+        let (a, c) = (&mut self.acoustic, &same.acoustic);
+        a.end_correction = c.end_correction;
+        a.q_scale = c.q_scale;
+        a.tube_lowpass_ratio = c.tube_lowpass_ratio;
+    }
+}
+
 /// Speed of sound in air at `temp_c`, m/s: the estimator's own formula, so
 /// the simulated resonance and the physics estimate cannot drift apart.
 pub use pour_features::resonance::physics::speed_of_sound;
@@ -252,5 +264,18 @@ mod tests {
         assert_eq!(pour.acoustic.bubble_rate, own.acoustic.bubble_rate);
         assert_eq!(pour.acoustic.end_correction, own.acoustic.end_correction);
         assert_eq!(pour.robot, own.robot);
+        // The container's rim is the container's.
+        let container = PourParams::draw(&mut Rng::new(9));
+        pour.keep_container(&container);
+        assert_eq!(
+            pour.acoustic.end_correction,
+            container.acoustic.end_correction
+        );
+        assert_eq!(
+            pour.acoustic.tube_lowpass_ratio,
+            container.acoustic.tube_lowpass_ratio
+        );
+        assert_eq!(pour.acoustic.bubble_rate, own.acoustic.bubble_rate);
+        assert_eq!(pour.ft, station.ft);
     }
 }
