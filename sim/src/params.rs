@@ -218,9 +218,7 @@ impl PourParams {
         a.room_wet = s.room_wet;
         a.room_size = s.room_size;
     }
-}
 
-impl PourParams {
     /// Takes from `same` the resonance of the container itself, its rim's
     /// end correction, its modes' Q and how fast its higher modes lose
     /// energy: a container keeps its rim from one pour to the next.
