@@ -174,8 +174,10 @@ impl HeightFilter {
         } else {
             f64::from(self.cfg.model_error_unseen_mm).powi(2)
         };
-        self.kalman
-            .map(|k| (k.p[(H, H)].max(0.0) + unseen).sqrt() as f32)
+        self.kalman.map(|k| {
+            let sd = (k.p[(H, H)].max(0.0) + unseen).sqrt();
+            (sd * f64::from(self.cfg.sigma_calibration)) as f32
+        })
     }
 
     /// The standard deviation of H_a `lead_s` ahead along the filter's
@@ -185,7 +187,8 @@ impl HeightFilter {
         let k = self.kalman.as_ref()?;
         let t = f64::from(lead_s.max(0.0));
         let extra = 2.0 * t * k.p[(H, V)] + t * t * k.p[(V, V)];
-        Some((f64::from(now).powi(2) + extra).max(0.0).sqrt() as f32)
+        let scale = f64::from(self.cfg.sigma_calibration).powi(2);
+        Some((f64::from(now).powi(2) + scale * extra).max(0.0).sqrt() as f32)
     }
 
     /// The model is outvoted: a witness contradicts it.

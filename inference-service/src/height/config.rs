@@ -82,6 +82,11 @@ pub struct HeightConfig {
     /// An outvoted model is not listened to until its estimates have
     /// agreed with the filter (within 2 standard deviations) this long, s.
     pub rejoin_s: f32,
+    /// The stated sigma is the filter's times this: the filter's noises are
+    /// each a judgement, so their sum is calibrated as a whole on the
+    /// validation sweeps (`pour-experiments sweep`'s "sigma x for 95 %"
+    /// column), aiming at 95 % of frames within 2 sigma.
+    pub sigma_calibration: f32,
 }
 
 impl HeightConfig {
@@ -118,6 +123,7 @@ impl Default for HeightConfig {
             physics_noise_floor_mm: 1.0,
             physics_gate: 4.0,
             rejoin_s: 1.0,
+            sigma_calibration: 0.93,
         }
     }
 }

@@ -194,9 +194,10 @@ fn guesses_before_the_flow_are_averaged_and_then_forgotten() {
     assert_eq!(f.rate_mm_s(), None);
     // The flow is established: the filter starts from the model.
     assert_eq!(f.update(100 * HOP, 90.0, true), Some(90.0));
-    // As uncertain as one estimate and the model's wandering error.
+    // As uncertain as one estimate and the model's wandering error, as
+    // calibrated.
     let cfg = HeightConfig::default();
-    let onset = cfg.model_noise_mm.hypot(cfg.model_error_unseen_mm);
+    let onset = cfg.model_noise_mm.hypot(cfg.model_error_unseen_mm) * cfg.sigma_calibration;
     assert!(
         (f.std_mm().unwrap() - onset).abs() < 0.01,
         "{:?}",
