@@ -18,6 +18,7 @@
 
 pub mod physics;
 mod spectrum;
+mod taper;
 mod track;
 
 pub use spectrum::SpectrumConfig;

@@ -1,4 +1,4 @@
-//! One frame's comb candidates: a Hann-windowed, zero-padded real FFT, a
+//! One frame's comb candidates: a windowed (`taper`), zero-padded real FFT, a
 //! background floor, the most salient peaks, and for each peak the combs
 //! f1, 3 f1, 5 f1 it can belong to (as the 1st, 3rd or 5th tooth).
 //!
@@ -13,6 +13,7 @@ use std::sync::Arc;
 use realfft::num_complex::Complex32;
 use realfft::{RealFftPlanner, RealToComplex};
 
+use super::taper::Taper;
 use crate::contract::{HOP, N_FFT, SAMPLE_RATE_HZ};
 
 /// The spectral analysis of one frame.
@@ -32,19 +33,24 @@ pub struct SpectrumConfig {
     pub harmonic_tolerance: f32,
     /// Peaks per frame taken as candidate teeth (the most salient).
     pub max_peaks: usize,
+    /// 0: one Hann window; K > 0: the mean of K sine tapers, which needs
+    /// `fft_len` = 2 (`window` + 1) (`taper.rs` says why).
+    pub tapers: usize,
 }
 
 impl Default for SpectrumConfig {
-    /// 64 ms Hann window zero-padded to 2048 (7.8 Hz bins), f1 in
-    /// 150 Hz - 4 kHz, teeth within 3 %, 8 peaks.
+    /// 64 ms sine window zero-padded to 2048 (7.8 Hz bins), f1 in
+    /// 150 Hz - 4 kHz, teeth within 4 %, 8 peaks (chosen on the validation
+    /// sweeps: docs/resonance.md).
     fn default() -> Self {
         Self {
-            window: 1024,
+            window: 1023,
             fft_len: 2048,
             min_hz: 150.0,
             max_hz: 4000.0,
-            harmonic_tolerance: 0.03,
+            harmonic_tolerance: 0.04,
             max_peaks: 8,
+            tapers: 1,
         }
     }
 }
@@ -104,7 +110,7 @@ const TINY_POWER: f32 = 1e-30;
 #[derive(Clone)]
 pub(crate) struct SpectrumPlan {
     config: SpectrumConfig,
-    window: Arc<[f32]>,
+    taper: Taper,
     fft: Arc<dyn RealToComplex<f32>>,
     /// `[start, end)` bins of each floor band.
     bands: Arc<[(usize, usize)]>,
@@ -164,7 +170,11 @@ impl SpectrumPlan {
             0.0 < config.min_hz && config.min_hz < config.max_hz && config.max_hz < nyquist,
             "need 0 < min_hz < max_hz < Nyquist"
         );
-        let window = crate::stft::hann_window(config.window);
+        assert!(
+            config.tapers == 0 || config.fft_len == 2 * (config.window + 1),
+            "sine tapers need fft_len = 2 (window + 1)"
+        );
+        let taper = Taper::new(config.tapers, config.window);
         let fft = RealFftPlanner::new().plan_fft_forward(config.fft_len);
         let bin_hz = SAMPLE_RATE_HZ as f32 / config.fft_len as f32;
         let bins = config.fft_len / 2 + 1;
@@ -179,7 +189,7 @@ impl SpectrumPlan {
             max_tooth_bin: (top / bin_hz) as usize,
             min_peak_bin: ((config.min_hz / bin_hz) as usize).max(1),
             config,
-            window,
+            taper,
             fft,
             bands: bands.into(),
             band_of_bin: band_of_bin.into(),
@@ -248,17 +258,11 @@ impl SpectrumPlan {
     }
 
     fn power_spectrum(&self, samples: &[f32], s: &mut SpectrumScratch) {
-        let n = samples.len();
-        for ((x, &v), &w) in s.input.iter_mut().zip(samples).zip(self.window.iter()) {
-            *x = v * w;
-        }
-        s.input[n..].fill(0.0);
+        self.taper.load(samples, &mut s.input);
         self.fft
             .process_with_scratch(&mut s.input, &mut s.spectrum, &mut s.fft_scratch)
             .expect("buffers sized by the plan");
-        for (p, c) in s.power.iter_mut().zip(&s.spectrum) {
-            *p = c.norm_sqr();
-        }
+        self.taper.power(&s.spectrum, &mut s.power);
         // The first and last bins have one neighbour: never a maximum.
         s.local_max.fill(false);
         for (m, w) in s.local_max[1..].iter_mut().zip(s.power.windows(3)) {
@@ -521,7 +525,7 @@ mod tests {
         let plan = SpectrumPlan::new(SpectrumConfig::default());
         let mut s = plan.scratch();
         for f in [431.3, 1003.9, 2718.2] {
-            let x = tone(&[(f, 1.0), (3.0 * f, 0.3)], 1024);
+            let x = tone(&[(f, 1.0), (3.0 * f, 0.3)], plan.config.window);
             plan.analyse(&x, &mut s);
             let best = s.combs[0];
             // Bins are 7.8 Hz: a tenth of a bin is under 1 Hz.

@@ -59,7 +59,7 @@ pub struct TrackConfig {
 impl Default for TrackConfig {
     /// Update above 12 dB; 5 % per frame at 20 dB and no less than 16 Hz
     /// (the frames overlap four times, so their errors are not
-    /// independent); lock after 3 frames, move after 15 (0.24 s); gate at
+    /// independent); lock after 4 frames, move after 15 (0.24 s); gate at
     /// 2.5 sigma, opened to at most 10 %.
     fn default() -> Self {
         Self {
@@ -70,7 +70,7 @@ impl Default for TrackConfig {
             gate_sigmas: 2.5,
             max_rel_sigma: 0.1,
             coast_rate_decay: 0.85,
-            acquire_frames: 3,
+            acquire_frames: 4,
             reacquire_frames: 15,
             consistency: 0.03,
             ratio_frames: 1000.0,
