@@ -16,6 +16,7 @@
 //! - `spectrum`: one frame's combs; `track`: the Kalman track on 1/f1;
 //!   [`physics`]: f1 to air column and back.
 
+pub mod column;
 pub mod physics;
 mod spectrum;
 mod taper;
