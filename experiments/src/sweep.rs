@@ -145,6 +145,31 @@ pub fn summary(outcomes: &[Outcome]) -> String {
     if failed > 0 {
         let _ = writeln!(out, "\n{failed} pours failed to run.");
     }
+    out.push_str(&worst_pours(outcomes, 5));
+    out
+}
+
+/// The `n` pours furthest from their targets beyond 5 mm, each with the seed
+/// that `pour-experiments trace` replays it from.
+fn worst_pours(outcomes: &[Outcome], n: usize) -> String {
+    let mut worst: Vec<(&Outcome, f32)> = outcomes
+        .iter()
+        .filter_map(|o| Some((o, o.result.as_ref().ok()?.h_error_mm)))
+        .filter(|(_, e)| e.abs() > 5.0)
+        .collect();
+    worst.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
+    let mut out = String::new();
+    for (o, e) in worst.iter().take(n) {
+        let c = &o.job.trial.condition;
+        let _ = writeln!(
+            out,
+            "{}beyond 5 mm: {e:+.2} mm, --container {} --target {} --seed {}",
+            if out.is_empty() { "\n" } else { "" },
+            c.container,
+            c.target_h_air_mm,
+            o.job.trial.seed
+        );
+    }
     out
 }
 
