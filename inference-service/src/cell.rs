@@ -26,6 +26,7 @@ mod estimate;
 mod profile_feed;
 mod quiet;
 mod rate;
+mod rising;
 mod start_weight;
 mod uncommanded;
 mod weigh;
@@ -439,8 +440,10 @@ impl CellPipeline {
         let quiet = self.quiet.observe(established);
         self.height
             .pause(quiet && frame.ft_held && self.last_scale.is_none());
-        if let Some((air, sigma)) = self.resonance.reading(frame) {
-            self.height.physics_air_mm(air, sigma);
+        match self.resonance.reading(frame, established) {
+            witness::Heard::Air(air, sigma) => self.height.physics_air_mm(air, sigma),
+            witness::Heard::NotTheColumn => self.aligner.drop_resonance_track(),
+            witness::Heard::Nothing => {}
         }
         let smoothed = self
             .height

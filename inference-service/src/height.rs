@@ -571,9 +571,11 @@ impl HeightFilter {
     }
 
     /// A witness has outvoted the model, `nu` mm away from the filter: the
-    /// level and its rate, which the model led, are open again.
+    /// level and its rate, which the model led, are open again, and so is
+    /// the physics offset, learnt against that level.
     fn reopen(&self, k: &mut Kalman, nu: f64) {
         k.p[(H, H)] += nu * nu;
+        k.p[(D, D)] += nu * nu;
         k.p[(V, V)] = k.p[(V, V)].max(f64::from(self.cfg.initial_rate_std_mm_s).powi(2));
         k.forget(E, self.model_drift_mm());
     }

@@ -5,10 +5,15 @@
 //! glide, plus broadband jet noise; both grow with flow and impact speed, and
 //! bubbles need an impact speed above the entrainment threshold. Resonator:
 //! the air column is a quarter-wave pipe closed by the liquid surface (a
-//! waveguide, [`Tube`]), so it resonates at f_n = (2n - 1) c / (4 (H_a + beta r))
-//! with Q from radiation at the open end and wall losses. A wall mode of the
+//! waveguide, [`Tube`]), so it resonates at f_n = (2n - 1) c / (4 L), where L
+//! is H_a + beta r for a cylinder and the container's own column for any
+//! other profile (`AirColumn`), with Q from radiation at the open end and
+//! wall losses. A wall mode of the
 //! container (falling as liquid mass loads it) is a secondary cue. The first
 //! impact on a dry bottom is a loud, non-resonant splash.
+
+use pour_features::resonance::column::AirColumn;
+use pour_features::resonance::physics::QuarterWave;
 
 use crate::container::Container;
 use crate::dsp::{Biquad, Grain, OnePole, Tube, white};
@@ -53,6 +58,7 @@ pub struct PourSound {
     wall: WallAcoustics,
     rim_radius_m: f64,
     speed_of_sound: f64,
+    column: AirColumn,
     tube: Tube,
     wall_mode: Biquad,
     jet_hp: Biquad,
@@ -86,6 +92,15 @@ impl PourSound {
             wall: wall_acoustics(container.material),
             rim_radius_m: container.rim_radius_mm() / 1000.0,
             speed_of_sound: speed_of_sound(p.air_temp_c),
+            column: AirColumn::new(
+                QuarterWave {
+                    speed_of_sound_m_s: speed_of_sound(p.air_temp_c),
+                    beta: p.end_correction,
+                    rim_radius_mm: container.rim_radius_mm(),
+                },
+                container.height_mm(),
+                |h| container.radius_at(h),
+            ),
             tube: Tube::default(),
             wall_mode: Biquad::default(),
             jet_hp,
@@ -114,8 +129,7 @@ impl PourSound {
 
     /// First air-column resonance for an air column, Hz.
     pub fn resonance_hz(&self, h_air_mm: f64) -> f64 {
-        let l = h_air_mm.max(0.0) / 1000.0 + self.p.end_correction * self.rim_radius_m;
-        self.speed_of_sound / (4.0 * l)
+        self.column.f1_hz(h_air_mm)
     }
 
     /// Current first resonance, Hz.
@@ -131,7 +145,7 @@ impl PourSound {
     /// physics.md's 4 L (L + beta r) / (pi r^2); for short columns it stays
     /// higher than that small-kr limit.
     pub fn mode_q(&self, h_air_mm: f64) -> f64 {
-        let l_eff = h_air_mm.max(0.0) / 1000.0 + self.p.end_correction * self.rim_radius_m;
+        let l_eff = self.column.length_mm(h_air_mm) / 1000.0;
         let kr = std::f64::consts::PI * self.rim_radius_m / (2.0 * l_eff);
         let q_rad = std::f64::consts::PI / (1.0 - (-(kr * kr)).exp()).max(1e-6);
         let q = 1.0 / (1.0 / q_rad + 1.0 / self.wall.wall_q);

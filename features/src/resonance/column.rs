@@ -10,6 +10,92 @@
 //! correction is L less the cylinder's H_a + beta r: a length, so it does not
 //! depend on the air's temperature, and one table per container serves every
 //! pour into it.
+//!
+//! [`AirColumn`] is the one home of f1 <-> H_a for a container: the
+//! simulator sings through it and the service's witness reads through it.
+
+use std::sync::Arc;
+
+use super::physics::QuarterWave;
+
+/// A container's air column as its first resonance hears it: the
+/// quarter-wave tube of its rim and, for a profile that is not a cylinder,
+/// the correction of its own shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AirColumn {
+    pub tube: QuarterWave,
+    /// Shared: a table serves every pour into the container.
+    shape: Option<Arc<ShapeCorrection>>,
+}
+
+impl AirColumn {
+    /// The column of a container `height_mm` tall with inner radius
+    /// `radius_at(h)`, heard through `tube` (its rim, beta and air). A
+    /// profile the table cannot be made for is heard as the cylinder.
+    pub fn new(tube: QuarterWave, height_mm: f64, radius_at: impl Fn(f64) -> f64) -> Self {
+        let shape = ShapeCorrection::new(height_mm, radius_at, tube.beta)
+            .filter(|c| c.delta_mm.iter().any(|d| d.abs() > 0.05))
+            .map(Arc::new);
+        Self { tube, shape }
+    }
+
+    /// The quarter-wave cylinder of `tube` alone.
+    pub fn cylinder(tube: QuarterWave) -> Self {
+        Self { tube, shape: None }
+    }
+
+    /// The same column in air at `temp_c` (the correction is a length).
+    pub fn at_temperature(&self, temp_c: f64) -> Self {
+        Self {
+            tube: self.tube.at_temperature(temp_c),
+            shape: self.shape.clone(),
+        }
+    }
+
+    /// The correction at `h_air_mm`, mm (0 for a cylinder).
+    pub fn delta_mm(&self, h_air_mm: f64) -> f64 {
+        self.shape.as_ref().map_or(0.0, |s| s.delta_mm(h_air_mm))
+    }
+
+    /// The effective length of the column, mm: H_a, beta r and the shape's
+    /// correction (a column below zero is taken as empty).
+    pub fn length_mm(&self, h_air_mm: f64) -> f64 {
+        let h = h_air_mm.max(0.0);
+        h + self.tube.end_correction_mm() + self.delta_mm(h)
+    }
+
+    /// The first resonance of an air column of `h_air_mm`, Hz.
+    pub fn f1_hz(&self, h_air_mm: f64) -> f64 {
+        self.f1_hz_at_beta(h_air_mm, self.tube.beta)
+    }
+
+    /// The same with an end correction of `beta` rim radii instead of the
+    /// tube's (the range a band must allow for).
+    pub fn f1_hz_at_beta(&self, h_air_mm: f64, beta: f64) -> f64 {
+        let shift = (beta - self.tube.beta) * self.tube.rim_radius_mm;
+        1000.0 * self.tube.speed_of_sound_m_s / (4.0 * (self.length_mm(h_air_mm) + shift))
+    }
+
+    /// The air column whose first resonance is `f1_hz`, mm (not clamped,
+    /// as [`QuarterWave::h_air_mm`]).
+    pub fn h_air_mm(&self, f1_hz: f64) -> f64 {
+        let end = self.tube.end_correction_mm();
+        let length = 1000.0 * self.tube.speed_of_sound_m_s / (4.0 * f1_hz);
+        match &self.shape {
+            Some(s) => s.h_air_mm(length, end),
+            None => length - end,
+        }
+    }
+
+    /// One sigma of [`Self::h_air_mm`] from one sigma of f1, mm: the
+    /// tube's, over the slope of the length against H_a.
+    pub fn h_air_sigma_mm(&self, f1_hz: f64, f1_sigma_hz: f64) -> f64 {
+        let tube = self.tube.h_air_sigma_mm(f1_hz, f1_sigma_hz);
+        let h = self.h_air_mm(f1_hz);
+        let slope = 1.0 + (self.delta_mm(h + 0.5) - self.delta_mm(h - 0.5));
+        tube / slope.max(0.2)
+    }
+}
 
 /// The correction on a grid of air columns, mm.
 #[derive(Debug, Clone, PartialEq)]
@@ -62,10 +148,11 @@ impl ShapeCorrection {
 
     /// The air column whose effective length is `length_mm` (H_a, beta r
     /// and the correction), with `end_mm` = beta r: the correction changes
-    /// slowly with H_a, so a few fixed-point steps settle it.
+    /// slowly with H_a (its slope stays well below 1), so fixed-point steps
+    /// settle it.
     pub fn h_air_mm(&self, length_mm: f64, end_mm: f64) -> f64 {
         let mut h = length_mm - end_mm;
-        for _ in 0..4 {
+        for _ in 0..12 {
             h = length_mm - end_mm - self.delta_mm(h);
         }
         h
@@ -200,5 +287,28 @@ mod tests {
     fn an_impossible_profile_has_no_table() {
         assert!(ShapeCorrection::new(100.0, |_| 0.0, 0.6).is_none());
         assert!(ShapeCorrection::new(f64::NAN, |_| 30.0, 0.6).is_none());
+    }
+
+    #[test]
+    fn an_air_column_reads_back_the_column_it_sings_for() {
+        let r = |h: f64| 41.5 * (0.72 + 0.28 * h / 103.0);
+        let tube = QuarterWave::new(r(103.0));
+        let cup = AirColumn::new(tube, 103.0, r);
+        let straight = AirColumn::new(tube, 103.0, |_| r(103.0));
+        for h in [8.0, 40.0, 60.0, 95.0] {
+            let f = cup.f1_hz(h);
+            assert!(
+                (cup.h_air_mm(f) - h).abs() < 0.05,
+                "{h}: {}",
+                cup.h_air_mm(f)
+            );
+            // The quarter-wave reading of the cup's resonance is short.
+            assert!(tube.h_air_mm(f) < h + 0.1, "{h}");
+            assert!((straight.f1_hz(h) - tube.f1_hz(h)).abs() < 1e-9);
+            assert!((straight.h_air_mm(f) - tube.h_air_mm(f)).abs() < 1e-9);
+        }
+        // The cup's reading is steeper in f1 (its length grows slower).
+        let f = cup.f1_hz(60.0);
+        assert!(cup.h_air_sigma_mm(f, 5.0) > tube.h_air_sigma_mm(f, 5.0));
     }
 }

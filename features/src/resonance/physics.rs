@@ -3,7 +3,9 @@
 //!
 //! f_n = (2n - 1) c / (4 (H_a + beta r)), so H_a = c / (4 f1) - beta r. The
 //! simulator takes its speed of sound from here (`sim::params` re-exports
-//! it); its `Tube::resonance_hz` applies the same quarter-wave formula.
+//! it); a container that is not a cylinder adds its own column's
+//! correction ([`super::column::AirColumn`], which both the simulator and
+//! the service hear through).
 
 /// Room temperature the estimators assume unless told otherwise, degrees C.
 pub const DEFAULT_TEMP_C: f64 = 20.0;

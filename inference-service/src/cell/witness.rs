@@ -1,11 +1,14 @@
 //! What the height filter hears besides the model: the air column that the
-//! first resonance implies (quarter-wave physics) and the one that the
-//! scale under the container implies. Sans-IO.
+//! first resonance implies (quarter-wave physics through the container's own
+//! column) and the one that the scale under the container implies. Sans-IO.
 
+use pour_features::resonance::column::AirColumn;
 use pour_features::resonance::physics::{OPEN_RIM_BETA, QuarterWave};
 use pour_geometry::ContainerShape;
 
 use crate::align::Frame;
+
+use super::rising::{RisingGuard, Verdict};
 
 /// One resonance reading per this many frames the tracker moved on: its
 /// 64 ms windows overlap four times, so neighbouring frames tell little
@@ -43,12 +46,26 @@ pub fn air_temperature_c(reported_c: Option<f32>, default_c: f64) -> Result<f64,
 /// The resonance's witness of one cell's container.
 #[derive(Debug, Clone)]
 pub struct Resonance {
-    tube: Option<QuarterWave>,
+    column: Option<AirColumn>,
     /// The container's height, mm: a resonance implying an air column
     /// outside it is not this container's (a harmonic, the room, the bottle).
     height_mm: f64,
     temperature_c: f64,
     updated_frames: u32,
+    rising: RisingGuard,
+}
+
+/// What one frame's resonance says of the air column.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Heard {
+    /// Nothing new (no lock, a coasted frame, no reading due, or a track
+    /// still to show its course).
+    Nothing,
+    /// The air column (mm) and its sigma (mm).
+    Air(f32, f32),
+    /// The track fell during the flow: not the column; the tracker should
+    /// drop it.
+    NotTheColumn,
 }
 
 impl Resonance {
@@ -56,10 +73,11 @@ impl Resonance {
     /// rim's end correction until a calibration says otherwise.
     pub fn new(shape: Option<&ContainerShape>, temperature_c: f64) -> Self {
         let mut r = Self {
-            tube: None,
+            column: None,
             height_mm: 0.0,
             temperature_c,
             updated_frames: 0,
+            rising: RisingGuard::default(),
         };
         r.set_shape(shape);
         r
@@ -68,17 +86,22 @@ impl Resonance {
     /// The air's temperature, C, from the next reading on.
     pub fn set_temperature(&mut self, temperature_c: f64) {
         self.temperature_c = temperature_c;
-        self.tube = self.tube.map(|t| t.at_temperature(temperature_c));
+        self.column = self
+            .column
+            .as_ref()
+            .map(|c| c.at_temperature(temperature_c));
     }
 
     pub fn set_shape(&mut self, shape: Option<&ContainerShape>) {
         self.height_mm = shape.map_or(0.0, |s| s.height_mm);
-        self.tube = shape.map(|s| {
-            QuarterWave {
+        self.column = shape.map(|s| {
+            let tube = QuarterWave {
                 beta: OPEN_RIM_BETA,
                 ..QuarterWave::new(s.rim_radius_mm())
-            }
-            .at_temperature(self.temperature_c)
+            };
+            AirColumn::new(tube.at_temperature(self.temperature_c), s.height_mm, |h| {
+                s.radius_at(h)
+            })
         });
     }
 
@@ -87,7 +110,7 @@ impl Resonance {
     /// put it; without an estimate, anywhere the container's can. None
     /// without a container.
     pub fn band_hz(&self, estimate_mm: Option<f32>, sigma_mm: Option<f32>) -> Option<(f32, f32)> {
-        let tube = self.tube?;
+        let column = self.column.as_ref()?;
         let (mut lo, mut hi) = (-OUT_OF_RANGE_MM, self.height_mm + OUT_OF_RANGE_MM);
         if let (Some(h), Some(s)) = (estimate_mm, sigma_mm)
             && h.is_finite()
@@ -97,30 +120,41 @@ impl Resonance {
             lo = lo.max(f64::from(h) - reach);
             hi = hi.min(f64::from(h) + reach);
         }
-        let at = |h: f64, beta: f64| QuarterWave { beta, ..tube }.f1_hz(h.max(0.0));
+        let at = |h: f64, beta: f64| column.f1_hz_at_beta(h, beta);
         let band = (at(hi, BAND_BETA.1) as f32, at(lo, BAND_BETA.0) as f32);
         (band.0 < band.1).then_some(band)
     }
 
-    /// The air column (mm) and its sigma (mm) that `frame`'s resonance
-    /// implies, when the tracker heard it anew and a reading is due.
-    pub fn reading(&mut self, frame: &Frame) -> Option<(f32, f32)> {
-        let tube = self.tube?;
-        let r = frame.resonance?;
-        let f1 = f64::from(r.f1_hz?);
+    /// What `frame`'s resonance says of the air column, when the tracker
+    /// heard it anew and a reading is due; `flowing`: liquid is flowing in,
+    /// so a track that falls is not the column.
+    pub fn reading(&mut self, frame: &Frame, flowing: bool) -> Heard {
+        let (Some(column), Some(r)) = (self.column.as_ref(), frame.resonance) else {
+            return Heard::Nothing;
+        };
+        let Some(f1) = r.f1_hz else {
+            self.rising.forget();
+            return Heard::Nothing;
+        };
         if !r.updated {
-            return None;
+            return Heard::Nothing;
+        }
+        match self.rising.observe(r.frame, f1, r.sigma_hz, flowing) {
+            Verdict::Falling => return Heard::NotTheColumn,
+            Verdict::Unproven => return Heard::Nothing,
+            Verdict::Rising => {}
         }
         self.updated_frames += 1;
         if !self.updated_frames.is_multiple_of(PHYSICS_EVERY) {
-            return None;
+            return Heard::Nothing;
         }
-        let air = tube.h_air_mm(f1);
+        let f1 = f64::from(f1);
+        let air = column.h_air_mm(f1);
         if !(-OUT_OF_RANGE_MM..=self.height_mm + OUT_OF_RANGE_MM).contains(&air) {
-            return None;
+            return Heard::Nothing;
         }
-        let sigma = tube.h_air_sigma_mm(f1, r.sigma_hz.into());
-        Some((air as f32, sigma as f32))
+        let sigma = column.h_air_sigma_mm(f1, r.sigma_hz.into());
+        Heard::Air(air as f32, sigma as f32)
     }
 }
 
@@ -221,31 +255,95 @@ mod tests {
         accuracy_g: 1.0,
     };
 
+    /// What the witness hears of a tracked f1 of `f1_hz[k]` in frame
+    /// `from + k`.
+    fn heard(witness: &mut Resonance, from: u64, f1_hz: &[f32], flowing: bool) -> Vec<Heard> {
+        f1_hz
+            .iter()
+            .zip(from..)
+            .map(|(&f1, k)| {
+                let resonance = pour_features::resonance::ResonanceFrame {
+                    frame: k,
+                    f1_hz: Some(f1),
+                    sigma_hz: 5.0,
+                    updated: true,
+                    raw_f1_hz: Some(f1),
+                    salience_db: 25.0,
+                    h3_db: None,
+                    h5_db: None,
+                };
+                let frame = Frame {
+                    index: k,
+                    t_ns: 0,
+                    received_ns: 0,
+                    audio: [0.0; pour_features::contract::AUDIO_BINS],
+                    ft: [0.0; pour_features::contract::FT_VALUES],
+                    ft_held: false,
+                    resonance: Some(resonance),
+                };
+                witness.reading(&frame, flowing)
+            })
+            .collect()
+    }
+
     /// Every resonance reading of a steady `f1_hz` over 40 frames.
     fn readings(witness: &mut Resonance, f1_hz: f32) -> Vec<f32> {
-        let resonance = pour_features::resonance::ResonanceFrame {
-            frame: 0,
-            f1_hz: Some(f1_hz),
-            sigma_hz: 5.0,
-            updated: true,
-            raw_f1_hz: Some(f1_hz),
-            salience_db: 25.0,
-            h3_db: None,
-            h5_db: None,
-        };
-        let frame = Frame {
-            index: 0,
-            t_ns: 0,
-            received_ns: 0,
-            audio: [0.0; pour_features::contract::AUDIO_BINS],
-            ft: [0.0; pour_features::contract::FT_VALUES],
-            ft_held: false,
-            resonance: Some(resonance),
-        };
-        (0..40)
-            .filter_map(|_| witness.reading(&frame))
-            .map(|(air, _)| air)
+        heard(witness, 0, &[f1_hz; 40], false)
+            .into_iter()
+            .filter_map(|h| match h {
+                Heard::Air(air, _) => Some(air),
+                _ => None,
+            })
             .collect()
+    }
+
+    #[test]
+    fn a_tapered_cup_is_read_through_its_own_column() {
+        // Radius 28 mm at the bottom to 40 mm at the rim, 100 mm tall.
+        let p = |h: f32| ProfilePoint {
+            height_mm: h,
+            radius_mm: 28.0 + 0.12 * h,
+        };
+        let cup = ContainerShape::from_spec(&ContainerSpec {
+            height_mm: 100.0,
+            profile: vec![p(0.0), p(100.0)],
+            ..ContainerSpec::default()
+        })
+        .unwrap();
+        let column = AirColumn::new(QuarterWave::new(40.0), 100.0, |h| cup.radius_at(h));
+        let f1 = column.f1_hz(60.0) as f32;
+        let air = readings(&mut Resonance::new(Some(&cup), 20.0), f1);
+        assert!((air[0] - 60.0).abs() < 0.1, "{air:?}");
+        // The cylinder of its rim would have read it millimetres short.
+        let short = 60.0 - QuarterWave::new(40.0).h_air_mm(f64::from(f1));
+        assert!(short > 2.0, "{short}");
+    }
+
+    #[test]
+    fn a_track_that_falls_during_the_flow_is_not_the_column() {
+        let c = cylinder(0.0);
+        let mut witness = Resonance::new(Some(&c), 20.0);
+        // A whine held before the flow, slowing by 0.5 % a frame once it
+        // flows: the tracker is told to drop it within a few readings, and
+        // none of them lengthens the column by more than the guard allows.
+        let steady = heard(&mut witness, 0, &[1300.0; 40], false);
+        let before = steady.iter().rev().find_map(|h| match h {
+            Heard::Air(a, _) => Some(*a),
+            _ => None,
+        });
+        let falling: Vec<f32> = (0..30).map(|k| 1300.0 * 0.995f32.powi(k)).collect();
+        let during = heard(&mut witness, 40, &falling, true);
+        let dropped = during.iter().position(|h| *h == Heard::NotTheColumn);
+        assert!(dropped.is_some_and(|k| k <= 12), "{during:?}");
+        for h in &during[..dropped.unwrap()] {
+            if let Heard::Air(a, _) = h {
+                assert!(*a < before.unwrap() + 4.0, "{a} after {before:?}");
+            }
+        }
+        // The same course before any liquid flows is not judged.
+        let mut witness = Resonance::new(Some(&c), 20.0);
+        let idle = heard(&mut witness, 0, &falling, false);
+        assert!(!idle.contains(&Heard::NotTheColumn));
     }
 
     #[test]
