@@ -181,11 +181,6 @@ impl Aligner {
         self.tracker.set_band(band);
     }
 
-    /// The resonance tracker's lock is not the air column's: it looks again.
-    pub fn drop_resonance_track(&mut self) {
-        self.tracker.drop_track();
-    }
-
     fn check_time(&self, t_ns: i64, now_ns: i64) -> Result<(), Reject> {
         let offset = t_ns.saturating_sub(now_ns);
         // unsigned: |i64::MIN| (a hostile stamp) does not fit an i64.

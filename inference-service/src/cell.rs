@@ -440,10 +440,8 @@ impl CellPipeline {
         let quiet = self.quiet.observe(established);
         self.height
             .pause(quiet && frame.ft_held && self.last_scale.is_none());
-        match self.resonance.reading(frame, established) {
-            witness::Heard::Air(air, sigma) => self.height.physics_air_mm(air, sigma),
-            witness::Heard::NotTheColumn => self.aligner.drop_resonance_track(),
-            witness::Heard::Nothing => {}
+        if let witness::Heard::Air(air, sigma) = self.resonance.reading(frame, established) {
+            self.height.physics_air_mm(air, sigma);
         }
         let smoothed = self
             .height

@@ -517,6 +517,9 @@ impl HeightFilter {
             self.outvoted = Some(None);
             self.disagreements += 1;
             self.reopen(k, nu);
+            // So is the resonance's offset, learnt against the level the
+            // model led: kept, it drags the level back after every reading.
+            k.p[(D, D)] += nu * nu;
         }
         self.correct(k, Source::Scale, h, z, r);
     }
@@ -571,11 +574,9 @@ impl HeightFilter {
     }
 
     /// A witness has outvoted the model, `nu` mm away from the filter: the
-    /// level and its rate, which the model led, are open again, and so is
-    /// the physics offset, learnt against that level.
+    /// level and its rate, which the model led, are open again.
     fn reopen(&self, k: &mut Kalman, nu: f64) {
         k.p[(H, H)] += nu * nu;
-        k.p[(D, D)] += nu * nu;
         k.p[(V, V)] = k.p[(V, V)].max(f64::from(self.cfg.initial_rate_std_mm_s).powi(2));
         k.forget(E, self.model_drift_mm());
     }

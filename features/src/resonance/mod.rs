@@ -224,13 +224,6 @@ impl ResonanceTracker {
         self.core.track.set_band(band);
     }
 
-    /// Drops the track (a caller that knows the lock is not the air
-    /// column's: it fell while liquid flowed in); the tracker locks again on
-    /// what it hears next. The stream and the learnt ratios stay.
-    pub fn drop_track(&mut self) {
-        self.core.track.drop_track();
-    }
-
     /// Appends samples (any number) and calls `on_frame` with every frame
     /// they complete.
     pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(&ResonanceFrame)) {

@@ -146,12 +146,6 @@ impl F1Track {
         self.band.is_none_or(|(lo, hi)| (lo..=hi).contains(&f1_hz))
     }
 
-    /// Forgets the lock, keeping the learnt ratios.
-    pub(crate) fn drop_track(&mut self) {
-        self.state = None;
-        self.challenger = None;
-    }
-
     pub(crate) fn reset(&mut self) {
         self.state = None;
         self.challenger = None;

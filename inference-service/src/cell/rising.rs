@@ -2,7 +2,9 @@
 //! only rises. A track whose f1 falls during a flow is a tone that happens
 //! to look like a column (a joint's whine slowing as the arm settles into
 //! the pour, with its third harmonic for a comb), and its readings would
-//! lengthen the served air column while the level rises. Sans-IO: frames
+//! lengthen the served air column while the level rises: they are refused.
+//! The track itself is left to the tracker: told to drop such a lock, it
+//! took worse ones on real recordings (docs/resonance.md). Sans-IO: frames
 //! are counted by their index.
 
 /// How far back a track's f1 is compared, frames (0.38 s at 62.5 Hz): long
@@ -21,11 +23,8 @@ const NEW_TRACK: f32 = 0.08;
 /// What the guard makes of one updated frame's f1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
-    /// The track behaves as a filling column can, as far as it is known.
+    /// The track behaves as a filling column can.
     Rising,
-    /// A track locked during this flow that has not yet shown its course
-    /// for a window: its readings wait.
-    Unproven,
     /// The track has fallen during the flow: not the air column.
     Falling,
 }
@@ -36,15 +35,12 @@ pub struct RisingGuard {
     /// (frame index, f1 Hz) of the current track's updated frames within
     /// the window, oldest first.
     recent: Vec<(u64, f32)>,
-    /// The frame the current track's history starts at.
-    since: Option<u64>,
 }
 
 impl RisingGuard {
-    /// Forgets the track (none, or the tracker was told to drop it).
+    /// Forgets the track (the tracker has none).
     pub fn forget(&mut self) {
         self.recent.clear();
-        self.since = None;
     }
 
     /// One updated frame `frame` with f1 `f1_hz` of sigma `sigma_hz`;
@@ -57,7 +53,6 @@ impl RisingGuard {
         {
             self.forget();
         }
-        let since = *self.since.get_or_insert(frame);
         self.recent.retain(|&(i, _)| i + WINDOW_FRAMES >= frame);
         self.recent.push((frame, f1_hz));
         if !flowing {
@@ -65,10 +60,7 @@ impl RisingGuard {
         }
         let highest = self.recent.iter().map(|r| r.1).fold(f1_hz, f32::max);
         if f1_hz < highest - (FALL * highest).max(FALL_SIGMAS * sigma_hz) {
-            self.forget();
             Verdict::Falling
-        } else if frame < since + WINDOW_FRAMES / 2 {
-            Verdict::Unproven
         } else {
             Verdict::Rising
         }
@@ -87,11 +79,10 @@ mod tests {
     }
 
     #[test]
-    fn a_filling_column_passes_once_its_course_is_seen() {
+    fn a_filling_column_passes() {
         let mut g = RisingGuard::default();
         let v = course(&mut g, 100, 200, 800.0, 0.001);
-        assert!(v[..11].iter().all(|v| *v == Verdict::Unproven), "{v:?}");
-        assert!(v[12..].iter().all(|v| *v == Verdict::Rising), "{v:?}");
+        assert!(v.iter().all(|v| *v == Verdict::Rising), "{v:?}");
     }
 
     #[test]
@@ -109,10 +100,12 @@ mod tests {
         for k in 0..30 {
             g.observe(k, 1300.0, 2.0, false);
         }
-        // Falling 0.5 % per frame (the simulated joint settling).
-        let v = course(&mut g, 30, WINDOW_FRAMES, 1300.0, -0.005);
+        // Falling 0.5 % per frame (the simulated joint settling): refused
+        // from the 5 % on, for as long as it falls.
+        let v = course(&mut g, 30, 60, 1300.0, -0.005);
         let first = v.iter().position(|v| *v == Verdict::Falling).unwrap();
         assert!(first <= 12, "{v:?}");
+        assert!(v[first..].iter().all(|v| *v == Verdict::Falling), "{v:?}");
         // ...and a scatter of a percent on a steady column is not a fall.
         let mut g = RisingGuard::default();
         for k in 0..200 {
@@ -137,6 +130,6 @@ mod tests {
     fn a_moved_lock_starts_its_history_afresh() {
         let mut g = RisingGuard::default();
         course(&mut g, 0, 40, 1300.0, 0.0);
-        assert_eq!(g.observe(40, 850.0, 2.0, true), Verdict::Unproven);
+        assert_eq!(g.observe(40, 850.0, 2.0, true), Verdict::Rising);
     }
 }

@@ -58,13 +58,11 @@ pub struct Resonance {
 /// What one frame's resonance says of the air column.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Heard {
-    /// Nothing new (no lock, a coasted frame, no reading due, or a track
-    /// still to show its course).
+    /// Nothing new (no lock, a coasted frame, no reading due).
     Nothing,
     /// The air column (mm) and its sigma (mm).
     Air(f32, f32),
-    /// The track fell during the flow: not the column; the tracker should
-    /// drop it.
+    /// The track fell during the flow: not the column.
     NotTheColumn,
 }
 
@@ -139,10 +137,8 @@ impl Resonance {
         if !r.updated {
             return Heard::Nothing;
         }
-        match self.rising.observe(r.frame, f1, r.sigma_hz, flowing) {
-            Verdict::Falling => return Heard::NotTheColumn,
-            Verdict::Unproven => return Heard::Nothing,
-            Verdict::Rising => {}
+        if self.rising.observe(r.frame, f1, r.sigma_hz, flowing) == Verdict::Falling {
+            return Heard::NotTheColumn;
         }
         self.updated_frames += 1;
         if !self.updated_frames.is_multiple_of(PHYSICS_EVERY) {
@@ -324,8 +320,8 @@ mod tests {
         let c = cylinder(0.0);
         let mut witness = Resonance::new(Some(&c), 20.0);
         // A whine held before the flow, slowing by 0.5 % a frame once it
-        // flows: the tracker is told to drop it within a few readings, and
-        // none of them lengthens the column by more than the guard allows.
+        // flows: refused within a few readings, and none of them lengthens
+        // the column by more than the guard allows.
         let steady = heard(&mut witness, 0, &[1300.0; 40], false);
         let before = steady.iter().rev().find_map(|h| match h {
             Heard::Air(a, _) => Some(*a),
@@ -333,9 +329,14 @@ mod tests {
         });
         let falling: Vec<f32> = (0..30).map(|k| 1300.0 * 0.995f32.powi(k)).collect();
         let during = heard(&mut witness, 40, &falling, true);
-        let dropped = during.iter().position(|h| *h == Heard::NotTheColumn);
-        assert!(dropped.is_some_and(|k| k <= 12), "{during:?}");
-        for h in &during[..dropped.unwrap()] {
+        let refused = during.iter().position(|h| *h == Heard::NotTheColumn);
+        assert!(refused.is_some_and(|k| k <= 12), "{during:?}");
+        assert!(
+            during[refused.unwrap()..]
+                .iter()
+                .all(|h| *h == Heard::NotTheColumn)
+        );
+        for h in &during[..refused.unwrap()] {
             if let Heard::Air(a, _) = h {
                 assert!(*a < before.unwrap() + 4.0, "{a} after {before:?}");
             }
