@@ -7,6 +7,7 @@ use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_mai
 use pour_features::contract::Normalization;
 use pour_features::frames::{AudioFeaturizer, ft_block};
 use pour_features::resample::StreamingResampler;
+use pour_features::resonance::{ResonancePlan, ResonanceTracker};
 
 fn noise(n: usize) -> Vec<f32> {
     let mut x = 0x1234_5678u32;
@@ -31,6 +32,26 @@ fn bench(c: &mut Criterion) {
                 let mut n = 0;
                 for hop in audio.chunks(256) {
                     f.push(hop, |_| n += 1);
+                }
+                n
+            },
+            BatchSize::SmallInput,
+        )
+    });
+    // The tracker's cost per frame does not depend much on what it hears:
+    // a resonance in noise stands for a pour.
+    let pour: Vec<f32> = audio
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| n + 0.3 * (i as f32 * 2.0 * std::f32::consts::PI * 900.0 / 16_000.0).sin())
+        .collect();
+    g.bench_function("resonance tracker (62 frames)", |b| {
+        b.iter_batched_ref(
+            || ResonanceTracker::new(ResonancePlan::standard()),
+            |t| {
+                let mut n = 0;
+                for hop in pour.chunks(256) {
+                    t.push(hop, |_| n += 1);
                 }
                 n
             },

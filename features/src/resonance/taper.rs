@@ -68,31 +68,60 @@ impl Taper {
                     *p = c.norm_sqr();
                 }
             }
-            Self::Sine { phase } => {
-                let last = spectrum.len() - 1;
-                // Bin m's neighbour m + j, folded by the real signal's
-                // symmetry: X[-j] = conj X[j], X[L - j] = conj X[j].
-                let at = |j: isize| -> Complex32 {
-                    if j < 0 {
-                        spectrum[(-j) as usize].conj()
-                    } else if j as usize > last {
-                        spectrum[2 * last - j as usize].conj()
-                    } else {
-                        spectrum[j as usize]
-                    }
-                };
-                let scale = 0.25 / phase.len() as f32;
-                for (m, p) in power.iter_mut().enumerate() {
-                    let m = m as isize;
-                    let mut sum = 0.0;
-                    for (k, &e) in phase.iter().enumerate() {
-                        let k = k as isize + 1;
-                        sum += (e * at(m - k) - e.conj() * at(m + k)).norm_sqr();
-                    }
-                    *p = sum * scale;
-                }
-            }
+            Self::Sine { phase } => sine_power(phase, spectrum, power),
         }
+    }
+}
+
+/// The mean power of K sine tapers from one FFT: bin m is the difference
+/// of its neighbours m - k and m + k turned by taper k's phase. The edges
+/// fold by the real signal's symmetry; the interior, where no neighbour
+/// folds, runs as a plain loop over the spectrum (the tracker's hot loop).
+fn sine_power(phase: &[Complex32], spectrum: &[Complex32], power: &mut [f32]) {
+    let last = spectrum.len() - 1;
+    let k_max = phase.len();
+    // Bin m's neighbour m + j, folded: X[-j] = conj X[j], X[L - j] = conj X[j].
+    let at = |j: isize| -> Complex32 {
+        if j < 0 {
+            spectrum[(-j) as usize].conj()
+        } else if j as usize > last {
+            spectrum[2 * last - j as usize].conj()
+        } else {
+            spectrum[j as usize]
+        }
+    };
+    let scale = 0.25 / k_max as f32;
+    let folded = |m: usize| -> f32 {
+        let m = m as isize;
+        let mut sum = 0.0;
+        for (k, &e) in phase.iter().enumerate() {
+            let k = k as isize + 1;
+            sum += (e * at(m - k) - e.conj() * at(m + k)).norm_sqr();
+        }
+        sum * scale
+    };
+    let n = power.len().min(spectrum.len());
+    if n <= 2 * k_max {
+        for (m, p) in power[..n].iter_mut().enumerate() {
+            *p = folded(m);
+        }
+        return;
+    }
+    for m in (0..k_max).chain(n - k_max..n) {
+        power[m] = folded(m);
+    }
+    let interior = &mut power[k_max..n - k_max];
+    interior.fill(0.0);
+    for (k, &e) in phase.iter().enumerate() {
+        let k = k + 1;
+        let below = &spectrum[k_max - k..];
+        let above = &spectrum[k_max + k..];
+        for ((p, &lo), &hi) in interior.iter_mut().zip(below).zip(above) {
+            *p += (e * lo - e.conj() * hi).norm_sqr();
+        }
+    }
+    for p in interior {
+        *p *= scale;
     }
 }
 
