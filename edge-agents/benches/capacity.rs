@@ -214,6 +214,7 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     );
     tokio::time::sleep(WARM_UP).await;
     let dropped_before = dropped(&svc);
+    let batches_before = batches(&svc);
     if let Ok(mut t) = tally.lock() {
         t.reset();
     }
@@ -232,6 +233,12 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     // Saturating: the per-cell counts are of the cells the service holds,
     // and a cell it forgets (idle, or its worker restarted) takes its own.
     let dropped = dropped(&svc).saturating_sub(dropped_before);
+    let (calls, frames) = batches(&svc);
+    let calls = calls.saturating_sub(batches_before.0);
+    eprintln!(
+        "capacity: {calls} model calls in the measured phase, {:.1} cells per call",
+        (frames - batches_before.1) / calls.max(1) as f64
+    );
     drop(generator);
     drop(svc);
     let _ = session.close().await;
@@ -293,6 +300,14 @@ fn dropped(svc: &service::Service) -> u64 {
                     .sum::<u64>()
         })
         .unwrap_or(0)
+}
+
+/// The service's model calls so far, and the frames they stepped.
+fn batches(svc: &service::Service) -> (u64, f64) {
+    svc.snapshot
+        .lock()
+        .map(|s| (s.batches, s.mean_batch * s.batches as f64))
+        .unwrap_or_default()
 }
 
 fn workers() -> usize {

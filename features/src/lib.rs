@@ -15,6 +15,7 @@
 //! - [`stft`]: short-time Fourier transform (batch and streaming, same frames)
 //!   and the dB conversion with a fixed floor.
 
+pub mod approx;
 pub mod contract;
 pub mod frames;
 pub mod onnx;

@@ -6,8 +6,8 @@
 
 use std::sync::Arc;
 
-use rustfft::num_complex::Complex32;
-use rustfft::{Fft, FftPlanner};
+use realfft::num_complex::Complex32;
+use realfft::{RealFftPlanner, RealToComplex};
 
 /// Frame geometry of an STFT.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -37,10 +37,12 @@ impl StftConfig {
 /// the loudest frame of a clip (librosa's `top_db` does).
 pub const DB_FLOOR_AMPLITUDE: f32 = 1e-5;
 
-/// `20 log10(max(floor, |S|))`, in place.
+/// `20 log10(max(floor, |S|))`, in place (to about 1e-4 dB: the
+/// library's logarithm was a tenth of the service's featurising).
 pub fn to_db(magnitudes: &mut [f32]) {
+    const DB_PER_LN: f32 = 20.0 / std::f32::consts::LN_10;
     for m in magnitudes {
-        *m = 20.0 * m.max(DB_FLOOR_AMPLITUDE).log10();
+        *m = DB_PER_LN * crate::approx::ln(m.max(DB_FLOOR_AMPLITUDE));
     }
 }
 
@@ -60,7 +62,16 @@ pub fn hann_window(n: usize) -> Arc<[f32]> {
 pub struct Stft {
     config: StftConfig,
     window: Arc<[f32]>,
-    fft: Arc<dyn Fft<f32>>,
+    fft: Arc<dyn RealToComplex<f32>>,
+}
+
+/// The buffers of one frame's transform, reused from frame to frame (the
+/// FFT's own would be allocated every frame otherwise).
+#[derive(Debug, Clone)]
+pub struct StftScratch {
+    input: Vec<f32>,
+    spectrum: Vec<Complex32>,
+    fft: Vec<Complex32>,
 }
 
 impl std::fmt::Debug for Stft {
@@ -84,7 +95,7 @@ impl Stft {
         );
         let n = config.n_fft;
         let window = hann_window(n);
-        let fft = FftPlanner::new().plan_fft_forward(n);
+        let fft = RealFftPlanner::new().plan_fft_forward(n);
         Self {
             config,
             window,
@@ -96,28 +107,27 @@ impl Stft {
         self.config
     }
 
+    /// Buffers for [`Self::magnitude_into`].
+    pub fn scratch(&self) -> StftScratch {
+        StftScratch {
+            input: self.fft.make_input_vec(),
+            spectrum: self.fft.make_output_vec(),
+            fft: self.fft.make_scratch_vec(),
+        }
+    }
+
     /// Magnitudes `|X[k]|`, k = 0..=n_fft/2, of one windowed frame of exactly
-    /// `n_fft` samples. `scratch` and the FFT's `fft_scratch` are reused
-    /// between calls (`Fft::process` would allocate the latter every frame).
-    pub fn magnitude_into(
-        &self,
-        frame: &[f32],
-        scratch: &mut Vec<Complex32>,
-        fft_scratch: &mut Vec<Complex32>,
-        out: &mut Vec<f32>,
-    ) {
+    /// `n_fft` samples, into `out`; `scratch` from [`Self::scratch`].
+    pub fn magnitude_into(&self, frame: &[f32], scratch: &mut StftScratch, out: &mut Vec<f32>) {
         debug_assert_eq!(frame.len(), self.config.n_fft);
-        scratch.clear();
-        scratch.extend(
-            frame
-                .iter()
-                .zip(self.window.iter())
-                .map(|(&x, &w)| Complex32::new(x * w, 0.0)),
-        );
-        fft_scratch.resize(self.fft.get_inplace_scratch_len(), Complex32::default());
-        self.fft.process_with_scratch(scratch, fft_scratch);
+        for ((x, &v), &w) in scratch.input.iter_mut().zip(frame).zip(self.window.iter()) {
+            *x = v * w;
+        }
+        self.fft
+            .process_with_scratch(&mut scratch.input, &mut scratch.spectrum, &mut scratch.fft)
+            .expect("buffers made by the plan");
         out.clear();
-        out.extend(scratch[..self.config.bins()].iter().map(|c| c.norm()));
+        out.extend(scratch.spectrum.iter().map(|c| c.norm_sqr().sqrt()));
     }
 
     /// Number of whole frames in `len` samples.
@@ -131,8 +141,7 @@ impl Stft {
 
     /// Magnitude frames of a whole signal (batch API).
     pub fn frames(&self, signal: &[f32]) -> Vec<Vec<f32>> {
-        let mut scratch = Vec::with_capacity(self.config.n_fft);
-        let mut fft_scratch = Vec::new();
+        let mut scratch = self.scratch();
         (0..self.frame_count(signal.len()))
             .map(|k| {
                 let start = k * self.config.hop;
@@ -140,7 +149,6 @@ impl Stft {
                 self.magnitude_into(
                     &signal[start..start + self.config.n_fft],
                     &mut scratch,
-                    &mut fft_scratch,
                     &mut out,
                 );
                 out
@@ -161,8 +169,7 @@ pub struct StreamingStft {
     since_frame: usize,
     started: bool,
     /// Buffers reused from frame to frame: no allocation per hop.
-    scratch: Vec<Complex32>,
-    fft_scratch: Vec<Complex32>,
+    scratch: StftScratch,
     out: Vec<f32>,
 }
 
@@ -173,8 +180,7 @@ impl StreamingStft {
             window: Vec::with_capacity(2 * n),
             since_frame: 0,
             started: false,
-            scratch: Vec::with_capacity(n),
-            fft_scratch: vec![Complex32::default(); stft.fft.get_inplace_scratch_len()],
+            scratch: stft.scratch(),
             out: Vec::with_capacity(stft.config.bins()),
             stft,
         }
@@ -204,12 +210,8 @@ impl StreamingStft {
             rest = &rest[n..];
             if self.window.len() >= n_fft && n == to_frame {
                 let start = self.window.len() - n_fft;
-                self.stft.magnitude_into(
-                    &self.window[start..],
-                    &mut self.scratch,
-                    &mut self.fft_scratch,
-                    &mut self.out,
-                );
+                self.stft
+                    .magnitude_into(&self.window[start..], &mut self.scratch, &mut self.out);
                 on_frame(&self.out);
                 self.started = true;
                 self.since_frame = 0;

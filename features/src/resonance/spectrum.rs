@@ -147,9 +147,12 @@ pub(crate) struct SpectrumScratch {
     spectrum: Vec<Complex32>,
     fft_scratch: Vec<Complex32>,
     power: Vec<f32>,
-    /// Bin k is a local maximum of `power` (above the bin below, at least
-    /// the one above): found once per frame for the peaks and every tooth.
-    local_max: Vec<bool>,
+    /// The local maxima of `power` (above the bin below, at least the one
+    /// above), ascending: found once per frame for the peaks and every
+    /// tooth, which then visit a third of the bins. `maxima_len` of them
+    /// are this frame's (the buffer holds one per bin).
+    maxima: Vec<u32>,
+    maxima_len: usize,
     band_mean: Vec<f32>,
     floor: Vec<f32>,
     peaks: Vec<Peak>,
@@ -214,7 +217,8 @@ impl SpectrumPlan {
             spectrum: self.fft.make_output_vec(),
             fft_scratch: self.fft.make_scratch_vec(),
             power: vec![0.0; bins],
-            local_max: vec![false; bins],
+            maxima: vec![0; bins],
+            maxima_len: 0,
             band_mean: vec![0.0; self.bands.len()],
             floor: vec![0.0; self.bands.len()],
             peaks: Vec::with_capacity(self.config.max_peaks + 1),
@@ -230,7 +234,7 @@ impl SpectrumPlan {
             && s.spectrum.len() == bins
             && s.fft_scratch.len() == self.fft.get_scratch_len()
             && s.power.len() == bins
-            && s.local_max.len() == bins
+            && s.maxima.len() == bins
             && s.band_mean.len() == self.bands.len()
             && s.floor.len() == self.bands.len()
             && s.peaks.capacity() > self.config.max_peaks
@@ -264,32 +268,45 @@ impl SpectrumPlan {
             .expect("buffers sized by the plan");
         self.taper.power(&s.spectrum, &mut s.power);
         // The first and last bins have one neighbour: never a maximum.
-        s.local_max.fill(false);
-        for (m, w) in s.local_max[1..].iter_mut().zip(s.power.windows(3)) {
-            *m = (w[1] > w[0]) & (w[1] >= w[2]);
+        // Without a branch: every bin is written, a maximum is kept.
+        let mut n = 0;
+        for (i, w) in s.power.windows(3).enumerate() {
+            s.maxima[n] = (i + 1) as u32;
+            n += usize::from((w[1] > w[0]) & (w[1] >= w[2]));
         }
+        s.maxima_len = n;
+    }
+
+    /// This frame's local maxima in `lo..=hi`, ascending.
+    fn maxima_in(s: &SpectrumScratch, lo: usize, hi: usize) -> &[u32] {
+        maxima_in(&s.maxima[..s.maxima_len], lo, hi)
     }
 
     /// Band means, then each band's floor: the second lowest mean within
     /// [`FLOOR_REACH`] bands.
     fn floor(&self, s: &mut SpectrumScratch) {
         for (mean, &(start, end)) in s.band_mean.iter_mut().zip(self.bands.iter()) {
-            *mean = s.power[start..end].iter().sum::<f32>() / (end - start) as f32;
+            let m = s.power[start..end].iter().sum::<f32>() / (end - start) as f32;
+            // A NaN (which no comparison admits) is passed over.
+            *mean = if m.is_nan() { f32::INFINITY } else { m };
         }
         let nb = self.bands.len();
         for b in 0..nb {
             let lo = b.saturating_sub(FLOOR_REACH);
             let hi = (b + FLOOR_REACH + 1).min(nb);
-            let (mut min1, mut min2) = (f32::INFINITY, f32::INFINITY);
-            for &m in &s.band_mean[lo..hi] {
-                // Without branches, the two lowest so far (a NaN, which no
-                // comparison admits, is passed over).
-                if m.is_nan() {
-                    continue;
+            // The two lowest, in two independent runs merged at the end
+            // (one run's chain of min and max was the loop's latency).
+            let (left, right) = s.band_mean[lo..hi].split_at((hi - lo) / 2);
+            let two_lowest = |run: &[f32]| {
+                let (mut min1, mut min2) = (f32::INFINITY, f32::INFINITY);
+                for &m in run {
+                    min2 = min2.min(min1.max(m));
+                    min1 = min1.min(m);
                 }
-                min2 = min2.min(min1.max(m));
-                min1 = min1.min(m);
-            }
+                (min1, min2)
+            };
+            let ((a1, a2), (b1, b2)) = (two_lowest(left), two_lowest(right));
+            let (min1, min2) = (a1.min(b1), a1.max(b1).min(a2.min(b2)));
             let floor = if min2.is_finite() { min2 } else { min1 };
             s.floor[b] = floor.max(TINY_POWER);
         }
@@ -302,40 +319,30 @@ impl SpectrumPlan {
     /// The `max_peaks` local maxima standing highest above the floor, among
     /// the bins a tooth of an f1 in range can fall on.
     fn peaks(&self, s: &mut SpectrumScratch) {
-        let SpectrumScratch {
-            power: p,
-            local_max,
-            floor,
-            peaks,
-            ..
-        } = s;
-        peaks.clear();
         let lo = self.min_peak_bin;
-        let hi = self.max_tooth_bin.min(p.len() - 2);
+        let hi = self.max_tooth_bin.min(s.power.len() - 2);
+        let maxima = maxima_in(&s.maxima[..s.maxima_len], lo, hi);
+        let (p, floor, peaks) = (&s.power, &s.floor, &mut s.peaks);
+        peaks.clear();
         // Excess a peak needs to enter the list (0 until it is full).
         let mut entry = 0.0f32;
-        for (&(start, end), &floor) in self.bands.iter().zip(floor.iter()) {
-            let (start, end) = (start.max(lo), end.min(hi + 1));
-            if start >= end {
-                continue;
-            }
-            // Slices of the band: no bounds check per bin.
-            for (i, (&pk, &is_max)) in p[start..end].iter().zip(&local_max[start..end]).enumerate()
-            {
-                // One well-predicted branch: most bins are not peaks worth keeping.
-                if is_max & (pk > entry * floor) {
-                    let excess = pk / floor;
-                    let at = peaks.partition_point(|q| q.excess >= excess);
-                    let peak = Peak {
-                        bin: start + i,
+        for &bin in maxima {
+            let bin = bin as usize;
+            let (pk, floor) = (p[bin], floor[self.band_of_bin[bin] as usize]);
+            if pk > entry * floor {
+                let excess = pk / floor;
+                let at = peaks.partition_point(|q| q.excess >= excess);
+                peaks.insert(
+                    at,
+                    Peak {
+                        bin,
                         power: pk,
                         excess,
-                    };
-                    peaks.insert(at, peak);
-                    peaks.truncate(self.config.max_peaks);
-                    if peaks.len() == self.config.max_peaks {
-                        entry = peaks[self.config.max_peaks - 1].excess;
-                    }
+                    },
+                );
+                peaks.truncate(self.config.max_peaks);
+                if peaks.len() == self.config.max_peaks {
+                    entry = peaks[self.config.max_peaks - 1].excess;
                 }
             }
         }
@@ -346,7 +353,7 @@ impl SpectrumPlan {
         if bin == 0 || bin + 1 >= s.power.len() {
             return bin as f32 * self.bin_hz;
         }
-        let ln = |k: usize| fast_ln(s.power[k].max(TINY_POWER));
+        let ln = |k: usize| crate::approx::ln(s.power[k].max(TINY_POWER));
         let (a, b, c) = (ln(bin - 1), ln(bin), ln(bin + 1));
         let denom = a - 2.0 * b + c;
         let delta = if denom < 0.0 {
@@ -370,16 +377,13 @@ impl SpectrumPlan {
         }
         let p = &s.power;
         // The strongest maximum, the last of equals (as `max_by`).
-        let mut best = None;
-        if lo <= hi {
-            let (band, maxima) = (&p[lo..=hi], &s.local_max[lo..=hi]);
-            for (i, (&v, &is_max)) in band.iter().zip(maxima).enumerate() {
-                if is_max && best.is_none_or(|b: usize| v.total_cmp(&band[b]).is_ge()) {
-                    best = Some(i);
-                }
+        let mut best: Option<usize> = None;
+        for &bin in Self::maxima_in(s, lo, hi) {
+            let bin = bin as usize;
+            if best.is_none_or(|b| p[bin].total_cmp(&p[b]).is_ge()) {
+                best = Some(bin);
             }
         }
-        let best = best.map(|i| lo + i);
         Some(match best {
             Some(bin) => Peak {
                 bin,
@@ -470,23 +474,16 @@ impl SpectrumPlan {
     }
 }
 
-/// A power ratio in dB.
-fn db(ratio: f32) -> f32 {
-    10.0 / std::f32::consts::LN_10 * fast_ln(ratio.max(TINY_POWER))
+/// The bins of ascending `all` in `lo..=hi`.
+fn maxima_in(all: &[u32], lo: usize, hi: usize) -> &[u32] {
+    let from = all.partition_point(|&b| (b as usize) < lo);
+    let to = all.partition_point(|&b| b as usize <= hi);
+    &all[from..to.max(from)]
 }
 
-/// Natural logarithm of a positive normal f32 to about 1e-5: the exponent
-/// from the bits, the mantissa m in [1, 2) by ln m = 2 atanh((m-1)/(m+1))
-/// to the 7th power. A frame takes a few hundred logarithms (peak
-/// interpolation, tooth heights), and the library's showed high in a profile.
-fn fast_ln(x: f32) -> f32 {
-    let bits = x.to_bits();
-    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
-    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
-    let t = (m - 1.0) / (m + 1.0);
-    let t2 = t * t;
-    let ln_m = 2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (1.0 / 7.0))));
-    exponent as f32 * std::f32::consts::LN_2 + ln_m
+/// A power ratio in dB.
+fn db(ratio: f32) -> f32 {
+    10.0 / std::f32::consts::LN_10 * crate::approx::ln(ratio.max(TINY_POWER))
 }
 
 /// Sixth-octave bands from `first` to the last bin, each at least
@@ -531,18 +528,6 @@ mod tests {
             // Bins are 7.8 Hz: a tenth of a bin is under 1 Hz.
             assert!((best.f1_hz - f).abs() < 0.8, "{f}: {best:?}");
             assert!(best.salience_db > 40.0, "{best:?}");
-        }
-    }
-
-    #[test]
-    fn fast_ln_agrees_with_the_library() {
-        for i in 0..2000 {
-            let x = 10f32.powf(-30.0 + 0.03 * i as f32);
-            let (fast, exact) = (fast_ln(x), x.ln());
-            assert!(
-                (fast - exact).abs() < 2e-5 * exact.abs().max(1.0),
-                "{x}: {fast} vs {exact}"
-            );
         }
     }
 
