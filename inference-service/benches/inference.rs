@@ -113,7 +113,13 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|");
     let msgs = cell_messages(4.0);
-    for cells in [1usize, 64, 256] {
+    // POUR_BENCH_ENGINE_REPEAT=N runs the engine's rows N times over (for a
+    // profiler, which then sees mostly the engine).
+    let repeat: usize = std::env::var("POUR_BENCH_ENGINE_REPEAT")
+        .ok()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(1);
+    for cells in std::iter::repeat_n([1usize, 64, 256], repeat).flatten() {
         let mut engine = Engine::new(EngineConfig::default(), model());
         let ids: Vec<CellId> = (0..cells)
             .map(|i| CellId::new("bench", &format!("c{i}")).unwrap())
