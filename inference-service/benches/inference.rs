@@ -95,6 +95,24 @@ fn main() {
             1e6 / (per * 62.5)
         );
     }
+    // The service's batches are the cells whose frame fell due in a batch
+    // window: their size changes from call to call.
+    let sizes: Vec<usize> = (0..64).map(|i| 12 + (i * 7919) % 17).collect();
+    let mut states: Vec<_> = (0..32).map(|_| m.zero_state()).collect();
+    let frames: Vec<(&[f32], &[f32])> = (0..32).map(|_| (&audio[..], &ft[..])).collect();
+    let mut k = 0;
+    let us = time_us(400, || {
+        let b = sizes[k % sizes.len()];
+        k += 1;
+        let mut refs: Vec<_> = states[..b].iter_mut().collect();
+        m.step(&frames[..b], &mut refs).unwrap();
+    });
+    let mean = sizes.iter().sum::<usize>() as f64 / sizes.len() as f64;
+    println!(
+        "| {mean:.0}, varying 12-28 | {us:.0} | {:.1} | {:.0} |",
+        us / mean,
+        1e6 / (us / mean * 62.5)
+    );
     let wa = vec![0.1f32; WINDOW_FRAMES * AUDIO_BINS];
     let wf = vec![0.1f32; WINDOW_FRAMES * FT_VALUES];
     let window = time_us(30, || {
