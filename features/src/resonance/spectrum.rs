@@ -299,9 +299,12 @@ impl SpectrumPlan {
             let (left, right) = s.band_mean[lo..hi].split_at((hi - lo) / 2);
             let two_lowest = |run: &[f32]| {
                 let (mut min1, mut min2) = (f32::INFINITY, f32::INFINITY);
+                // Plain selects: no NaN is left, and f32::min's care for
+                // one was most of the loop.
                 for &m in run {
-                    min2 = min2.min(min1.max(m));
-                    min1 = min1.min(m);
+                    let above = if m > min1 { m } else { min1 };
+                    min2 = if above < min2 { above } else { min2 };
+                    min1 = if m < min1 { m } else { min1 };
                 }
                 (min1, min2)
             };
