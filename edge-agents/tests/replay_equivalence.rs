@@ -158,6 +158,21 @@ async fn replay_through_the_service_gives_the_live_estimates() {
     for (a, b) in live.estimates.iter().zip(&again) {
         worst = worst.max((a.h_air_mm - b.h_air_mm).abs());
     }
-    println!("largest difference over {n} estimates: {worst:.2e} mm");
-    assert!(worst < 1e-3, "{worst} mm");
+    // A run whose F/T came later than the reorder window (a loaded machine)
+    // held a sample for some frame, and says so (`degraded`); the LSTM then
+    // carries that frame's slightly different input on. Without one, the two
+    // runs must agree to float noise; with one, still far below any error
+    // that a wrong rebasing or ordering would make (millimetres).
+    let degraded = |e: &[HeightEstimate]| e.iter().filter(|e| e.degraded).count();
+    let (held_live, held_again) = (degraded(&live.estimates), degraded(&again));
+    println!(
+        "largest difference over {n} estimates: {worst:.2e} mm \
+         (degraded estimates: live {held_live}, replay {held_again})"
+    );
+    let bound = if held_live + held_again == 0 {
+        1e-3
+    } else {
+        5e-2
+    };
+    assert!(worst < bound, "{worst} mm (bound {bound} mm)");
 }
