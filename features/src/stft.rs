@@ -116,13 +116,23 @@ impl Stft {
         }
     }
 
-    /// Magnitudes `|X[k]|`, k = 0..=n_fft/2, of one windowed frame of exactly
-    /// `n_fft` samples, into `out`; `scratch` from [`Self::scratch`].
+    /// Magnitudes `|X[k]|`, k = 0..=n_fft/2, of one windowed frame of
+    /// `n_fft` samples (a shorter one is zero-padded, a longer one cut),
+    /// into `out`; `scratch` from [`Self::scratch`] (one made by another
+    /// plan is remade, never a panic).
     pub fn magnitude_into(&self, frame: &[f32], scratch: &mut StftScratch, out: &mut Vec<f32>) {
         debug_assert_eq!(frame.len(), self.config.n_fft);
+        if scratch.input.len() != self.config.n_fft
+            || scratch.spectrum.len() != self.config.bins()
+            || scratch.fft.len() != self.fft.get_scratch_len()
+        {
+            *scratch = self.scratch();
+        }
+        let used = frame.len().min(self.config.n_fft);
         for ((x, &v), &w) in scratch.input.iter_mut().zip(frame).zip(self.window.iter()) {
             *x = v * w;
         }
+        scratch.input[used..].fill(0.0);
         self.fft
             .process_with_scratch(&mut scratch.input, &mut scratch.spectrum, &mut scratch.fft)
             .expect("buffers made by the plan");

@@ -277,11 +277,6 @@ impl SpectrumPlan {
         s.maxima_len = n;
     }
 
-    /// This frame's local maxima in `lo..=hi`, ascending.
-    fn maxima_in(s: &SpectrumScratch, lo: usize, hi: usize) -> &[u32] {
-        maxima_in(&s.maxima[..s.maxima_len], lo, hi)
-    }
-
     /// Band means, then each band's floor: the second lowest mean within
     /// [`FLOOR_REACH`] bands.
     fn floor(&self, s: &mut SpectrumScratch) {
@@ -381,7 +376,7 @@ impl SpectrumPlan {
         let p = &s.power;
         // The strongest maximum, the last of equals (as `max_by`).
         let mut best: Option<usize> = None;
-        for &bin in Self::maxima_in(s, lo, hi) {
+        for &bin in maxima_in(&s.maxima[..s.maxima_len], lo, hi) {
             let bin = bin as usize;
             if best.is_none_or(|b| p[bin].total_cmp(&p[b]).is_ge()) {
                 best = Some(bin);
