@@ -177,36 +177,40 @@ async fn the_router_acl_lets_only_workers_command_and_cells_publish_their_own_ke
         stranger.is_err(),
         "a peer with another CA's certificate connected"
     );
-    for (s, key, from) in [
-        (&worker, "pour/v1/site-a/c1/cmd", 1),
-        (&cell, "pour/v1/site-a/c1/audio", 2),
-        (&cell, "pour/v1/site-a/c1/robot", 2),
-        (&gateway, "pour/v1/site-a/c1/cmd", 3),
-        (&cell, "pour/v1/site-a/c1/cmd", 2),
-        (&cell, "pour/v1/site-a/c2/audio", 2),
-        (&gateway, "pour/v1/site-a/c1/audio", 3),
-    ] {
-        put(s, key, from).await.unwrap();
+    // Puts are best effort and a busy machine (CI) once lost one: every
+    // put, allowed or denied alike, is repeated each round until all the
+    // allowed ones have been heard (at most five rounds).
+    let allowed = [
+        "cell got pour/v1/site-a/c1/cmd from worker",
+        "worker got pour/v1/site-a/c1/audio from cell",
+        "gateway got pour/v1/site-a/c1/audio from cell",
+        "worker got pour/v1/site-a/c1/robot from cell",
+    ];
+    let mut got = Vec::new();
+    for _round in 0..5 {
+        for (s, key, from) in [
+            (&worker, "pour/v1/site-a/c1/cmd", 1),
+            (&cell, "pour/v1/site-a/c1/audio", 2),
+            (&cell, "pour/v1/site-a/c1/robot", 2),
+            (&gateway, "pour/v1/site-a/c1/cmd", 3),
+            (&cell, "pour/v1/site-a/c1/cmd", 2),
+            (&cell, "pour/v1/site-a/c2/audio", 2),
+            (&gateway, "pour/v1/site-a/c1/audio", 3),
+        ] {
+            put(s, key, from).await.unwrap();
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        got = heard.lock().unwrap().clone();
+        got.sort();
+        got.dedup();
+        if allowed.iter().all(|a| got.iter().any(|g| g == a)) {
+            break;
+        }
     }
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    let mut got = heard.lock().unwrap().clone();
-    got.sort();
-    got.dedup();
     println!("{got:#?}");
-    let has = |g: &str| got.iter().any(|x| x == g);
-    assert!(has("cell got pour/v1/site-a/c1/cmd from worker"), "{got:?}");
-    assert!(
-        has("worker got pour/v1/site-a/c1/audio from cell"),
-        "{got:?}"
-    );
-    assert!(
-        has("gateway got pour/v1/site-a/c1/audio from cell"),
-        "{got:?}"
-    );
-    assert!(
-        has("worker got pour/v1/site-a/c1/robot from cell"),
-        "the robot bridge's report reaches the worker: {got:?}"
-    );
+    for a in allowed {
+        assert!(got.iter().any(|g| g == a), "not heard: {a}; heard {got:?}");
+    }
     let spoofed = tokens.lock().unwrap().clone();
     assert!(
         spoofed.is_empty(),
