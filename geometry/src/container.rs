@@ -4,7 +4,7 @@
 use pour_proto::v1::{ContainerSpec, ProfilePoint};
 
 use crate::material::{Material, UnknownMaterial};
-use crate::shape::ContainerShape;
+use crate::shape::{self, ContainerShape};
 
 /// What is wrong with a container definition.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -30,6 +30,13 @@ pub enum ContainerError {
     },
     #[error("container {id:?}: value {what} is not finite")]
     NotFinite { id: String, what: &'static str },
+    #[error(
+        "container {id:?}: beyond any real container (at most {} points, {} mm tall, radii up to {} mm)",
+        shape::MAX_POINTS,
+        shape::MAX_HEIGHT_MM,
+        shape::MAX_RADIUS_MM
+    )]
+    TooLarge { id: String },
     #[error(
         "container {id:?}: declared volume {declared} ml differs from the profile's {computed:.1} ml by more than 2 %"
     )]
@@ -180,6 +187,13 @@ fn validate(id: &str, profile: &[(f64, f64)], mass_g: f64) -> Result<(), Contain
             what: "profile point",
         });
     }
+    let too_large = profile.len() > shape::MAX_POINTS
+        || profile.iter().any(|&(h, r)| {
+            h > f64::from(shape::MAX_HEIGHT_MM) || r > f64::from(shape::MAX_RADIUS_MM)
+        });
+    if too_large {
+        return Err(ContainerError::TooLarge { id: id_s() });
+    }
     if profile[0].0 != 0.0 {
         return Err(ContainerError::NotFromBottom {
             id: id_s(),
@@ -254,6 +268,10 @@ mod tests {
         assert!(matches!(e, ContainerError::NotFromBottom { .. }));
         let e = mk(vec![(0.0, f64::NAN), (100.0, 30.0)], None).unwrap_err();
         assert!(matches!(e, ContainerError::NotFinite { .. }));
+        let e = mk(vec![(0.0, 30.0), (1e9, 30.0)], None).unwrap_err();
+        assert!(matches!(e, ContainerError::TooLarge { .. }), "{e}");
+        let e = mk(vec![(0.0, 1e6), (100.0, 30.0)], None).unwrap_err();
+        assert!(matches!(e, ContainerError::TooLarge { .. }), "{e}");
         assert!(Container::builtin(0).is_err() && Container::builtin(10).is_err());
         assert!(Container::builtin_by_name("c10").is_err());
         assert_eq!(Container::builtin_by_name("c4").unwrap().id, "c4");

@@ -11,14 +11,26 @@ use std::f64::consts::PI;
 
 use pour_proto::v1::ContainerSpec;
 
+/// The tallest container a spec may describe, mm: a metre, beyond what a
+/// pouring arm fills. The resonance's table of a column costs the square
+/// of its height (a 1 m column some 0.1 s once; a spec of 10^9 mm from a
+/// hostile peer would have held a worker for ever).
+pub const MAX_HEIGHT_MM: f32 = 1000.0;
+/// The widest, as a radius, mm.
+pub const MAX_RADIUS_MM: f32 = 500.0;
+/// The most profile points a spec may have.
+pub const MAX_POINTS: usize = 1024;
+
 /// Why a container spec cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ShapeError {
-    #[error("container height {0} mm is not a positive finite number")]
+    #[error("container height {0} mm is not a positive finite number up to {MAX_HEIGHT_MM}")]
     Height(f32),
-    #[error("container profile needs at least 2 points, got {0}")]
-    TooFewPoints(usize),
-    #[error("profile point {0} is not finite, has a negative radius or goes down in height")]
+    #[error("container profile needs 2 to {MAX_POINTS} points, got {0}")]
+    PointCount(usize),
+    #[error(
+        "profile point {0} is not finite, has a radius outside 0-{MAX_RADIUS_MM} mm or goes down in height"
+    )]
     BadPoint(usize),
 }
 
@@ -47,11 +59,11 @@ impl ContainerShape {
     /// or ends below the rim is extended straight down or up.
     pub fn from_spec(spec: &ContainerSpec) -> Result<Self, ShapeError> {
         let height = f64::from(spec.height_mm);
-        if !(height.is_finite() && height > 0.0) {
+        if !(height.is_finite() && height > 0.0 && height <= f64::from(MAX_HEIGHT_MM)) {
             return Err(ShapeError::Height(spec.height_mm));
         }
-        if spec.profile.len() < 2 {
-            return Err(ShapeError::TooFewPoints(spec.profile.len()));
+        if !(2..=MAX_POINTS).contains(&spec.profile.len()) {
+            return Err(ShapeError::PointCount(spec.profile.len()));
         }
         let mut points = Vec::with_capacity(spec.profile.len() + 2);
         for (i, p) in spec.profile.iter().enumerate() {
@@ -59,7 +71,8 @@ impl ContainerShape {
             let previous = points
                 .last()
                 .map_or(f64::NEG_INFINITY, |q: &(f64, f64)| q.0);
-            if !(h.is_finite() && r.is_finite() && r >= 0.0 && h >= previous) {
+            let radius_ok = r.is_finite() && (0.0..=f64::from(MAX_RADIUS_MM)).contains(&r);
+            if !(h.is_finite() && radius_ok && h >= previous) {
                 return Err(ShapeError::BadPoint(i));
             }
             points.push((h.clamp(0.0, height), r));
@@ -255,13 +268,41 @@ mod tests {
         spec.profile.truncate(1);
         assert_eq!(
             ContainerShape::from_spec(&spec),
-            Err(ShapeError::TooFewPoints(1))
+            Err(ShapeError::PointCount(1))
         );
         let mut spec = cylinder(30.0, 90.0);
         spec.profile[1].height_mm = -5.0;
         assert_eq!(
             ContainerShape::from_spec(&spec),
             Err(ShapeError::BadPoint(1))
+        );
+    }
+
+    /// A peer's spec must not cost a worker more than a real container:
+    /// the resonance's column table grows with the square of the height.
+    #[test]
+    fn specs_beyond_any_real_container_are_refused() {
+        assert!(ContainerShape::from_spec(&cylinder(30.0, MAX_HEIGHT_MM)).is_ok());
+        let tall = cylinder(30.0, 1e9);
+        assert_eq!(
+            ContainerShape::from_spec(&tall),
+            Err(ShapeError::Height(1e9))
+        );
+        let wide = cylinder(1e6, 90.0);
+        assert_eq!(
+            ContainerShape::from_spec(&wide),
+            Err(ShapeError::BadPoint(0))
+        );
+        let mut many = cylinder(30.0, 90.0);
+        many.profile = (0..=MAX_POINTS)
+            .map(|i| ProfilePoint {
+                height_mm: 90.0 * i as f32 / MAX_POINTS as f32,
+                radius_mm: 30.0,
+            })
+            .collect();
+        assert_eq!(
+            ContainerShape::from_spec(&many),
+            Err(ShapeError::PointCount(MAX_POINTS + 1))
         );
     }
 }
