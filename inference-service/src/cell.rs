@@ -23,6 +23,7 @@ use crate::profile::{ProfileBuilder, ProfileConfig};
 mod calibration;
 mod clock;
 mod estimate;
+mod onset;
 mod profile_feed;
 mod quiet;
 mod rate;
@@ -138,6 +139,10 @@ pub struct CellPipeline {
     /// is the arm's.
     force_vector_now: Option<[f64; 3]>,
     last_scale: Option<ScaleReading>,
+    /// The readings (time on the cell's clock, gross g) since the pour
+    /// started, until the flow is established: those that weighed liquid
+    /// go to the filter then, with their ages.
+    scale_in_pour: VecDeque<(i64, f64)>,
     /// The scale's reading when the current pour started.
     start_weight: StartWeight,
     /// The scale reading the profile has reached (time, poured g), and the
@@ -187,6 +192,7 @@ impl CellPipeline {
             force_vector_now: None,
             force_at_start: None,
             last_scale: None,
+            scale_in_pour: VecDeque::new(),
             start_weight: StartWeight::default(),
             profiled_reading: None,
             profile_pending: Vec::new(),
@@ -246,12 +252,6 @@ impl CellPipeline {
 
     pub fn align_stats(&self) -> AlignStats {
         self.aligner.stats()
-    }
-
-    /// The flow's onset has held long enough to count (F/T, scale or sound).
-    fn flow_established(&self, t_ns: i64) -> bool {
-        self.onset_since_ns
-            .is_some_and(|t| t_ns - t >= self.cfg.onset_hold_ns)
     }
 
     /// The air temperature the cell reports (None: it measures none, the
@@ -402,38 +402,7 @@ impl CellPipeline {
         } else {
             self.height.value().unwrap_or(0.0)
         };
-        // The flow counts as established once the F/T has shown the onset
-        // for `onset_hold_ns` without a break: the fast approach tilt alone
-        // moves |F| past the threshold for a moment (accelerations, slosh).
-        let active = self.pour_throughout
-            || matches!(
-                self.controller.state(),
-                PourState::Pouring | PourState::Stopping
-            );
-        // Without F/T (and no scale), the sound is the evidence: the
-        // tracker has locked on an air column's resonance, and the frames
-        // are louder than the room was since the start (a motor's whine
-        // locks the tracker too, before any liquid flows; a recording may
-        // begin mid-pour, with no room before it).
-        self.quiet.listen(frame.t_ns, loudness(&frame.audio));
-        let heard = frame.ft_held
-            && self.start_weight.mass_g().is_none()
-            && (self.pour_throughout || self.quiet.loud())
-            && frame.resonance.is_some_and(|r| r.f1_hz.is_some());
-        let onset = active
-            && (heard
-                || self
-                    .flow_evidence_g()
-                    .is_some_and(|g| g >= self.cfg.flow_onset_g));
-        self.onset_since_ns = match (onset, self.onset_since_ns) {
-            (true, Some(t)) => Some(t),
-            (true, None) => Some(frame.t_ns),
-            (false, _) => None,
-        };
-        let established = self.flow_established(frame.t_ns);
-        if established {
-            self.start_weight.hold();
-        }
+        let established = self.observe_onset(frame);
         self.height.model_without_ft(frame.ft_held);
         // Heard only, a quiet pour is not filling (and its model hears
         // silence): the level holds until the jet is heard again.
@@ -447,6 +416,13 @@ impl CellPipeline {
             .height
             .update(frame.t_ns, h_raw_mm, established)
             .unwrap_or(h_raw);
+        // An air column lies between a full container and an empty one: a
+        // guess beyond them (an unseen container's, before the flow) is
+        // served at the bound it passed.
+        let smoothed = match self.controller.shape().map(|s| s.height_mm as f32) {
+            Some(full) if full > 0.0 => smoothed.max(0.0).min(full),
+            _ => smoothed,
+        };
         let band = self
             .resonance
             .band_hz(self.height.value(), self.height.std_mm());

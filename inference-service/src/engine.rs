@@ -17,14 +17,15 @@ use pour_proto::view::AudioFrameView;
 use prost::Message;
 
 mod course;
+mod rounds;
 mod slot;
 
+use self::rounds::Round;
 use self::slot::{CellSlot, Described};
-use crate::align::Frame;
 pub use crate::cell::Estimate;
-use crate::cell::{CellConfig, CellPipeline, Mode, SharedCalibrations};
+use crate::cell::{CellConfig, CellPipeline, SharedCalibrations};
 use crate::controller::Action;
-use crate::model::{Model, StepBatch};
+use crate::model::Model;
 use crate::runner::OnnxModel;
 use crate::stats::{CellStats, EngineStats};
 
@@ -156,26 +157,6 @@ pub struct Engine<M: Model = OnnxModel> {
     tick_ids: Vec<CellId>,
     /// What a cell's controller asks for, on its way to [`Self::apply`].
     actions: Vec<Action>,
-}
-
-/// One round of [`Engine::run_due`]: the cells with a frame, their frames,
-/// and the streaming ones' batch.
-#[derive(Debug, Default)]
-struct Round {
-    ids: Vec<CellId>,
-    frames: Vec<Frame>,
-    /// Indices into `ids` of the streaming cells, in batch order.
-    streaming: Vec<usize>,
-    batch: StepBatch,
-}
-
-impl Round {
-    fn clear(&mut self) {
-        self.ids.clear();
-        self.frames.clear();
-        self.streaming.clear();
-        self.batch.clear();
-    }
 }
 
 impl<M: Model> std::fmt::Debug for Engine<M> {
@@ -377,100 +358,6 @@ impl<M: Model> Engine<M> {
             None => self.containers.get(cell)?.shape.id.clone(),
         };
         self.calibrations.lock().ok()?.get(&id).cloned()
-    }
-
-    /// Cells with a frame waiting.
-    pub fn due(&self) -> usize {
-        self.cells
-            .values()
-            .filter(|s| s.pipe.frames_waiting() > 0)
-            .count()
-    }
-
-    /// Runs the model on every waiting frame: streaming cells are stacked
-    /// into one batch per round (one frame per cell), window cells run alone.
-    pub fn run_due(
-        &mut self,
-        now_ns: i64,
-        out: &mut Vec<(CellId, Outbound)>,
-    ) -> Result<(), M::Error> {
-        let mut round = std::mem::take(&mut self.round);
-        let r = self.run_rounds(&mut round, now_ns, out);
-        self.round = round;
-        r
-    }
-
-    fn run_rounds(
-        &mut self,
-        round: &mut Round,
-        now_ns: i64,
-        out: &mut Vec<(CellId, Outbound)>,
-    ) -> Result<(), M::Error> {
-        loop {
-            round.clear();
-            for (id, slot) in self.cells.iter_mut() {
-                if let Some(f) = slot.pipe.next_frame() {
-                    round.ids.push(id.clone());
-                    round.frames.push(f);
-                }
-            }
-            if round.ids.is_empty() {
-                return Ok(());
-            }
-            for (i, (id, frame)) in round.ids.iter().zip(&round.frames).enumerate() {
-                let Some(slot) = self.cells.get_mut(id) else {
-                    continue;
-                };
-                match slot.pipe.mode() {
-                    Mode::Streaming => {
-                        round.batch.push(&frame.audio, &frame.ft, &slot.pipe.state);
-                        round.streaming.push(i);
-                    }
-                    Mode::Window { .. } => {
-                        if let Some((a, f, n)) = slot.pipe.window_due(frame) {
-                            let y = self.model.window(&a, &f, n)?;
-                            let h = y.last().copied().unwrap_or(f32::NAN);
-                            self.publish_estimate(id, frame, h, now_ns, out);
-                        }
-                    }
-                }
-            }
-            if round.streaming.is_empty() {
-                continue;
-            }
-            self.model.step_batch(&mut round.batch)?;
-            self.stats.batch(round.streaming.len());
-            for (b, (&i, &h)) in round.streaming.iter().zip(&round.batch.y).enumerate() {
-                let id = &round.ids[i];
-                if let Some(slot) = self.cells.get_mut(id) {
-                    round.batch.state_into(b, &mut slot.pipe.state);
-                }
-                self.publish_estimate(id, &round.frames[i], h, now_ns, out);
-            }
-        }
-    }
-
-    fn publish_estimate(
-        &mut self,
-        id: &CellId,
-        frame: &crate::align::Frame,
-        h: f32,
-        now_ns: i64,
-        out: &mut Vec<(CellId, Outbound)>,
-    ) {
-        let Some(slot) = self.cells.get_mut(id) else {
-            return;
-        };
-        let mut actions = std::mem::take(&mut self.actions);
-        if let Some(e) = slot.pipe.on_estimate_into(frame, h, now_ns, &mut actions) {
-            slot.note_course(&e, now_ns);
-            if e.acquisition_time_ns >= slot.live_since_ns {
-                slot.stats.estimate(now_ns - e.acquisition_time_ns);
-            }
-            out.push((id.clone(), Outbound::Estimate(e)));
-        }
-        self.apply(id, &mut actions, now_ns, out);
-        self.actions = actions;
     }
 
     /// Timers: controller heartbeats and stalls, live profiles, idle cells.

@@ -4,7 +4,8 @@
 //!
 //! Robot commands are signed here with the cell's command key
 //! (`pour_proto::auth`), and never wait behind the pour log: SQLite writes
-//! run on a thread of their own.
+//! run on a thread of their own. Nor do they wait behind the estimates: they
+//! come on a lane of their own ([`Outputs`]), which is emptied first.
 
 use std::collections::HashSet;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -15,13 +16,75 @@ use pour_proto::keys::{self, CellId, Stream};
 use pour_proto::v1::{PourCommand, PourState, PourStatus};
 use pour_zenoh::zenoh::{Session, Wait};
 use pour_zenoh::{encode, now_ns};
-use tokio::sync::mpsc::UnboundedReceiver;
+use tokio::sync::mpsc::{UnboundedReceiver, UnboundedSender, unbounded_channel};
 use tokio::task::JoinHandle;
 
 use crate::declared::Publishers;
 use crate::engine::{Outbound, PourSummary};
 use crate::pourlog::{PourLog, to_record};
 use crate::router::Router;
+
+type Output = (CellId, Outbound);
+
+/// Where the workers' outputs go: robot commands on a lane of their own.
+#[derive(Debug, Clone)]
+pub(crate) struct Outputs {
+    commands: UnboundedSender<Output>,
+    rest: UnboundedSender<Output>,
+}
+
+/// The publication task's ends of [`Outputs`].
+pub(crate) struct Inputs {
+    commands: UnboundedReceiver<Output>,
+    rest: UnboundedReceiver<Output>,
+    /// A command went out last: one other output may go next.
+    owed: bool,
+}
+
+impl Outputs {
+    pub(crate) fn channel() -> (Outputs, Inputs) {
+        let (commands, commands_rx) = unbounded_channel();
+        let (rest, rest_rx) = unbounded_channel();
+        let inputs = Inputs {
+            commands: commands_rx,
+            rest: rest_rx,
+            owed: false,
+        };
+        (Outputs { commands, rest }, inputs)
+    }
+
+    /// Err once the publication task has gone.
+    pub(crate) fn send(&self, out: Output) -> Result<(), ()> {
+        let lane = match out.1 {
+            Outbound::Robot(_) => &self.commands,
+            _ => &self.rest,
+        };
+        lane.send(out).map_err(|_| ())
+    }
+}
+
+impl Inputs {
+    /// The next output: a robot command before anything queued, but never
+    /// two in a row while something else waits. A command waits behind one
+    /// output at most, and the stops repeated to bridges that never answer
+    /// (hundreds of cells, 20 a second each) cannot starve the estimates.
+    async fn recv(&mut self) -> Option<Output> {
+        if std::mem::take(&mut self.owed)
+            && let Ok(o) = self.rest.try_recv()
+        {
+            return Some(o);
+        }
+        tokio::select! {
+            biased;
+            Some(c) = self.commands.recv() => {
+                self.owed = true;
+                Some(c)
+            }
+            Some(o) = self.rest.recv() => Some(o),
+            else => None,
+        }
+    }
+}
 
 /// Publishes the workers' outputs until every worker has gone.
 pub(crate) fn spawn(
@@ -31,7 +94,7 @@ pub(crate) fn spawn(
     sharded: bool,
     command_keys: Option<Arc<Keyring>>,
     log_failures: Arc<AtomicU64>,
-    mut outputs: UnboundedReceiver<(CellId, Outbound)>,
+    mut outputs: Inputs,
 ) -> JoinHandle<()> {
     let pour_logger = spawn_pour_logger(session.clone(), log, sharded, log_failures);
     tokio::spawn(async move {
@@ -173,5 +236,37 @@ fn log_pour(
         if let Err(e) = session.put(keys::pour_record(cell), record).wait() {
             tracing::warn!(%cell, "publishing the pour record: {e}");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_command_overtakes_the_queue_and_a_flood_of_them_starves_nothing() {
+        let (out, mut inputs) = Outputs::channel();
+        let cell = CellId::new("lab", "c1").unwrap();
+        let send = |command: bool| {
+            let o = match command {
+                true => Outbound::Robot(PourCommand::default()),
+                false => Outbound::Status(PourStatus::default()),
+            };
+            out.send((cell.clone(), o)).unwrap();
+        };
+        [false, false, false, true, true, true]
+            .into_iter()
+            .for_each(send);
+        let mut order = Vec::new();
+        for _ in 0..6 {
+            let (_, o) = inputs.recv().await.unwrap();
+            order.push(matches!(o, Outbound::Robot(_)));
+        }
+        assert_eq!(order, [true, false, true, false, true, false]);
+        drop(out);
+        assert!(
+            inputs.recv().await.is_none(),
+            "closed once every sender has gone"
+        );
     }
 }

@@ -85,7 +85,7 @@ pub async fn start(session: Session, cfg: ServiceConfig) -> Result<Service, Serv
         )
     );
     let shard = sharded.map(|(_, w)| Arc::new(Mutex::new(Ownership::new(w, now_ns()))));
-    let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel();
+    let (out_tx, out_rx) = publish::Outputs::channel();
     let workers = cfg.workers.max(1);
     let parts: Snapshots = Arc::new(Mutex::new(vec![ServiceSnapshot::default(); workers]));
     let book = log

@@ -14,18 +14,15 @@ use std::time::{Duration, Instant};
 use pour_proto::keys::CellId;
 use pour_proto::v1::PourState;
 use pour_zenoh::steady_now_ns;
-use tokio::sync::mpsc::UnboundedSender;
 
 use crate::cell::SharedCalibrations;
 use crate::config::ServiceConfig;
 use crate::engine::{Engine, Outbound};
 use crate::error::{ServiceError, zerr};
+use crate::publish::Outputs;
 use crate::router::{Routed, WorkerQueue};
 use crate::runner::OnnxModel;
 use crate::stats::{CellSnapshot, ServiceSnapshot};
-
-/// Where the workers' outputs go (the publication task).
-pub(crate) type Outputs = UnboundedSender<(CellId, Outbound)>;
 
 /// Each worker's latest snapshot, for the stats task to merge.
 pub(crate) type Snapshots = Arc<Mutex<Vec<ServiceSnapshot>>>;
@@ -183,6 +180,11 @@ struct Timers {
     batch_window: Duration,
 }
 
+/// Hands the publication task what the engine produced; false once it has gone.
+fn send(out: &Outputs, outputs: &mut Vec<(CellId, Outbound)>) -> bool {
+    outputs.drain(..).all(|o| out.send(o).is_ok())
+}
+
 /// The worker loop; returns when its queue or its output closes.
 fn run(mut engine: Engine, w: Worker<'_>) {
     let Worker {
@@ -221,17 +223,25 @@ fn run(mut engine: Engine, w: Worker<'_>) {
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,
         }
-        if let Err(e) = engine.run_due(steady_now_ns(), &mut outputs) {
-            tracing::error!(worker = index, "model call failed: {e}");
+        // A round that decides a stop ends the call: the stop goes out
+        // before the next round's model call.
+        loop {
+            match engine.run_due_until_stop(steady_now_ns(), &mut outputs) {
+                Ok(true) if send(out, &mut outputs) => {}
+                Ok(true) => return,
+                Ok(false) => break,
+                Err(e) => {
+                    tracing::error!(worker = index, "model call failed: {e}");
+                    break;
+                }
+            }
         }
         if Instant::now() >= next_tick {
             engine.tick(steady_now_ns(), &mut outputs);
             next_tick = Instant::now() + timers.tick;
         }
-        for o in outputs.drain(..) {
-            if out.send(o).is_err() {
-                return;
-            }
+        if !send(out, &mut outputs) {
+            return;
         }
         if Instant::now() >= next_snapshot {
             next_snapshot = Instant::now() + Duration::from_millis(500);

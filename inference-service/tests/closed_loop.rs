@@ -33,6 +33,9 @@ struct Outcome {
     target_mm: f32,
     profile_error_mm: Option<f32>,
     estimates: usize,
+    /// The filter's rate at its third estimate with a sigma (the flow just
+    /// established), and the true level's over the 0.5 s before, mm/s.
+    onset_rates_mm_s: Option<(f32, f64)>,
 }
 
 /// A pour that must end Done.
@@ -84,12 +87,19 @@ fn run<M: Model>(
     let mut started = false;
     let mut bottle_empty_s = None;
     let mut done_s: Option<f64> = None;
+    let mut truth_course = std::collections::VecDeque::new();
+    let mut onset_rates = None;
+    let mut with_sigma = 0;
     while cell.time_s() < 90.0 {
         cell.step(0.001, &mut out);
         if started && bottle_empty_s.is_none() && cell.truth().source_volume_ml < 0.5 {
             bottle_empty_s = Some(cell.time_s());
         }
         let now = T0 + (cell.time_s() * 1e9) as i64 + 2_000_000;
+        truth_course.push_back((cell.time_s(), cell.truth().h_air_mm));
+        while truth_course.len() > 500 {
+            truth_course.pop_front();
+        }
         let mut msgs = Vec::new();
         enc.encode(&out, |m| msgs.push(m)).unwrap();
         for m in &msgs {
@@ -126,6 +136,14 @@ fn run<M: Model>(
                 estimates += 1;
                 let e = o.estimate.unwrap();
                 last_estimate = e.h_air_smoothed_mm;
+                with_sigma += usize::from(e.sigma_mm > 0.0);
+                if onset_rates.is_none()
+                    && with_sigma == 3
+                    && let (Some(a), Some(b)) = (truth_course.front(), truth_course.back())
+                {
+                    let truth_rate = (b.1 - a.1) / (b.0 - a.0).max(1e-3);
+                    onset_rates = Some((e.dh_air_dt_mm_s, truth_rate));
+                }
                 if std::env::var("TRACE").is_ok() && estimates % 10 == 0 {
                     eprintln!(
                         "{:.2} s {:?} raw {:.1} smooth {:.1} truth {:.1} rate {:.1}",
@@ -176,6 +194,7 @@ fn run<M: Model>(
         target_mm,
         profile_error_mm: profile_error,
         estimates,
+        onset_rates_mm_s: onset_rates,
     }
 }
 
@@ -321,6 +340,14 @@ fn a_model_stuck_below_the_target_is_outvoted_by_the_scale_from_the_flow_onset()
     assert_eq!(o.state, PourState::Done, "{}", o.fault_reason);
     // The scale alone (1 Hz, late) carries the pour to its target.
     assert!(err.abs() < 8.0, "off by {err:.1} mm");
+    // ...and from the moment the flow is established, the filter knows how
+    // fast the level falls: the readings that weighed liquid before it tell.
+    let (rate, truth) = o.onset_rates_mm_s.expect("an estimate with a sigma");
+    eprintln!("rate at the onset {rate:.2} mm/s, the level's {truth:.2}");
+    assert!(
+        truth < -1.0 && (f64::from(rate) - truth).abs() < 0.5 * truth.abs(),
+        "rate {rate:.2} mm/s at the onset, the level's {truth:.2}"
+    );
 }
 
 /// An operator places the cup and starts at once: the scale (1 Hz, late by

@@ -116,6 +116,35 @@ fn an_impossible_air_temperature_is_refused_and_the_rest_of_the_info_kept() {
 }
 
 #[test]
+fn a_container_no_arm_could_fill_is_refused_and_the_cell_keeps_its_own() {
+    use pour_proto::v1::CellInfo;
+    let mut e = engine();
+    let cell = CellId::new("lab", "c1").unwrap();
+    let mut out = Vec::new();
+    let info = |spec| CellInfo {
+        container: Some(spec),
+        ..CellInfo::default()
+    };
+    e.handle(
+        &cell,
+        Inbound::Info(info(Container::builtin(2).unwrap().to_spec())),
+        T0,
+        &mut out,
+    );
+    // A peer's description a kilometre tall: its resonance table alone
+    // would have held the worker for hours.
+    let mut tall = Container::builtin(1).unwrap().to_spec();
+    tall.height_mm = 1e6;
+    if let Some(rim) = tall.profile.last_mut() {
+        rim.height_mm = 1e6;
+    }
+    e.handle(&cell, Inbound::Info(info(tall)), T0, &mut out);
+    let (_, stats) = e.cells().find(|(id, _)| **id == cell).unwrap();
+    assert_eq!(stats.rejected, 1);
+    assert_eq!(e.status(&cell).unwrap().container_id, "c2");
+}
+
+#[test]
 fn an_operators_container_outranks_the_info_and_outlives_silence() {
     use pour_proto::v1::{CellInfo, Target, TargetRequest};
     let mut e = engine();
@@ -201,4 +230,107 @@ fn only_a_well_formed_payload_makes_a_cell_and_no_more_than_the_limit() {
         e.cells().find(|(id, _)| **id == kept).unwrap().1.messages,
         2
     );
+}
+
+fn halts(o: &(CellId, Outbound)) -> bool {
+    use pour_proto::v1::CommandKind;
+    matches!(&o.1, Outbound::Robot(c) if c.kind == CommandKind::Stop as i32)
+}
+
+fn inbound(is_audio: bool, bytes: &[u8]) -> Inbound {
+    match is_audio {
+        true => Inbound::Audio(bytes.to_vec()),
+        false => Inbound::Ft(bytes.to_vec()),
+    }
+}
+
+/// A pour toward a target whose last seconds arrive at once (a worker
+/// that fell behind): the round that decides the stop ends the call, so
+/// that the worker sends the stop before the next model call, and the next
+/// calls do the rest: the same estimates and the same stop as one call
+/// that runs every round.
+#[test]
+fn a_round_that_stops_a_robot_ends_the_call() {
+    let cell = CellId::new("lab", "c0").unwrap();
+    let msgs = common::encoded_pour(Scenario::new(Container::builtin(1).unwrap(), 4), T0, 14.0);
+    let (head, tail) = msgs.split_at(msgs.len() / 4);
+    let start = |e: &mut Engine| {
+        let mut out = Vec::new();
+        choose(e, &cell, 1, T0);
+        let (tx, _rx) = tokio::sync::oneshot::channel();
+        let req = pour_proto::v1::TargetRequest::start_at_h_air_mm(105.0);
+        e.handle(&cell, Inbound::Target(req, tx), T0, &mut out);
+        for (is_audio, bytes, t) in head {
+            e.handle(&cell, inbound(*is_audio, bytes), *t, &mut out);
+            e.run_due(*t, &mut out).unwrap();
+        }
+        for (is_audio, bytes, t) in tail {
+            e.handle(&cell, inbound(*is_audio, bytes), *t, &mut out);
+        }
+        assert!(!out.iter().any(halts), "no stop before the tail");
+    };
+    let now = tail.last().unwrap().2;
+    let (mut whole, mut stepwise) = (engine(), engine());
+    start(&mut whole);
+    start(&mut stepwise);
+    let mut all = Vec::new();
+    whole.run_due(now, &mut all).unwrap();
+    assert_eq!(all.iter().filter(|o| halts(o)).count(), 1, "one stop");
+
+    let mut out = Vec::new();
+    assert!(
+        stepwise.run_due_until_stop(now, &mut out).unwrap(),
+        "it stopped early"
+    );
+    assert!(
+        out.iter().rev().take(8).any(halts),
+        "the stop is among the last outputs"
+    );
+    assert!(stepwise.due() > 0, "frames were left for the next call");
+    let left = out.len();
+    while stepwise.run_due_until_stop(now, &mut out).unwrap() {}
+    assert!(out.len() > left);
+    let estimates = |o: &[(CellId, Outbound)]| {
+        o.iter()
+            .filter_map(|(_, o)| match o {
+                Outbound::Estimate(e) => Some(e.sequence),
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(estimates(&out), estimates(&all));
+    assert_eq!(out.iter().filter(|o| halts(o)).count(), 1);
+}
+
+#[test]
+fn a_guess_beyond_the_container_is_served_at_its_rim_or_bottom() {
+    // Container 8 is 78 mm deep and the model never saw it: before the
+    // flow it guesses air columns no mug of that depth can hold.
+    let mut e = engine();
+    let cell = CellId::new("lab", "c8").unwrap();
+    let (_, _) = choose(&mut e, &cell, 8, T0);
+    let mut out = Vec::new();
+    let scenario = Scenario::new(Container::builtin(8).unwrap(), 3);
+    for (is_audio, bytes, t) in common::encoded_pour(scenario, T0, 2.0) {
+        e.handle(&cell, inbound(is_audio, &bytes), t, &mut out);
+        e.run_due(t, &mut out).unwrap();
+    }
+    let served: Vec<(f32, f32)> = out
+        .iter()
+        .filter_map(|(_, o)| match o {
+            Outbound::Estimate(est) => Some((est.message.h_air_mm, est.message.h_air_smoothed_mm)),
+            _ => None,
+        })
+        .collect();
+    assert!(served.len() > 100, "{} estimates", served.len());
+    assert!(
+        served.iter().any(|(raw, _)| !(0.0..=78.0).contains(raw)),
+        "the model guessed within the mug: nothing to bound"
+    );
+    let beyond: Vec<f32> = served
+        .iter()
+        .map(|(_, s)| *s)
+        .filter(|s| !(0.0..=78.0).contains(s))
+        .collect();
+    assert!(beyond.is_empty(), "served beyond the mug: {beyond:?}");
 }

@@ -12,6 +12,13 @@ use pour_proto::v1::ScaleReading;
 use super::CellPipeline;
 use super::witness::{MassPrior, scale_air_mm};
 
+/// Readings held from a pour's start to its flow's establishment (a few
+/// seconds of a scale that reads once a second).
+const HELD_READINGS: usize = 8;
+/// A reading this much over the weight at the start weighed liquid (and
+/// not the scale's noise and rounding), g.
+const LIQUID_G: f64 = 3.0;
+
 impl CellPipeline {
     /// Scale readings are not a model input; they give the truth for the log.
     pub fn push_scale(&mut self, msg: &ScaleReading, now_ns: i64) {
@@ -20,7 +27,13 @@ impl CellPipeline {
             self.last_scale = Some(*msg);
             let t = self.clock.scale_time(msg.time_ns, now_ns);
             self.start_weight.reading(t, msg.mass_g);
-            self.weigh(msg, now_ns);
+            if self.scale_ref.is_none() {
+                if self.scale_in_pour.len() >= HELD_READINGS {
+                    self.scale_in_pour.pop_front();
+                }
+                self.scale_in_pour.push_back((t, msg.mass_g));
+            }
+            self.weigh(t, msg.mass_g);
         }
     }
 
@@ -48,18 +61,31 @@ impl CellPipeline {
     pub(super) fn weigh_the_start(&mut self, start_ns: i64) {
         let delay_ns = (f64::from(self.cfg.height.scale_delay_s) * 1e9) as i64;
         self.start_weight.start(start_ns, delay_ns);
+        self.scale_in_pour.clear();
     }
 
-    /// The flow has just been established: the level as last weighed.
+    /// The flow has just been established: the level as last weighed, and
+    /// as weighed by the readings before it that showed liquid arriving
+    /// (their ages tell the filter the rate the flow has had).
     pub(super) fn weigh_at_onset(&mut self, now_ns: i64) {
+        let start_g = self.start_weight.mass_g();
+        let held = std::mem::take(&mut self.scale_in_pour);
+        let last = held.back().map(|(t, _)| *t);
+        for (t, mass_g) in held {
+            let weighed_liquid = start_g.is_some_and(|g| mass_g - g >= LIQUID_G);
+            if weighed_liquid && Some(t) != last {
+                self.weigh(t, mass_g);
+            }
+        }
         if let Some(reading) = self.last_scale {
-            self.weigh(&reading, now_ns);
+            let t = self.clock.scale_time(reading.time_ns, now_ns);
+            self.weigh(t, reading.mass_g);
         }
     }
 
     /// Only once the flow is established, as the filter's level at the
     /// onset anchors a scale that weighs only the gain.
-    fn weigh(&mut self, msg: &ScaleReading, now_ns: i64) {
+    fn weigh(&mut self, t: i64, mass_g: f64) {
         if let (Some(shape), Some(_)) = (self.controller.shape(), self.scale_ref)
             && let Some(w) = scale_air_mm(
                 shape,
@@ -68,12 +94,11 @@ impl CellPipeline {
                     tolerance: self.cfg.height.container_mass_tolerance.into(),
                     accuracy_g: self.cfg.height.scale_accuracy_g.into(),
                 },
-                msg.mass_g,
+                mass_g,
                 self.start_weight.mass_g(),
                 self.scale_ref,
             )
         {
-            let t = self.clock.scale_time(msg.time_ns, now_ns);
             self.height.scale_air_mm(t, w.air_mm, w.absolute_std_mm);
         }
     }
