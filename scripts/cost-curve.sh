@@ -8,7 +8,11 @@
 #
 #   scripts/cost-curve.sh [CELLS...]        (default 100 500 1000 2000)
 #
-# About 45 s per count. Other work on the machine disturbs the figures: the
+# About 45 s per count; then the stop path: the bench again at 100 and 2000
+# cells with 8 probe cells pouring among the load cells, 40 s measured (about
+# 20 stops a count), for the sensor-to-stop table (3-4 minutes more).
+# POUR_COST_CURVE_STOPS="" skips that pass. Other work on the machine
+# disturbs the figures: the
 # load average is recorded before and after the run.
 # POUR_COST_CURVE_NOTE is a line added to cost-curve.md (e.g. what else ran).
 set -euo pipefail
@@ -36,6 +40,13 @@ sampler=$!
 POUR_COST_CURVE_CSV="$out/cost-curve.csv" POUR_COST_CURVE_PNG="$png" \
   cargo bench --locked -p pour-edge --bench capacity -- "${counts[@]}" >"$work/table.md" \
   2>"$work/bench.err" || { kill "$sampler"; cat "$work/bench.err" >&2; exit 1; }
+stops=(${POUR_COST_CURVE_STOPS-100 2000})
+if [ ${#stops[@]} -gt 0 ]; then
+  echo "the stop path: ${stops[*]} cells with 8 probe cells pouring..." >&2
+  POUR_CAPACITY_PROBES=8 POUR_CAPACITY_MEASURE_S=40 POUR_COST_CURVE_CSV="$work/stops.csv" \
+    cargo bench --locked -p pour-edge --bench capacity -- "${stops[@]}" >"$work/stops.md" \
+    2>>"$work/bench.err" || { kill "$sampler"; cat "$work/bench.err" >&2; exit 1; }
+fi
 kill "$sampler"
 grep '^capacity: ' "$work/bench.err" >&2 || true
 load_after="$(cut -d' ' -f1-3 /proc/loadavg)"
@@ -58,6 +69,16 @@ cat "$work/table.md" >&2
   [ -z "${POUR_COST_CURVE_NOTE:-}" ] || { echo; echo "$POUR_COST_CURVE_NOTE"; }
   echo
   cat "$work/table.md"
+  if [ -s "$work/stops.md" ]; then
+    echo
+    echo "## The stop path"
+    echo
+    echo "The bench again at ${stops[*]} cells with 8 probe cells pouring closed loop among the"
+    echo "load cells, 40 s measured ([../benchmarks.md](../benchmarks.md#sensor-to-stop)); its"
+    echo "own rows first (the probes' simulator and bridges in the mesh, and their pours)."
+    echo
+    cat "$work/stops.md"
+  fi
   echo
   echo "What the bench said of each count (cells heard before the warm-up, and the"
   echo "service's own counts then):"

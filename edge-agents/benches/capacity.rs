@@ -24,6 +24,10 @@
 
 #[path = "capacity/curve.rs"]
 mod curve;
+#[path = "capacity/probe.rs"]
+mod probe;
+#[path = "capacity/served.rs"]
+mod served;
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -36,7 +40,10 @@ use pour_inference::engine::EngineConfig;
 use pour_inference::service::{self, ServiceConfig};
 use pour_proto::keys::{self, Key, Stream};
 use pour_proto::v1::HeightEstimate;
+use pour_zenoh::zenoh::Session;
 use pour_zenoh::{ZenohArgs, decode, free_loopback_endpoint};
+use probe::{Probe, StopRow};
+use served::{Served, cpu_seconds};
 
 const HOPS_PER_S: f64 = 62.5;
 /// Before the warm-up, the generator's cells must all have been heard: at
@@ -47,9 +54,18 @@ const FIRST_ESTIMATES: Duration = Duration::from_secs(30);
 /// receive thread is held up matching keys, `Resource::get_matches`).
 const RAMP_CELLS_PER_S: f64 = 50.0;
 const WARM_UP: Duration = Duration::from_secs(10);
+/// The measured phase, unless `POUR_CAPACITY_MEASURE_S` says otherwise.
 const MEASURE: Duration = Duration::from_secs(20);
+/// Closed-loop probe cells pouring among the load cells, for the
+/// sensor-to-stop legs: none unless `POUR_CAPACITY_PROBES` asks (8 in the
+/// scripts), so that the cost curve's rows measure the load cells alone,
+/// as before the probes existed.
+const PROBES: usize = 0;
 const DEFAULT_COUNTS: [usize; 4] = [100, 500, 1000, 2000];
 const ONE_COUNT_ENV: &str = "POUR_CAPACITY_CELLS";
+/// A Zenoh configuration file for the service's session and the generator's
+/// (the wire bench's transport settings, `scripts/wire.sh`).
+const ZENOH_CONFIG_ENV: &str = "POUR_CAPACITY_ZENOH_CONFIG";
 const CELL_PREFIX: &str = "load";
 
 /// What the estimate subscriber counts. Sized before the base memory is
@@ -72,30 +88,6 @@ impl Tally {
         self.per_cell.iter_mut().for_each(|n| *n = 0);
         self.latency.clear();
     }
-}
-
-/// CPU seconds (user + system) of a process so far.
-fn cpu_seconds(pid: &str) -> f64 {
-    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-        return 0.0;
-    };
-    // Fields after the parenthesised command name; utime and stime are 14 and 15.
-    let rest = stat.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (ticks(11) + ticks(12)) / 100.0
-}
-
-/// This process's resident memory (VmRSS), KiB.
-fn rss_kib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("VmRSS:"))
-                .and_then(|v| v.split_whitespace().next()?.parse().ok())
-        })
-        .unwrap_or(f64::NAN)
 }
 
 /// Sends `enable` or `disable` to perf's control FIFO, if there is one.
@@ -121,11 +113,12 @@ impl Drop for Generator {
     }
 }
 
-async fn measure(cells: usize, workers: usize) -> Result<Row> {
-    let site = format!("cap{cells}");
+/// The service in this process, listening on a fresh loopback endpoint.
+async fn serve_here(site: &str, cells: usize, workers: usize) -> Result<(Session, String, Served)> {
     let endpoint = free_loopback_endpoint()?;
     let session = pour_zenoh::open(&ZenohArgs {
         listen: vec![endpoint.clone()],
+        config: zenoh_config(),
         ..ZenohArgs::loopback()
     })
     .await?;
@@ -140,7 +133,7 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     let svc = service::start(
         session.clone(),
         ServiceConfig {
-            site: Some(site.clone()),
+            site: Some(site.to_owned()),
             model,
             workers,
             engine,
@@ -149,6 +142,28 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
     )
     .await
     .context("starting the service (is ORT_DYLIB_PATH set? `make bench` sets it)")?;
+    Ok((session, endpoint, Served::Here(svc)))
+}
+
+/// The service elsewhere, behind the router at `router`.
+async fn serve_elsewhere(site: &str, router: &str) -> Result<(Session, String, Served)> {
+    let session = pour_zenoh::open(&ZenohArgs {
+        mode: Some("client".into()),
+        connect: vec![router.to_owned()],
+        no_multicast_scouting: true,
+        ..ZenohArgs::default()
+    })
+    .await?;
+    let svc = Served::elsewhere(&session, site).await?;
+    Ok((session, router.to_owned(), svc))
+}
+
+async fn measure(cells: usize, workers: usize) -> Result<(Row, Option<StopRow>)> {
+    let site = format!("cap{cells}");
+    let (session, endpoint, svc) = match std::env::var("POUR_CAPACITY_CONNECT") {
+        Ok(router) => serve_elsewhere(&site, &router).await?,
+        Err(_) => serve_here(&site, cells, workers).await?,
+    };
 
     let tally = Arc::new(Mutex::new(Tally::new(cells)));
     let t2 = tally.clone();
@@ -177,17 +192,32 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    // The base: the service started, nothing heard yet.
+    let probe = match env_number("POUR_CAPACITY_PROBES").unwrap_or(PROBES) {
+        0 => None,
+        n => Some(Probe::start(&session, &site, &endpoint, n).await?),
+    };
+    // The base: the service (and the probe's bridges) started, no load yet.
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let rss_base = rss_kib();
+    let rss_base = svc.rss_kib();
 
     let ramp = Duration::from_secs_f64(cells as f64 / RAMP_CELLS_PER_S);
-    let child = Command::new(env!("CARGO_BIN_EXE_pour-edge"))
+    // One session stands for a process of many cells, a peer; one per cell
+    // for as many agents, each a client as on a cell's machine (peers would
+    // link with each other, every pair).
+    let sessions = env_number("POUR_CAPACITY_SESSIONS").unwrap_or(1);
+    let mode = if sessions > 1 { "client" } else { "peer" };
+    let mut generator = Command::new(env!("CARGO_BIN_EXE_pour-edge"));
+    generator
         .args(["load", "--site", &site, "--cells", &cells.to_string()])
+        .args(["--sessions", &sessions.to_string()])
         .args(["--prefix", CELL_PREFIX, "--seconds", "600"])
         .args(["--ramp-s", &ramp.as_secs_f64().to_string()])
-        .args(["--mode", "peer", "--no-multicast-scouting"])
-        .args(["--connect", &endpoint])
+        .args(["--mode", mode, "--no-multicast-scouting"])
+        .args(["--connect", &endpoint]);
+    if let Some(config) = zenoh_config() {
+        generator.arg("--config").arg(config);
+    }
+    let child = generator
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .spawn()
@@ -213,33 +243,45 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         WARM_UP.as_secs()
     );
     tokio::time::sleep(WARM_UP).await;
-    let dropped_before = dropped(&svc);
-    let batches_before = batches(&svc);
+    let before = svc.counts();
     if let Ok(mut t) = tally.lock() {
         t.reset();
     }
-    let (svc_cpu0, gen_cpu0) = (cpu_seconds("self"), cpu_seconds(&gen_pid));
+    let (svc_cpu0, gen_cpu0) = (svc.cpu_seconds(), cpu_seconds(&gen_pid));
     perf_ctl("enable");
-    let began = Instant::now();
-    tokio::time::sleep(MEASURE).await;
+    let (began, began_ns) = (Instant::now(), pour_zenoh::now_ns());
+    let measure =
+        env_number("POUR_CAPACITY_MEASURE_S").map_or(MEASURE, |s| Duration::from_secs(s as u64));
+    tokio::time::sleep(measure).await;
     let elapsed = began.elapsed().as_secs_f64();
     perf_ctl("disable");
-    let (svc_cpu1, gen_cpu1) = (cpu_seconds("self"), cpu_seconds(&gen_pid));
-    let rss_end = rss_kib();
+    let stops = probe.as_ref().map(|p| {
+        let legs = p.legs(began_ns, pour_zenoh::now_ns());
+        eprintln!(
+            "capacity: {} stops timed on {} probe cells ({} without a match)",
+            legs.stops,
+            p.cells(),
+            legs.unmatched
+        );
+        StopRow::new(cells, &legs)
+    });
+    let (svc_cpu1, gen_cpu1) = (svc.cpu_seconds(), cpu_seconds(&gen_pid));
+    let rss_end = svc.rss_kib();
     let (per_cell, latency) = {
         let t = tally.lock().map_err(|_| anyhow::anyhow!("poisoned"))?;
         (t.per_cell.clone(), t.latency.clone())
     };
     // Saturating: the per-cell counts are of the cells the service holds,
     // and a cell it forgets (idle, or its worker restarted) takes its own.
-    let dropped = dropped(&svc).saturating_sub(dropped_before);
-    let (calls, frames) = batches(&svc);
-    let calls = calls.saturating_sub(batches_before.0);
+    let after = svc.counts();
+    let dropped = after.dropped().saturating_sub(before.dropped());
+    let calls = after.batches.saturating_sub(before.batches);
     eprintln!(
         "capacity: {calls} model calls in the measured phase, {:.1} cells per call",
-        (frames - batches_before.1) / calls.max(1) as f64
+        (after.frames - before.frames) / calls.max(1) as f64
     );
     drop(generator);
+    drop(probe);
     drop(svc);
     let _ = session.close().await;
 
@@ -248,7 +290,7 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         .iter()
         .filter(|&&n| n as f64 >= 0.95 * HOPS_PER_S * elapsed)
         .count();
-    Ok(Row {
+    let row = Row {
         cells,
         rate: total as f64 / elapsed,
         needed: cells as f64 * HOPS_PER_S,
@@ -262,71 +304,43 @@ async fn measure(cells: usize, workers: usize) -> Result<Row> {
         rss_mib: rss_end / 1024.0,
         kib_per_cell: (rss_end - rss_base) / cells as f64,
         dropped,
-    })
+    };
+    Ok((row, stops))
 }
 
-/// What the service's snapshot says of its cells.
-fn served(svc: &service::Service) -> String {
-    svc.snapshot
-        .lock()
-        .map(|s| {
-            let sum = |f: fn(&pour_inference::stats::CellSnapshot) -> u64| {
-                s.cells.iter().map(f).sum::<u64>()
-            };
-            format!(
-                "the service has {} cells, {} messages, {} estimates, {} lost, {} refused",
-                s.cells.len(),
-                sum(|c| c.messages),
-                sum(|c| c.estimates),
-                s.unroutable,
-                s.cells_refused
-            )
-        })
-        .unwrap_or_default()
+/// What the service's snapshots say of its cells.
+fn served(svc: &Served) -> String {
+    let c = svc.counts();
+    format!(
+        "the service has {} cells, {} messages, {} estimates, {} lost, {} refused",
+        c.cells, c.messages, c.estimates, c.lost, c.refused
+    )
 }
 
-/// Messages the service dropped or could not use (all cells): lost before
-/// a worker (unroutable, full queues), malformed, rejected, and those of
-/// cells refused beyond the engines' limit.
-fn dropped(svc: &service::Service) -> u64 {
-    svc.snapshot
-        .lock()
-        .map(|s| {
-            s.unroutable
-                + s.cells_refused
-                + s.cells
-                    .iter()
-                    .map(|c| c.malformed + c.rejected)
-                    .sum::<u64>()
-        })
-        .unwrap_or(0)
+fn zenoh_config() -> Option<PathBuf> {
+    std::env::var_os(ZENOH_CONFIG_ENV)
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
 }
 
-/// The service's model calls so far, and the frames they stepped.
-fn batches(svc: &service::Service) -> (u64, f64) {
-    svc.snapshot
-        .lock()
-        .map(|s| (s.batches, s.mean_batch * s.batches as f64))
-        .unwrap_or_default()
+fn env_number(name: &str) -> Option<usize> {
+    std::env::var(name).ok().and_then(|w| w.parse().ok())
 }
 
 fn workers() -> usize {
-    std::env::var("POUR_WORKERS")
-        .ok()
-        .and_then(|w| w.parse().ok())
-        .unwrap_or(2)
+    env_number("POUR_WORKERS").unwrap_or(2)
 }
 
-fn measure_here(cells: usize) -> Result<Row> {
+fn measure_here(cells: usize) -> Result<(Row, Option<StopRow>)> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     rt.block_on(measure(cells, workers()))
 }
 
-/// One count in a fresh process: this bench again, which prints its row
-/// as a CSV line.
-fn measure_apart(cells: usize) -> Result<Row> {
+/// One count in a fresh process: this bench again, which prints its rows
+/// as CSV lines.
+fn measure_apart(cells: usize) -> Result<(Row, Option<StopRow>)> {
     let out = Command::new(std::env::current_exe()?)
         .env(ONE_COUNT_ENV, cells.to_string())
         .stderr(Stdio::inherit())
@@ -334,8 +348,10 @@ fn measure_apart(cells: usize) -> Result<Row> {
         .context("running the bench for one count")?;
     anyhow::ensure!(out.status.success(), "the run of {cells} cells failed");
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().last().context("the run printed no row")?;
-    Row::from_csv(line)
+    let (stops, rows): (Vec<&str>, Vec<&str>) = text.lines().partition(|l| l.starts_with("stops,"));
+    let line = rows.last().context("the run printed no row")?;
+    let stops = stops.last().map(|l| StopRow::from_csv(l)).transpose()?;
+    Ok((Row::from_csv(line)?, stops))
 }
 
 /// Where the CSV goes: `POUR_COST_CURVE_CSV`, else the target directory
@@ -359,7 +375,11 @@ fn main() -> Result<()> {
         .ok()
         .and_then(|n| n.parse().ok())
     {
-        println!("{}", measure_here(cells)?.to_csv());
+        let (row, stops) = measure_here(cells)?;
+        println!("{}", row.to_csv());
+        if let Some(s) = stops {
+            println!("{}", s.to_csv());
+        }
         return Ok(());
     }
     let mut counts: Vec<usize> = std::env::args()
@@ -370,14 +390,22 @@ fn main() -> Result<()> {
         counts = DEFAULT_COUNTS.to_vec();
     }
     println!("{}", curve::TABLE_HEADER);
-    let mut rows = Vec::new();
+    let (mut rows, mut stop_rows) = (Vec::new(), Vec::new());
     for &cells in &counts {
-        let row = match counts.len() {
+        let (row, stops) = match counts.len() {
             1 => measure_here(cells)?,
             _ => measure_apart(cells)?,
         };
         println!("{}", row.to_markdown());
         rows.push(row);
+        stop_rows.extend(stops);
+    }
+    if !stop_rows.is_empty() {
+        println!("\nSensor to stop, p50 / p99 (ms), over the stops of the probe cells:\n");
+        println!("{}", probe::STOP_TABLE_HEADER);
+        stop_rows
+            .iter()
+            .for_each(|s| println!("{}", s.to_markdown()));
     }
     let csv = csv_path()?;
     curve::write_csv(&csv, &rows)?;

@@ -61,6 +61,11 @@ pub struct LoadArgs {
     /// never catches up.
     #[arg(long, default_value_t = 0.0)]
     pub ramp_s: f64,
+    /// Zenoh sessions to publish from, the cells dealt out over them in
+    /// turn: a site's agents each have their own, so this many stands for
+    /// as many agents (the wire bench compares 1 with one per cell).
+    #[arg(long, default_value_t = 1)]
+    pub sessions: usize,
 }
 
 impl LoadArgs {
@@ -80,11 +85,15 @@ impl LoadArgs {
     pub async fn execute(self) -> Result<()> {
         let (ids, timelines) = self.cells()?;
         tracing::info!(cells = self.cells, pours = timelines.len(), "replaying");
-        let session = pour_zenoh::open(&self.site.zenoh).await?;
+        anyhow::ensure!(self.sessions >= 1, "--sessions must be at least 1");
+        let mut sessions = Vec::with_capacity(self.sessions);
+        for _ in 0..self.sessions.min(self.cells.max(1)) {
+            sessions.push(pour_zenoh::open(&self.site.zenoh).await?);
+        }
         let (truth, duration) = (self.truth, self.seconds.map(Duration::from_secs_f64));
         let ramp = Duration::from_secs_f64(self.ramp_s.max(0.0));
         let report = shutdown::on_thread("load", move |stop| {
-            run(&session, &ids, &timelines, truth, duration, ramp, stop)
+            run(&sessions, &ids, &timelines, truth, duration, ramp, stop)
         })
         .await?;
         println!(
@@ -192,15 +201,16 @@ fn percentile(sorted: &[i64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)] as f64 / 1e6
 }
 
-/// Publishes `cells`, cell `i` playing `timelines[i % len]`, until `stop` is
-/// set or `duration` has passed. Blocking: give it its own thread
+/// Publishes `cells`, cell `i` playing `timelines[i % len]` from
+/// `sessions[i % len]`, until `stop` is set or `duration` has passed.
+/// Blocking: give it its own thread
 /// ([`crate::shutdown::on_thread`]).
 /// Each cell answers its `info` queryable and holds a liveliness token.
 /// The cells enter their pours at spread-out points, so they do not pour in
 /// lockstep; cell `i` starts `ramp * i / cells` after the first.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
-    session: &Session,
+    sessions: &[Session],
     cells: &[CellId],
     timelines: &[Arc<Timeline>],
     with_truth: bool,
@@ -210,7 +220,7 @@ pub fn run(
 ) -> Result<LoadReport> {
     let ramp_ns = i64::try_from(ramp.as_nanos()).unwrap_or(i64::MAX);
     play(
-        session, cells, timelines, with_truth, duration, stop, None, 1.0, ramp_ns,
+        sessions, cells, timelines, with_truth, duration, stop, None, 1.0, ramp_ns,
     )
 }
 
@@ -232,13 +242,21 @@ pub fn replay(
 ) -> Result<LoadReport> {
     let laps = (!repeat).then_some(1);
     play(
-        session, cells, timelines, with_truth, None, stop, laps, speed, 0,
+        std::slice::from_ref(session),
+        cells,
+        timelines,
+        with_truth,
+        None,
+        stop,
+        laps,
+        speed,
+        0,
     )
 }
 
 #[allow(clippy::too_many_arguments)]
 fn play(
-    session: &Session,
+    sessions: &[Session],
     cells: &[CellId],
     timelines: &[Arc<Timeline>],
     with_truth: bool,
@@ -252,6 +270,7 @@ fn play(
     ramp_ns: i64,
 ) -> Result<LoadReport> {
     anyhow::ensure!(!timelines.is_empty(), "no pours to replay");
+    let session = sessions.first().context("no session to publish from")?;
     let start = now_ns() + 200_000_000;
     let mut infos = HashMap::new();
     let mut outs = Vec::with_capacity(cells.len());
@@ -319,7 +338,8 @@ fn play(
         let out = &mut outs[i];
         let msg = out.player.pop();
         if msg.stream() != Stream::Truth || with_truth {
-            match publishers(out, session, &cells[i], &mut tokens)?.put(&msg) {
+            let from = &sessions[i % sessions.len()];
+            match publishers(out, from, &cells[i], &mut tokens)?.put(&msg) {
                 Ok(()) => report.messages += 1,
                 Err(_) => report.failed += 1,
             }

@@ -8,7 +8,7 @@ use pour_zenoh::zenoh::Config;
 fn every_deploy_config_parses() {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/zenoh");
     let mut files = Vec::new();
-    for dir in ["", "tls", "acl"] {
+    for dir in ["", "tls", "acl", "wire"] {
         for entry in std::fs::read_dir(format!("{root}/{dir}")).unwrap() {
             let path = entry.unwrap().path();
             if path.extension().is_some_and(|e| e == "json5") {

@@ -72,6 +72,10 @@ impl Histogram {
         self.max_ns as f64 / 1e6
     }
 
+    pub fn count(&self) -> u64 {
+        self.total
+    }
+
     pub fn max_ms(&self) -> f64 {
         match self.total {
             0 => f64::NAN,

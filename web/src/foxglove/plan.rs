@@ -312,7 +312,9 @@ mod tests {
         assert_eq!(topics.len(), ch.len(), "distinct topics");
         assert_eq!(MAX_CHANNELS, 10 * 256);
         let sp = ch.iter().find(|c| c.feed == Feed::Spectrogram).unwrap();
-        assert_eq!(sp.topic, "pour/v1/demo/c1/audio/spectrogram");
+        // Beside the audio's key, under it.
+        let audio = cell("c1").stream(Stream::Audio);
+        assert_eq!(sp.topic, format!("{audio}/spectrogram"));
         assert_eq!(sp.schema_name, "foxglove.RawImage");
         assert_eq!(sp.feed.source(), Stream::Audio);
     }
