@@ -31,6 +31,10 @@ const SPLASH_DEPTH_MM: f64 = 0.8;
 /// Lowest Q of an air-column mode (physics.md: "expect broad peaks, Q about
 /// 3-15"); below it the reflection fit is out of its range.
 const MIN_Q: f64 = 3.0;
+/// Share of a transient's click heard directly, not through the air column,
+/// and the corner below which that direct part is weak (a splash crackles).
+const TRANSIENT_DIRECT: f64 = 0.3;
+const TRANSIENT_HIGHPASS_HZ: f64 = 2500.0;
 /// Level of a bubble's ringing relative to its birth click.
 const BUBBLE_RING: f64 = 0.08;
 
@@ -65,6 +69,11 @@ pub struct PourSound {
     jet_lp: OnePole,
     bubbles: Vec<Grain>,
     rng: Rng,
+    /// Its own stream, so that pours without transients sound as before.
+    transient_rng: Rng,
+    transient_prob: f64,
+    /// Takes the low end off the transients heard directly.
+    transient_lp: OnePole,
     drive: SoundDrive,
     bubble_prob: f64,
     jet_amp: f64,
@@ -106,6 +115,9 @@ impl PourSound {
             jet_hp,
             jet_lp,
             bubbles: Vec::with_capacity(64),
+            transient_rng: rng.fork("transients"),
+            transient_prob: 0.0,
+            transient_lp: OnePole::new(TRANSIENT_HIGHPASS_HZ, fs),
             rng,
             drive: SoundDrive::default(),
             bubble_prob: 0.0,
@@ -149,7 +161,7 @@ impl PourSound {
         let kr = std::f64::consts::PI * self.rim_radius_m / (2.0 * l_eff);
         let q_rad = std::f64::consts::PI / (1.0 - (-(kr * kr)).exp()).max(1e-6);
         let q = 1.0 / (1.0 / q_rad + 1.0 / self.wall.wall_q);
-        (q * self.p.q_scale).clamp(MIN_Q, 40.0)
+        (q * self.p.q_scale).clamp(MIN_Q, self.p.max_q.max(MIN_Q))
     }
 
     /// Retunes the resonators and excitation for the current physics state.
@@ -173,6 +185,8 @@ impl PourSound {
         let rate = self.p.bubble_rate * flow * entrain * self.liquid.bubble_factor * pool;
         self.bubble_prob = (rate / self.fs).min(0.5);
         self.jet_amp = self.p.jet_noise_gain * flow * (v / REF_IMPACT_M_S).powi(3);
+        // Drips and splashes follow the stream, not its entrainment.
+        self.transient_prob = (self.p.transient_rate_hz * flow.sqrt() / self.fs).min(0.01);
         self.splash_amp = if flow > 0.0 {
             2.5 * flow * (1.0 - pool) * (v / REF_IMPACT_M_S).powi(2)
         } else {
@@ -204,6 +218,18 @@ impl PourSound {
         if self.bubble_prob > 0.0 && self.rng.unit() < self.bubble_prob {
             self.spawn_bubble();
         }
+        // A drip or splash is heard at the surface as well as through the
+        // air column it excites.
+        let mut transient = 0.0;
+        if self.transient_prob > 0.0 && self.transient_rng.unit() < self.transient_prob {
+            let a = self.p.transient_gain * self.transient_rng.uniform(0.5, 1.5);
+            transient = if self.transient_rng.chance(0.5) {
+                a
+            } else {
+                -a
+            };
+            self.click += transient;
+        }
         // A bubble's birth (pinch-off) is a broadband click, then it rings.
         let mut bubbles = self.click;
         self.click = 0.0;
@@ -217,7 +243,11 @@ impl PourSound {
         let e = bubbles + jet;
         let cavity = self.p.cavity_gain * self.tube.process(e);
         let wall = self.wall_mode.process(e) * self.wall.wall_mode_gain * 0.7;
-        let out = self.p.direct_gain * e + self.resonance_weight * cavity + wall + splash * 0.3;
+        let out = self.p.direct_gain * e
+            + self.resonance_weight * cavity
+            + wall
+            + splash * 0.3
+            + (transient - self.transient_lp.process(transient)) * TRANSIENT_DIRECT;
         out * LEVEL
     }
 }

@@ -11,7 +11,7 @@ use crate::container::Container;
 use crate::dsp::{Biquad, OnePole, Room, white};
 use crate::material::Liquid;
 use crate::noise::{NoiseConfig, NoiseSource, measure_rms, mixing_gain};
-use crate::params::PourParams;
+use crate::params::{AcousticRanges, PourParams};
 use crate::rng::Rng;
 use crate::robot::{Robot, RobotCommand, RobotPhase};
 use crate::sensors::{FtLoad, FtSensor, Scale, ScaleSample};
@@ -67,6 +67,8 @@ pub struct Scenario {
     /// each container it pours into (from this seed and the container's
     /// id: a rim keeps its end correction). `None`: every pour a new cell.
     pub station_seed: Option<u64>,
+    /// The acoustic randomisation drawn from ([`AcousticRanges`]).
+    pub acoustics: AcousticRanges,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -99,6 +101,7 @@ impl Scenario {
             noise: None,
             seed,
             station_seed: None,
+            acoustics: AcousticRanges::Original,
         }
     }
 
@@ -196,11 +199,13 @@ impl Cell {
             return Err(ScenarioError::MicRate(s.mic_rate_hz));
         }
         let root = Rng::new(s.seed);
-        let mut params = PourParams::draw(&mut root.fork("params"));
+        let draw = |rng: Rng| PourParams::draw_in(&mut rng.fork("params"), s.acoustics);
+        let mut params = draw(root.clone());
         if let Some(seed) = s.station_seed {
-            params.keep_station(&PourParams::draw(&mut Rng::new(seed).fork("params")));
-            let rim = Rng::new(seed).fork(&format!("container {}", s.container.id));
-            params.keep_container(&PourParams::draw(&mut rim.fork("params")));
+            params.keep_station(&draw(Rng::new(seed)));
+            params.keep_container(&draw(
+                Rng::new(seed).fork(&format!("container {}", s.container.id)),
+            ));
         }
         let bottle = SourceBottle::new(s.source, s.spout);
         let lip = LipTable::new(&bottle);

@@ -4,6 +4,9 @@
 
 use crate::rng::Rng;
 
+mod ranges;
+pub use ranges::{AcousticRanges, AcousticSpans};
+
 /// Acoustic parameters of one pour.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AcousticParams {
@@ -44,6 +47,13 @@ pub struct AcousticParams {
     pub room_rt60_s: f64,
     pub room_wet: f64,
     pub room_size: f64,
+    /// Distinct transients (single large bubbles, splashes, drips) per
+    /// second at the reference flow, and their click over a texture
+    /// bubble's: none in the original randomisation.
+    pub transient_rate_hz: f64,
+    pub transient_gain: f64,
+    /// Highest Q of an air-column mode (40 in the original randomisation).
+    pub max_q: f64,
 }
 
 /// Flow parameters of one pour.
@@ -121,30 +131,39 @@ pub struct PourParams {
 impl PourParams {
     /// Draws every parameter from its documented range.
     pub fn draw(rng: &mut Rng) -> Self {
+        Self::draw_in(rng, AcousticRanges::Original)
+    }
+
+    /// Draws every parameter, the acoustic ones from `ranges`.
+    pub fn draw_in(rng: &mut Rng, ranges: AcousticRanges) -> Self {
+        let w = ranges.spans();
         let mut u = |lo: f64, hi: f64| rng.uniform(lo, hi);
-        let acoustic = AcousticParams {
+        let mut acoustic = AcousticParams {
             air_temp_c: u(17.0, 29.0),
             end_correction: u(0.58, 0.65),
-            q_scale: u(1.3, 1.7),
-            direct_gain: u(0.08, 0.15),
-            cavity_gain: u(1.4, 2.2),
-            tube_lowpass_ratio: u(1.6, 2.6),
-            bubble_rate: u(500.0, 1100.0),
+            q_scale: u(w.q_scale.0, w.q_scale.1),
+            direct_gain: u(w.direct_gain.0, w.direct_gain.1),
+            cavity_gain: u(w.cavity_gain.0, w.cavity_gain.1),
+            tube_lowpass_ratio: u(w.tube_lowpass_ratio.0, w.tube_lowpass_ratio.1),
+            bubble_rate: u(w.bubble_rate.0, w.bubble_rate.1),
             bubble_r_min_mm: u(0.45, 0.7),
             bubble_r_max_mm: u(2.5, 4.5),
             bubble_q: u(8.0, 20.0),
             entrain_speed_m_s: u(0.8, 1.05),
-            jet_noise_gain: u(0.25, 0.5),
-            mic_highpass_hz: u(50.0, 140.0),
-            mic_lowpass_hz: u(6500.0, 11000.0),
+            jet_noise_gain: u(w.jet_noise_gain.0, w.jet_noise_gain.1),
+            mic_highpass_hz: u(w.mic_highpass_hz.0, w.mic_highpass_hz.1),
+            mic_lowpass_hz: u(w.mic_lowpass_hz.0, w.mic_lowpass_hz.1),
             mic_peak_hz: u(2000.0, 5000.0),
-            mic_peak_db: u(-2.0, 2.0),
-            mic_gain: u(0.7, 1.4),
-            mic_distance_m: u(0.3, 0.7),
-            mic_self_noise: u(2e-5, 8e-5),
+            mic_peak_db: u(w.mic_peak_db.0, w.mic_peak_db.1),
+            mic_gain: u(w.mic_gain.0, w.mic_gain.1),
+            mic_distance_m: u(w.mic_distance_m.0, w.mic_distance_m.1),
+            mic_self_noise: u(w.mic_self_noise.0, w.mic_self_noise.1),
             room_rt60_s: u(0.15, 0.6),
-            room_wet: u(0.04, 0.2),
+            room_wet: u(w.room_wet.0, w.room_wet.1),
             room_size: u(0.7, 1.3),
+            transient_rate_hz: 0.0,
+            transient_gain: 0.0,
+            max_q: 0.0,
         };
         let flow = FlowParams {
             discharge_coeff: u(0.55, 0.68),
@@ -184,6 +203,10 @@ impl PourParams {
             return_deg_s: u(35.0, 60.0),
             reaction_s: u(0.02, 0.06),
         };
+        // Drawn last, so that every parameter before keeps its random number.
+        acoustic.transient_rate_hz = u(w.transient_rate_hz.0, w.transient_rate_hz.1);
+        acoustic.transient_gain = u(w.transient_gain.0, w.transient_gain.1);
+        acoustic.max_q = u(w.max_q.0, w.max_q.1);
         Self {
             acoustic,
             flow,
@@ -226,6 +249,7 @@ impl PourParams {
         let (a, c) = (&mut self.acoustic, &same.acoustic);
         a.end_correction = c.end_correction;
         a.q_scale = c.q_scale;
+        a.max_q = c.max_q;
         a.tube_lowpass_ratio = c.tube_lowpass_ratio;
     }
 }
@@ -275,5 +299,52 @@ mod tests {
         );
         assert_eq!(pour.acoustic.bubble_rate, own.acoustic.bubble_rate);
         assert_eq!(pour.ft, station.ft);
+    }
+
+    /// A seed draws the same random numbers under either randomisation: the
+    /// parameters that are not widened keep their values, the widened ones
+    /// their place in the span.
+    #[test]
+    fn widening_moves_only_the_widened_parameters_and_keeps_their_place() {
+        for seed in 1..20 {
+            let o = PourParams::draw(&mut Rng::new(seed));
+            let w = PourParams::draw_in(&mut Rng::new(seed), AcousticRanges::Widened);
+            assert_eq!(
+                (&o.flow, &o.ft, &o.scale, &o.robot),
+                (&w.flow, &w.ft, &w.scale, &w.robot)
+            );
+            assert_eq!(o.acoustic.end_correction, w.acoustic.end_correction);
+            assert_eq!(o.acoustic.bubble_q, w.acoustic.bubble_q);
+            assert_eq!(o.acoustic.room_rt60_s, w.acoustic.room_rt60_s);
+            let (so, sw) = (
+                AcousticRanges::Original.spans(),
+                AcousticRanges::Widened.spans(),
+            );
+            let place = |x: f64, (lo, hi): (f64, f64)| (x - lo) / (hi - lo);
+            for (x, y, a, b) in [
+                (
+                    o.acoustic.q_scale,
+                    w.acoustic.q_scale,
+                    so.q_scale,
+                    sw.q_scale,
+                ),
+                (
+                    o.acoustic.mic_gain,
+                    w.acoustic.mic_gain,
+                    so.mic_gain,
+                    sw.mic_gain,
+                ),
+                (
+                    o.acoustic.tube_lowpass_ratio,
+                    w.acoustic.tube_lowpass_ratio,
+                    so.tube_lowpass_ratio,
+                    sw.tube_lowpass_ratio,
+                ),
+            ] {
+                assert!((place(x, a) - place(y, b)).abs() < 1e-9, "seed {seed}");
+            }
+            assert_eq!(o.acoustic.transient_rate_hz, 0.0);
+            assert!(w.acoustic.transient_gain >= sw.transient_gain.0);
+        }
     }
 }

@@ -257,6 +257,9 @@ impl PourParams {
                 room_rt60_s,
                 room_wet,
                 room_size,
+                transient_rate_hz,
+                transient_gain,
+                max_q,
             ]
         );
         let f = &self.flow;

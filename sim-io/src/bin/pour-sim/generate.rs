@@ -9,6 +9,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use pour_recording::PourWriter;
 use pour_sim::dataset::{Custom, PourSpec, RECIPES, recipe};
+use pour_sim::params::AcousticRanges;
 use pour_sim_io::record::{Recorded, record_pour};
 
 use crate::render::container;
@@ -35,6 +36,20 @@ pub struct GenerateArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Acoustic randomisation: original (docs/sim.md, what the committed
+    /// models learnt) or widened (to cover real recordings,
+    /// docs/results/sim-vs-real.md); widened pours go to DIR/RECIPE-widened/.
+    #[arg(long, default_value = "original", value_parser = acoustics)]
+    acoustics: AcousticRanges,
+}
+
+pub fn acoustics(name: &str) -> Result<AcousticRanges, String> {
+    AcousticRanges::parse(name).ok_or_else(|| {
+        format!(
+            "unknown acoustics {name:?}; one of {}",
+            AcousticRanges::NAMES
+        )
+    })
 }
 
 fn write_pour(spec: &PourSpec, path: &Path) -> Result<Recorded> {
@@ -63,11 +78,17 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
             .map(|c| container(c))
             .collect::<Result<_>>()?,
     };
-    let pours = recipe(&a.recipe, a.seed, Some(&custom))?;
+    let mut pours = recipe(&a.recipe, a.seed, Some(&custom))?;
     if pours.is_empty() {
         bail!("recipe {} has no pours", a.recipe);
     }
-    let dir = a.out.join(&a.recipe);
+    pours
+        .iter_mut()
+        .for_each(|p| p.scenario.acoustics = a.acoustics);
+    let dir = match a.acoustics {
+        AcousticRanges::Original => a.out.join(&a.recipe),
+        widened => a.out.join(format!("{}-{}", a.recipe, widened.name())),
+    };
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let jobs = a
         .jobs
