@@ -29,6 +29,8 @@ pub struct Sweep {
     pub senses: crate::trial::Senses,
     /// The height filter's settings to try.
     pub height: pour_inference::height::HeightConfig,
+    /// The simulator's acoustic randomisation to pour in.
+    pub acoustics: pour_sim::params::AcousticRanges,
 }
 
 /// The jobs of a sweep with the model at `model`.
@@ -54,6 +56,7 @@ pub fn jobs(sweep: &Sweep, model: &Path) -> Vec<Job> {
                     stop_probability: sweep.stop_probability,
                     senses: sweep.senses,
                     height: sweep.height,
+                    acoustics: sweep.acoustics,
                     ..Condition::default()
                 };
                 jobs.push(Job {

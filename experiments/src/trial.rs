@@ -17,6 +17,7 @@ use pour_sim::cell::Scenario;
 use pour_sim::container::Container;
 use pour_sim::material::Liquid;
 use pour_sim::noise::NoiseConfig;
+use pour_sim::params::AcousticRanges;
 use pour_sim::source::SourceKind;
 use pour_sim::wire::WireMessage;
 use pour_sim_io::noise_file::parse_noise;
@@ -57,6 +58,8 @@ pub struct Condition {
     pub senses: Senses,
     /// The height filter's settings (the served defaults but in a sweep).
     pub height: HeightConfig,
+    /// The simulator's acoustic randomisation (the original but in a sweep).
+    pub acoustics: AcousticRanges,
 }
 
 /// Which sensors reach the service: a dead F/T sensor (unplugged before the
@@ -97,6 +100,7 @@ impl Default for Condition {
                 .stop_probability,
             senses: Senses::All,
             height: HeightConfig::default(),
+            acoustics: AcousticRanges::Original,
         }
     }
 }
@@ -213,6 +217,7 @@ impl Trial {
         staging.source = c.source;
         staging.pour_height_mm = c.pour_height_mm;
         staging.initial_fill_mm = c.initial_fill_mm;
+        staging.acoustics = c.acoustics;
         // The experimenter fills the bottle before each pour.
         let staging = staging.fill_the_bottle();
         let cfg = SimCellConfig {

@@ -12,6 +12,7 @@ use pour_experiments::suite::{self, RunInfo};
 use pour_experiments::sweep::{self, Sweep};
 use pour_experiments::trial::{self, Condition, Senses, Trial};
 use pour_inference::height::HeightConfig;
+use pour_sim::params::AcousticRanges;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -88,6 +89,10 @@ enum Command {
         /// '{"model_drift_mm": 6.0}'.
         #[arg(long, default_value = "{}", value_parser = height_config)]
         height: HeightConfig,
+        /// The simulator's acoustic randomisation: original, or widened to
+        /// cover real recordings (docs/sim.md).
+        #[arg(long, default_value = "original")]
+        acoustics: AcousticRanges,
     },
     /// One pour with the first model: its course as CSV on stdout
     /// (time, estimate, truth) and as a PNG.
@@ -199,6 +204,7 @@ fn main() -> Result<()> {
             stop_probability,
             senses,
             height,
+            acoustics,
         } => {
             let sweep = Sweep {
                 containers: containers.clone(),
@@ -210,6 +216,7 @@ fn main() -> Result<()> {
                 stop_probability: *stop_probability,
                 senses: *senses,
                 height: *height,
+                acoustics: *acoustics,
             };
             let model = models(&cli.models)?
                 .into_iter()

@@ -44,6 +44,15 @@ pub enum AcousticRanges {
     Widened,
 }
 
+impl std::str::FromStr for AcousticRanges {
+    type Err = String;
+
+    fn from_str(name: &str) -> Result<Self, String> {
+        Self::parse(name)
+            .ok_or_else(|| format!("unknown acoustics {name:?}; one of {}", Self::NAMES))
+    }
+}
+
 impl AcousticRanges {
     pub const NAMES: &'static str = "original, widened";
 

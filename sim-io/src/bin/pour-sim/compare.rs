@@ -35,7 +35,7 @@ pub struct CompareArgs {
     #[arg(long, default_value_t = 0.85)]
     fill: f64,
     /// Acoustic randomisation of the simulated pours: original or widened.
-    #[arg(long, default_value = "original", value_parser = crate::generate::acoustics)]
+    #[arg(long, default_value = "original")]
     acoustics: AcousticRanges,
     /// The report; its spectrograms go to a directory of the same stem
     /// (docs/results/sim-vs-real/*.png for the default).

@@ -39,17 +39,8 @@ pub struct GenerateArgs {
     /// Acoustic randomisation: original (docs/sim.md, what the committed
     /// models learnt) or widened (to cover real recordings,
     /// docs/results/sim-vs-real.md); widened pours go to DIR/RECIPE-widened/.
-    #[arg(long, default_value = "original", value_parser = acoustics)]
+    #[arg(long, default_value = "original")]
     acoustics: AcousticRanges,
-}
-
-pub fn acoustics(name: &str) -> Result<AcousticRanges, String> {
-    AcousticRanges::parse(name).ok_or_else(|| {
-        format!(
-            "unknown acoustics {name:?}; one of {}",
-            AcousticRanges::NAMES
-        )
-    })
 }
 
 fn write_pour(spec: &PourSpec, path: &Path) -> Result<Recorded> {
