@@ -9,10 +9,15 @@ target=$($cargo metadata --format-version 1 --no-deps |
     python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
 bin="$target/release"
 
-# Generates a recipe's pours (seed 1) into $data unless they are there.
+# Generates a recipe's pours (seed 1) into $data unless they are there;
+# RECIPE-widened is the recipe in the widened acoustic randomisation.
 dataset() {
     if [ ! -f "$data/$1/.complete" ]; then
-        "$bin/pour-sim" generate --recipe "$1" --seed 1 --out "$data"
+        case "$1" in
+        *-widened) "$bin/pour-sim" generate --recipe "${1%-widened}" --acoustics widened \
+            --seed 1 --out "$data" ;;
+        *) "$bin/pour-sim" generate --recipe "$1" --seed 1 --out "$data" ;;
+        esac
         touch "$data/$1/.complete"
     fi
 }

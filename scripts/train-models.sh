@@ -17,9 +17,10 @@ declare -A recipe=(
     [apnet-star]="apnet clean 9000 train 1"
     [mpnet-wide]="mpnet wide 9000 train-full 2 --lr-floor 0.02 --long-factor 6 --long-column-share 0.3"
     [apnet-wide]="apnet wide 9000 train 1"
+    [mpnet-widened]="mpnet paper 9000 train-full-widened 3 --lr-floor 0.02 --long-factor 6 --long-column-share 0.3"
 )
 names=("$@")
-[ ${#names[@]} -gt 0 ] || names=(mpnet apnet ftnet mpnet-star apnet-star mpnet-wide apnet-wide)
+[ ${#names[@]} -gt 0 ] || names=(mpnet apnet ftnet mpnet-star apnet-star mpnet-wide apnet-wide mpnet-widened)
 mkdir -p "$out"
 for name in "${names[@]}"; do
     [ -n "${recipe[$name]:-}" ] || { echo "unknown model $name (one of ${!recipe[*]})" >&2; exit 2; }
